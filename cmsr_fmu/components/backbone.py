@@ -1,0 +1,508 @@
+"""Backbone rod: geometrically exact Euler-Bernoulli element with quaternion nodes (model.md §6).
+
+Node coordinates ``q = [r (3, m), a (4, unit quaternion, scalar first), eps (1, -)]``; an
+element couples two nodes, ``qe = [q_i, q_j]`` of shape ``(..., 16)``.  The element vectors
+``e = [r_i, t_i, r_j, t_j]`` (``(..., 12)``) with the nodal tangent ``t = (1 + eps) A(a) e1``
+drive a cubic Hermite centerline
+
+    r(ξ) = H1 r_i + H2 l t_i + H3 r_j + H4 l t_j,   ξ ∈ [0, 1],  l = undeformed length.
+
+Every kernel broadcasts over leading axes ``...`` (elements, plus the perturbation axis the
+complex-step Jacobian adds) and is *complex-safe*: only +, -, *, /, sqrt and arctan on the
+differentiated path, so ``derivatives.complex_step_jacobian`` of the force is the exact
+tangent stiffness.  All integrals use 4-point Gauss-Legendre on ξ ∈ [0, 1]; Gauss points are
+an array axis (no Python loops over elements or Gauss points).
+
+Quaternion hemisphere (model.md §6): the relative rotation is ``q = a_i* ⊗ (s a_j)`` with
+``s = sign(a_i·a_j)`` so that ``q0 > 0`` and ``2 atan2(q1, q0) = 2 arctan(q1/q0)``.  The ratio
+``q1/q0`` does not depend on ``s`` at all, so the kernels evaluate ``2 arctan(q1/q0)`` of
+the unsigned product ``a_i* ⊗ a_j``: this *is* the signed formula, needs no ``np.sign`` on
+the differentiated path, and makes the element exactly blind to the sign of either nodal
+quaternion (the tangent ``t`` is quadratic in ``a``).  The model still keeps neighbouring
+quaternions in one hemisphere (``a_i·a_j > 0``) as model.md asks; ``q0 = 0`` (a 180° relative
+rotation within one element) is the only excluded state.
+
+Not in this module: the cross-section rotary (twist) inertia, which the system lumps on the
+nodes as rigid bodies (model.md §6), and the unit-norm constraints (model.md §8).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from cmsr_fmu.derivatives import complex_step_jacobian
+from cmsr_fmu.rotations import axis_e1, axis_e1_derivative, cross, dot
+
+__all__ = [
+    "GAUSS_POINTS",
+    "GAUSS_WEIGHTS",
+    "BackboneSection",
+    "centerline",
+    "element_B",
+    "element_curvatures",
+    "element_elastic_force",
+    "element_gamma",
+    "element_inertia_force",
+    "element_kinetic_energy",
+    "element_mass_matrix",
+    "element_mass_matrix_constant",
+    "element_momentum",
+    "element_stiffness",
+    "element_strain_energy",
+    "element_vectors",
+    "hermite_shape",
+]
+
+
+# ---------------------------------------------------------------------------------------------
+# Section properties
+# ---------------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class BackboneSection:
+    """Cross-section stiffness and mass per unit undeformed length of a backbone.
+
+    Fields are floats (or arrays broadcastable to the element axes ``...``).
+    """
+
+    EA: float
+    """Axial stiffness E*A, N."""
+    EI: float
+    """Bending stiffness E*I (circular section, I2 = I3 = I), N m²."""
+    GJ: float
+    """Torsional stiffness G*J, N m²."""
+    rho_A: float
+    """Mass per unit length ρ*A, kg/m."""
+    rho_Jp: float
+    """Polar mass moment of inertia per unit length ρ*J_p (J_p = 2 I), kg m.  Not used here
+    (the system lumps it on the nodes, model.md §6); carried for the assembler."""
+
+    @classmethod
+    def circular(cls, *, modulus: float, poisson: float, density: float, diameter: float) -> BackboneSection:
+        """Solid circular section (model.md §6): ``A = π d²/4``, ``I = π d⁴/64``, ``J = 2 I``,
+        ``G = E / (2 (1 + ν))``.
+
+        ``modulus`` E in Pa, ``poisson`` ν (-), ``density`` ρ in kg/m³, ``diameter`` d in m.
+        """
+        area = np.pi * diameter**2 / 4.0
+        inertia = np.pi * diameter**4 / 64.0
+        polar = 2.0 * inertia
+        shear = modulus / (2.0 * (1.0 + poisson))
+        return cls(
+            EA=modulus * area,
+            EI=modulus * inertia,
+            GJ=shear * polar,
+            rho_A=density * area,
+            rho_Jp=density * polar,
+        )
+
+
+# ---------------------------------------------------------------------------------------------
+# Hermite shape functions and quadrature (model.md §6)
+# ---------------------------------------------------------------------------------------------
+def hermite_shape(xi: np.ndarray, derivative: int = 0) -> np.ndarray:
+    """Cubic Hermite functions ``[H1, H2, H3, H4]`` (or their ξ-derivatives) at ``xi``.
+
+    ``H1 = 1 - 3ξ² + 2ξ³``, ``H2 = ξ - 2ξ² + ξ³``, ``H3 = 3ξ² - 2ξ³``, ``H4 = ξ³ - ξ²``
+    (model.md §6).  ``xi`` (n,) -> (n, 4).  ``derivative`` in {0, 1, 2}.
+    """
+    x = np.asarray(xi, dtype=float)
+    one = np.ones_like(x)
+    if derivative == 0:
+        cols = [1 - 3 * x**2 + 2 * x**3, x - 2 * x**2 + x**3, 3 * x**2 - 2 * x**3, x**3 - x**2]
+    elif derivative == 1:
+        cols = [-6 * x + 6 * x**2, 1 - 4 * x + 3 * x**2, 6 * x - 6 * x**2, 3 * x**2 - 2 * x]
+    elif derivative == 2:
+        cols = [-6 * one + 12 * x, -4 * one + 6 * x, 6 * one - 12 * x, 6 * x - 2 * one]
+    else:
+        raise ValueError("derivative must be 0, 1 or 2")
+    return np.stack(cols, axis=-1)
+
+
+_x, _w = np.polynomial.legendre.leggauss(4)
+GAUSS_POINTS = 0.5 * (_x + 1.0)
+"""4-point Gauss-Legendre abscissae on ξ ∈ [0, 1] (exact for polynomials of degree ≤ 7)."""
+GAUSS_WEIGHTS = 0.5 * _w
+"""Matching weights, summing to 1."""
+del _x, _w
+
+_N0 = hermite_shape(GAUSS_POINTS, 0)  # (4 gauss, 4 blocks)
+_N1 = hermite_shape(GAUSS_POINTS, 1)
+_N2 = hermite_shape(GAUSS_POINTS, 2)
+_N1TW = np.ascontiguousarray(_N1.T * GAUSS_WEIGHTS)  # Σ_g w_g N'_ga (.)_g  as a matmul
+_N2TW = np.ascontiguousarray(_N2.T * GAUSS_WEIGHTS)
+_MASS0 = _N0.T @ (GAUSS_WEIGHTS[:, None] * _N0)  # ∫ H_a H_b dξ (exact by Gauss: degree 6)
+_INT0 = GAUSS_WEIGHTS @ _N0  # ∫ H_a dξ = [1/2, 1/12, 1/2, -1/12]
+_EYE3 = np.eye(3)
+
+
+# ---------------------------------------------------------------------------------------------
+# Small complex-safe kernels in matmul form.  They equal rotations.cross / dot / axis_e1 /
+# axis_e1_derivative (tested), but cost one or two numpy calls each, which is what keeps a
+# 20-element force evaluation under 100 µs.
+# ---------------------------------------------------------------------------------------------
+def _levi_civita() -> np.ndarray:
+    eps = np.zeros((3, 3, 3))
+    for i, j, k in ((0, 1, 2), (1, 2, 0), (2, 0, 1)):
+        eps[i, j, k], eps[i, k, j] = 1.0, -1.0
+    return eps
+
+
+_EPS9 = np.ascontiguousarray(_levi_civita().transpose(1, 2, 0).reshape(9, 3))  # [(j,k), i]
+
+
+def _quadratic_e1() -> np.ndarray:
+    """``Q`` (4, 4, 3) with ``f(a)_k = A(a) e1 = aᵀ Q_k a`` (model.md §2, first column of A)."""
+    q = np.zeros((4, 4, 3))
+    q[0, 0, 0], q[1, 1, 0], q[2, 2, 0], q[3, 3, 0] = 1.0, 1.0, -1.0, -1.0  # a0² + a1² - a2² - a3²
+    q[1, 2, 1] = q[2, 1, 1] = q[0, 3, 1] = q[3, 0, 1] = 1.0  # 2 (a1 a2 + a0 a3)
+    q[1, 3, 2] = q[3, 1, 2] = 1.0  # 2 (a1 a3 - a0 a2)
+    q[0, 2, 2] = q[2, 0, 2] = -1.0
+    return q
+
+
+_QE1 = _quadratic_e1()
+_QF16 = np.ascontiguousarray(_QE1.reshape(16, 3))  # f = (a ⊗ a) @ this
+_QF_LIN = np.ascontiguousarray(2.0 * _QE1.transpose(0, 2, 1).reshape(4, 12))  # F(a) = (a @ this) -> (3, 4)
+_QF_T = np.ascontiguousarray(2.0 * _QE1.transpose(0, 2, 1).reshape(12, 4))  # F(a)ᵀ g = (a ⊗ g) @ this
+# q1 of a_i* ⊗ a_j is the bilinear form a_i · (P a_j), P antisymmetric (model.md §6 torsion);
+# q0 = a_i · a_j
+_P = np.array([[0.0, 1.0, 0.0, 0.0], [-1.0, 0.0, 0.0, 0.0], [0.0, 0.0, 0.0, -1.0], [0.0, 0.0, 1.0, 0.0]])
+_PT = np.ascontiguousarray(_P.T)
+
+
+def _outer_flat(x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """``x_m y_n`` flattened over (m, n): (..., m), (..., n) -> (..., m n)."""
+    o = x[..., :, None] * y[..., None, :]
+    return o.reshape(o.shape[:-2] + (o.shape[-2] * o.shape[-1],))
+
+
+def _cross(x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """Complex-safe ``x x y`` over the last axis (== rotations.cross)."""
+    return _outer_flat(x, y) @ _EPS9
+
+
+def _dot(x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """Complex-safe, non-conjugating ``x · y`` over the last axis (== rotations.dot)."""
+    return np.add.reduce(x * y, axis=-1)
+
+
+def _f(a: np.ndarray) -> np.ndarray:
+    """``f(a) = A(a) e1`` (..., 3) (== rotations.axis_e1)."""
+    return _outer_flat(a, a) @ _QF16
+
+
+def _F(a: np.ndarray) -> np.ndarray:
+    """``F(a) = ∂f/∂a`` (..., 3, 4) (== rotations.axis_e1_derivative)."""
+    return (a @ _QF_LIN).reshape(a.shape[:-1] + (3, 4))
+
+
+def _FT_times(a: np.ndarray, g: np.ndarray) -> np.ndarray:
+    """``F(a)ᵀ g`` (..., 4) for ``g`` (..., 3)."""
+    return _outer_flat(a, g) @ _QF_T
+
+
+# ---------------------------------------------------------------------------------------------
+# Kinematics: e(q), B(q), γ(q, dq)
+# ---------------------------------------------------------------------------------------------
+def _nodes(qe: np.ndarray):
+    """Split ``qe (..., 16)`` into ``r (..., 2, 3)``, ``a (..., 2, 4)``, ``eps (..., 2, 1)``."""
+    qn = qe.reshape(qe.shape[:-1] + (2, 8))
+    return qn[..., 0:3], qn[..., 3:7], qn[..., 7:8]
+
+
+def _block_scale(length) -> np.ndarray:
+    """``[1, l, 1, l]`` (..., 4): the Hermite coefficients multiply ``[r_i, l t_i, r_j, l t_j]``."""
+    l = np.asarray(length, dtype=float)
+    one = np.ones_like(l)
+    return np.stack([one, l, one, l], axis=-1)
+
+
+def element_vectors(qe: np.ndarray) -> np.ndarray:
+    """Element vectors ``e = [r_i, t_i, r_j, t_j]`` (..., 12) from ``qe`` (..., 16).
+
+    ``t = (1 + eps) f(a)``, ``f(a) = A(a) e1`` (model.md §6); positions in m, tangents
+    dimensionless (|t| = 1 + eps for a unit quaternion).
+    """
+    r, a, eps = _nodes(qe)
+    t = (1.0 + eps) * _f(a)
+    return np.concatenate([r, t], axis=-1).reshape(qe.shape[:-1] + (12,))
+
+
+def _node_tangent_jacobian(qe: np.ndarray) -> np.ndarray:
+    """``T_k = ∂t_k/∂[a_k, eps_k] = [(1+eps) F(a), f(a)]`` (..., 2, 3, 5) (model.md §6)."""
+    _, a, eps = _nodes(qe)
+    return np.concatenate([(1.0 + eps)[..., None] * _F(a), _f(a)[..., None]], axis=-1)
+
+
+def element_B(qe: np.ndarray) -> np.ndarray:
+    """Jacobian ``B = ∂e/∂qe`` (..., 12, 16), so that ``de = B dq``.
+
+    Block-diagonal over the two nodes; per node ``∂r/∂r = I``, ``∂t/∂a = (1+eps) F(a)``,
+    ``∂t/∂eps = f(a)`` (model.md §6: ``dt = (1+eps) F(a) da + deps f(a)``).
+    """
+    tj = _node_tangent_jacobian(qe)
+    out = np.zeros(qe.shape[:-1] + (12, 16), dtype=tj.dtype)
+    for k in range(2):  # the two nodes (not elements)
+        out[..., 6 * k : 6 * k + 3, 8 * k : 8 * k + 3] = _EYE3
+        out[..., 6 * k + 3 : 6 * k + 6, 8 * k + 3 : 8 * k + 8] = tj[..., k, :, :]
+    return out
+
+
+def _element_rates(qe: np.ndarray, dqe: np.ndarray) -> np.ndarray:
+    """``de = B dq`` as (..., 2, 6) = per node ``[dr, dt]``, without forming B."""
+    _, a, eps = _nodes(qe)
+    dr, da, deps = _nodes(dqe)
+    dt = (1.0 + eps) * (_F(a) @ da[..., None])[..., 0] + deps * _f(a)  # model.md §6 dt
+    return np.concatenate([dr, dt], axis=-1)
+
+
+def element_gamma(qe: np.ndarray, dqe: np.ndarray) -> np.ndarray:
+    """Velocity term ``γ`` (..., 12) of ``dde = B ddq + γ`` (model.md §6).
+
+    Position slots zero; tangent slots ``2 deps F(a) da + (1 + eps) F(da) da``.
+    ``qe``, ``dqe``: (..., 16) (``dqe`` in the units of ``qe`` per second).
+    """
+    _, a, eps = _nodes(qe)
+    _, da, deps = _nodes(dqe)
+    fa_da = (_F(a) @ da[..., None])[..., 0]  # F(a) da
+    fda_da = (_F(da) @ da[..., None])[..., 0]  # F(da) da
+    gt = 2.0 * deps * fa_da + (1.0 + eps) * fda_da  # model.md §6 ddt
+    return np.concatenate([np.zeros_like(gt), gt], axis=-1).reshape(gt.shape[:-2] + (12,))
+
+
+def _scaled_vectors(qe: np.ndarray, length):
+    """``es = [r_i, l t_i, r_j, l t_j]`` (..., 4, 3), so ``r(ξ) = N(ξ) @ es``; also ``a``,
+    ``1 + eps`` (..., 2, 1), ``f(a)`` and ``t`` (..., 2, 3)."""
+    r, a, eps = _nodes(qe)
+    l = np.asarray(length, dtype=float)
+    fa = _f(a)
+    onep = 1.0 + eps
+    t = onep * fa  # nodal tangents, model.md §6
+    es = np.concatenate([r, l[..., None, None] * t], axis=-1).reshape(qe.shape[:-1] + (4, 3))
+    return es, a, onep, fa, t
+
+
+def centerline(qe: np.ndarray, length, xi: np.ndarray) -> np.ndarray:
+    """Hermite centerline ``r(ξ) = H1 r_i + H2 l t_i + H3 r_j + H4 l t_j`` (model.md §6).
+
+    ``qe`` (..., 16), ``length`` l (...,) in m (broadcastable), ``xi`` (n_xi,) in [0, 1].
+    Returns (..., n_xi, 3) in m.
+    """
+    es = _scaled_vectors(qe, length)[0]
+    return hermite_shape(xi, 0) @ es
+
+
+# ---------------------------------------------------------------------------------------------
+# Strain measures and energy (model.md §6)
+# ---------------------------------------------------------------------------------------------
+class _StrainState:
+    """Quantities the energy and its gradient share; g = the 4 Gauss points."""
+
+    __slots__ = ("l", "a", "onep", "fa", "p", "pp", "n2", "n", "c", "c2", "ti_n", "u", "m", "den",
+                 "psi", "q0", "q1", "theta")  # fmt: skip
+
+    def __init__(self, qe: np.ndarray, length):
+        self.l = np.asarray(length, dtype=float)
+        es, self.a, self.onep, self.fa, t = _scaled_vectors(qe, self.l)
+        self.p = p = _N1 @ es  # r_ξ at the Gauss points (..., g, 3)
+        self.pp = pp = _N2 @ es  # r_ξξ
+        self.n2 = n2 = _dot(p, p)  # (..., g)
+        self.n = n = np.sqrt(n2)  # |r_ξ|
+        self.c = c = _cross(p, pp)  # r_ξ x r_ξξ
+        self.c2 = _dot(c, c)
+        # holonomy of the Hermite unit tangent t̂ = p/|p| from u = t̂_i (model.md §6, Fuller):
+        # (u x t̂)·t̂_ξ / (1 + u·t̂) = [u, p, p_ξ] / (|p| (|p| + u·p)),  [u, p, p_ξ] = u·(p x p_ξ)
+        ti = t[..., 0, :]
+        self.ti_n = ti_n = np.sqrt(_dot(ti, ti))
+        self.u = u = ti / ti_n[..., None]
+        ucol = u[..., :, None]
+        self.m = m = (p @ ucol)[..., 0]  # u·p
+        self.den = den = n * (n + m)
+        self.psi = psi = (c @ ucol)[..., 0] / den
+        hol = psi @ GAUSS_WEIGHTS  # h_e
+        # relative twist: q = a_i* ⊗ a_j, q0 = a_i·a_j, q1 = a_i·(P a_j); 2 atan2(q1, q0) in the
+        # hemisphere q0 > 0 equals 2 arctan(q1/q0) for either sign of the product (module doc)
+        ai, aj = self.a[..., 0, :], self.a[..., 1, :]
+        self.q0 = q0 = _dot(ai, aj)
+        self.q1 = q1 = _dot(ai, aj @ _PT)
+        self.theta = 2.0 * np.arctan(q1 / q0) - hol  # θ = κ_t l, model.md §6
+
+
+def element_curvatures(qe: np.ndarray, length):
+    """Strain measures of model.md §6 (diagnostics).
+
+    Returns ``(eps_g, kappa_b2_g, kappa_t)``: axial strain ``|r'| - 1`` (..., 4) and squared
+    bending curvature ``|r' x r''|² / |r'|⁴`` (..., 4, in 1/m²) at the 4 Gauss points
+    ``GAUSS_POINTS``, and the element torsion ``κ_t = [2 atan2(q1, q0) - h_e] / l`` (..., in
+    1/m).  ``'`` is d/ds with s the undeformed arc length (``r' = r_ξ / l``).
+    """
+    st = _StrainState(qe, length)
+    lg = st.l[..., None]
+    return st.n / lg - 1.0, st.c2 / (lg * lg * st.n2 * st.n2), st.theta / st.l
+
+
+def element_strain_energy(qe: np.ndarray, length, section: BackboneSection) -> np.ndarray:
+    """Strain energy ``U = 1/2 ∫_0^l [EA ε² + EI κ_b² + GJ κ_t²] ds`` (...,) in J (model.md §6).
+
+    ``qe`` (..., 16), ``length`` l (...,) in m.  4-point Gauss in ξ, ``ds = l dξ``; κ_t is one
+    value per element, so its integral is ``GJ θ² / l`` with ``θ = κ_t l``.
+    """
+    st = _StrainState(qe, length)
+    l, lg = st.l, st.l[..., None]
+    ea, ei, gj = (np.asarray(x, dtype=float) for x in (section.EA, section.EI, section.GJ))
+    eps_g = st.n / lg - 1.0  # ε = |r'| - 1
+    kb2 = st.c2 / (lg * lg * st.n2 * st.n2)  # κ_b² = |r' x r''|² / |r'|⁴
+    u_ab = 0.5 * l * ((ea[..., None] * eps_g * eps_g + ei[..., None] * kb2) @ GAUSS_WEIGHTS)
+    return u_ab + 0.5 * gj * st.theta * st.theta / l
+
+
+def element_elastic_force(qe: np.ndarray, length, section: BackboneSection) -> np.ndarray:
+    """Elastic generalized force ``-∂U/∂qe`` (..., 16) in N (r slots), N m (a, eps slots).
+
+    ``qe`` (..., 16) real or complex, ``length`` l (...,) in m.  Analytic chain rule
+    (model.md §6).  Per Gauss point, with ``p = r_ξ``, ``p_ξ = r_ξξ``, ``n = |p|``,
+    ``c = p x p_ξ``:
+
+    - axial ``w_a = l/2 EA (n/l - 1)²``: ``∂w_a/∂p = EA ε p / n``;
+    - bending ``w_b = EI |c|² / (2 l n⁴)``: ``∂w_b/∂p = EI/l [p_ξ x c / n⁴ - 2 |c|² p / n⁶]``,
+      ``∂w_b/∂p_ξ = EI/l (c x p) / n⁴``;
+    - torsion ``GJ θ²/(2l)``, ``θ = φ - h``, ``φ = 2 arctan(q1/q0)``, ``h = Σ w_g ψ_g``,
+      ``ψ = u·c / D``, ``D = n (n + u·p)``:
+      ``∂ψ/∂p = (p_ξ x u)/D - ψ (2p + (u·p) p/n + n u)/D``, ``∂ψ/∂p_ξ = (u x p)/D``,
+      ``∂ψ/∂u = (c - ψ n p)/D``, ``∂u/∂t_i = (I - u uᵀ)/|t_i|``,
+      ``∂φ/∂a = 2 (q0 ∂q1/∂a - q1 ∂q0/∂a)/(q0² + q1²)``.
+
+    Gauss-point gradients map to ``[r_i, l t_i, r_j, l t_j]`` with the Hermite derivative
+    matrices, then to ``q`` through ``Bᵀ`` (``∂t/∂a = (1+eps) F(a)``, ``∂t/∂eps = f(a)``).
+    Complex-safe, so its complex-step Jacobian is the exact stiffness.
+    """
+    st = _StrainState(qe, length)
+    l, p, pp, n, n2, c = st.l, st.p, st.pp, st.n, st.n2, st.c
+    u, psi = st.u, st.psi
+    ea, ei, gj = (np.asarray(x, dtype=float) for x in (section.EA, section.EI, section.GJ))
+    lg = l[..., None]  # against the Gauss axis
+    tau = gj * st.theta / l  # ∂U/∂θ (..., )
+    kb = (ei / l)[..., None] / (n2 * n2)  # EI / (l n⁴)
+    tpd = tau[..., None] / st.den  # τ / D
+    tpsi = tpd * psi
+    # ∂U/∂p = s_p p + p_ξ x v + τψn/D u,  ∂U/∂p_ξ = v x p,  v = EI/(l n⁴) c - τ/D u  (see above)
+    s_p = ea[..., None] * (1.0 / lg - 1.0 / n) - 2.0 * kb * st.c2 / n2 + tpsi * (2.0 + st.m / n)
+    ug = u[..., None, :]
+    v = kb[..., None] * c - tpd[..., None] * ug
+    g_p = s_p[..., None] * p + _cross(pp, v) + (tpsi * n)[..., None] * ug
+    g_pp = _cross(v, p)
+    g_es = (_N1TW @ g_p + _N2TW @ g_pp).reshape(p.shape[:-2] + (2, 2, 3))  # ∂U/∂es
+    g_r = g_es[..., 0, :]  # ∂U/∂r (..., 2, 3)
+    g_t = l[..., None, None] * g_es[..., 1, :]  # ∂U/∂t through p, p_ξ (fresh array)
+    # holonomy through u = t_i/|t_i|: ∂U/∂u = -τ Σ_g w_g (c - ψ n p)/D, projected by (I - u uᵀ)/|t_i|
+    wt = tpd * GAUSS_WEIGHTS
+    g_u = ((wt * psi * n)[..., None, :] @ p - wt[..., None, :] @ c)[..., 0, :]
+    g_t[..., 0, :] += (g_u - u * _dot(u, g_u)[..., None]) / st.ti_n[..., None]
+    # through t = (1 + eps) f(a): Bᵀ
+    a = st.a
+    g_a = st.onep * _FT_times(a, g_t)
+    g_eps = _dot(st.fa, g_t)[..., None]
+    # torsion, quaternion part: ∂U/∂a += τ ∂φ/∂a (model.md §6); with ā = [a_j, a_i]:
+    # ∂q0/∂a = ā, ∂q1/∂a = [P a_j, -P a_i]
+    q0, q1 = st.q0, st.q1
+    k = (2.0 * tau / (q0 * q0 + q1 * q1))[..., None, None]
+    a_sw = a[..., ::-1, :]
+    dq1 = (a_sw @ _PT) * _SIGN_NODE
+    g_a = g_a + k * (q0[..., None, None] * dq1 - q1[..., None, None] * a_sw)
+    grad = np.concatenate([g_r, g_a, g_eps], axis=-1)  # (..., 2, 8)
+    return -grad.reshape(grad.shape[:-2] + (16,))
+
+
+_SIGN_NODE = np.array([[1.0], [-1.0]])
+
+
+def _force_kernel(qe, length, ea, ei, gj):
+    return element_elastic_force(qe, length, BackboneSection(EA=ea, EI=ei, GJ=gj, rho_A=0.0, rho_Jp=0.0))
+
+
+def element_stiffness(qe: np.ndarray, length, section: BackboneSection) -> np.ndarray:
+    """Tangent stiffness ``K = -∂f/∂qe = ∂²U/∂qe²`` (..., 16, 16), exact by complex step.
+
+    ``qe`` real (..., 16) (flattened internally to (n_el, 16)), ``length`` (...,) in m.
+    Section fields may be scalars or arrays broadcastable to ``...``.
+    """
+    qe = np.asarray(qe, dtype=float)
+    lead = qe.shape[:-1]
+    flat = qe.reshape(-1, 16)
+    n_el = flat.shape[0]
+
+    def spread(x):
+        return np.broadcast_to(np.asarray(x, dtype=float), lead).reshape(n_el)
+
+    args = [spread(x) for x in (length, section.EA, section.EI, section.GJ)]
+    jac = complex_step_jacobian(_force_kernel, flat, *args)
+    return -jac.reshape(lead + (16, 16))
+
+
+# ---------------------------------------------------------------------------------------------
+# Translational inertia (model.md §6)
+# ---------------------------------------------------------------------------------------------
+def _mass_blocks(length, section: BackboneSection) -> np.ndarray:
+    """Scalar mass matrix ``m`` (..., 4, 4) in kg over the blocks ``[r_i, t_i, r_j, t_j]``:
+    ``M_e = m ⊗ I3``, ``m_ab = ρA l ∫ N_a N_b dξ``, ``N = [H1, l H2, H3, l H4]``."""
+    l = np.asarray(length, dtype=float)
+    s = _block_scale(l)
+    rho_a = np.asarray(section.rho_A, dtype=float)
+    return (rho_a * l)[..., None, None] * s[..., :, None] * s[..., None, :] * _MASS0
+
+
+def element_mass_matrix_constant(length, section: BackboneSection) -> np.ndarray:
+    """``M_e = ρA l ∫ SᵀS dξ`` (..., 12, 12) in kg (kg m, kg m² for tangent slots), constant."""
+    m = _mass_blocks(length, section)
+    full = m[..., :, None, :, None] * _EYE3[:, None, :]
+    return full.reshape(m.shape[:-2] + (12, 12))
+
+
+def element_mass_matrix(qe: np.ndarray, length, section: BackboneSection) -> np.ndarray:
+    """Generalized translational mass ``Bᵀ M_e B`` (..., 16, 16) (model.md §6).
+
+    Singular along ``(δa, δeps) = (a, -2(1+eps))`` of each node (unit ``a``), closed by the
+    norm constraint (model.md §2).
+    """
+    b = element_B(qe)
+    return np.swapaxes(b, -1, -2) @ element_mass_matrix_constant(length, section) @ b
+
+
+def element_inertia_force(qe, dqe, ddqe, length, section: BackboneSection) -> np.ndarray:
+    """Generalized inertia force ``Bᵀ M_e (B ddq + γ)`` (..., 16) (model.md §6).
+
+    Equals ``d/dt ∂T/∂dq - ∂T/∂q`` of ``T = 1/2 deᵀ M_e de`` (e is a function of q only).
+    """
+    b = element_B(qe)
+    dde = np.matmul(b, ddqe[..., None])[..., 0] + element_gamma(qe, dqe)
+    m = _mass_blocks(length, section)
+    mdde = np.matmul(m, dde.reshape(dde.shape[:-1] + (4, 3)))
+    return np.matmul(mdde.reshape(mdde.shape[:-2] + (1, 12)), b)[..., 0, :]
+
+
+def element_kinetic_energy(qe, dqe, length, section: BackboneSection) -> np.ndarray:
+    """Translational kinetic energy ``T = 1/2 deᵀ M_e de`` (...,) in J, ``de = B dq``."""
+    de = np.matmul(element_B(qe), dqe[..., None])[..., 0]
+    de = de.reshape(de.shape[:-1] + (4, 3))
+    m = _mass_blocks(length, section)
+    return 0.5 * np.sum(de * np.matmul(m, de), axis=(-2, -1))
+
+
+def element_momentum(qe, dqe, length, section: BackboneSection):
+    """Linear ``∫ρA ṙ ds`` (..., 3) in kg m/s and angular ``∫ρA r x ṙ ds`` about the inertial
+    origin (..., 3) in kg m²/s of the translational mass (exact: polynomial integrands).
+
+    With ``r = Σ N_a e_a``: linear ``= ρA l Σ_a (∫N_a) de_a``, angular ``= Σ_ab m_ab e_a x de_b``.
+    """
+    e = element_vectors(qe)
+    lead = e.shape[:-1]
+    e = e.reshape(lead + (4, 3))
+    de = np.matmul(element_B(qe), dqe[..., None])[..., 0].reshape(lead + (4, 3))
+    l = np.asarray(length, dtype=float)
+    w = (np.asarray(section.rho_A) * l)[..., None] * _block_scale(l) * _INT0  # (..., 4)
+    linear = np.sum(w[..., None] * de, axis=-2)
+    m = _mass_blocks(length, section)
+    angular = np.sum(cross(e, np.matmul(m, de)), axis=-2)
+    return linear, angular

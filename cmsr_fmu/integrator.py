@@ -1,0 +1,236 @@
+"""Generalized-α for index-3 constrained mechanical systems (model.md §10).
+
+Arnold & Brüls (2007), Multibody System Dynamics 18:185-202, in the form of their
+Algorithm 1, with the Newton system scaled as in Bottasso, Bauchau & Cardona (2007):
+the dynamic rows are multiplied by ``β h²`` and the unknown multiplier step is
+``β h² Δλ``, which makes the iteration matrix independent of ``h`` as ``h -> 0``.
+
+The integrator works on any *system* object providing
+
+- ``n_q``, ``n_c``: numbers of coordinates and constraints,
+- ``residual(q, v, dv, u) -> (n_q,)``: ``M(q) dv - Q(q, v, u)`` (inertia minus applied forces),
+- ``constraint(q) -> (n_c,)`` and ``constraint_jacobian(q) -> sparse (n_c, n_q)``,
+- ``iteration_matrices(q, v, dv, lam, u) -> (M, C_t, K_t)``: sparse ``∂r/∂dv``, ``∂r/∂v`` and
+  ``∂(r + Φ_qᵀ λ)/∂q`` (the constraint Hessian weighted by ``λ`` included),
+- ``constraint_velocity_jacobian(q, v) -> sparse (n_c, n_q)``: ``Z = ∂(Φ_q v)/∂q``.
+
+Index-3 generalized-α with ``ρ∞ = 1`` (``α_m = α_f = 1/2``, the trapezoidal rule) is only
+weakly stable: on a plain pendulum its multipliers and accelerations grow without bound after
+~10³ steps.  This integrator therefore uses the stabilized index-2 (Gear-Gupta-Leimkuhler)
+form of Arnold, Brüls & Cardona (2015), Numer. Math. 129:149-179: position *and* velocity
+constraints are imposed, with a second multiplier ``μ`` entering only the position update
+
+    q+ = q + h v + h² (1/2 - β) a + h² β a+ + Φ_q(q+)ᵀ μ+,   Φ(q+) = 0,   Φ_q(q+) v+ = 0,
+
+which is second order in all variables and stable for every ``ρ∞ ∈ [0, 1]``.  Newton solves
+for ``[Δq, β h² Δλ, Δμ]`` with ``Δv = γ' (Δq - Φ_qᵀ Δμ + r1)`` eliminated (the curvature term
+``∂(Φ_qᵀ μ)/∂q`` is left out of the matrix: ``μ`` is O(h³) and the iteration stays exact at its
+fixed point).
+
+``u`` is the system's input record, held constant over a step.  A step is a pure function of
+the previous :class:`GAState`: on failure it raises :class:`NewtonDivergence` and the caller
+still holds the untouched old state, so it can retry with a smaller step.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import scipy.sparse as sp
+import scipy.sparse.linalg as spla
+
+
+class NewtonDivergence(RuntimeError):
+    """Newton's method failed in a step; the state before the step is unchanged."""
+
+    def __init__(self, time: float, iteration: int, residual: float, reason: str):
+        self.time = time
+        self.iteration = iteration
+        self.residual = residual
+        self.reason = reason
+        super().__init__(f"Newton failed in the step to t = {time:.9g} s at iteration {iteration}: "
+                         f"{reason} (correction norm {residual:.3e})")
+
+
+@dataclass(frozen=True)
+class GAState:
+    """Everything the next step needs: time, positions, velocities, true accelerations,
+    acceleration-like vector ``a`` and multipliers ``lam`` (treat arrays as immutable)."""
+
+    t: float
+    q: np.ndarray
+    v: np.ndarray
+    dv: np.ndarray
+    a: np.ndarray
+    lam: np.ndarray
+
+
+@dataclass
+class StepInfo:
+    """Diagnostics of the last step."""
+
+    iterations: int = 0
+    correction: float = 0.0
+    constraint_residual: float = 0.0
+    refactorizations: int = 0
+
+
+@dataclass(frozen=True)
+class GAParameters:
+    """Coefficients of the method for a given ``rho_inf`` (model.md §10)."""
+
+    rho_inf: float
+    alpha_m: float = field(init=False)
+    alpha_f: float = field(init=False)
+    gamma: float = field(init=False)
+    beta: float = field(init=False)
+
+    def __post_init__(self):
+        r = self.rho_inf
+        am = (2.0 * r - 1.0) / (r + 1.0)
+        af = r / (r + 1.0)
+        g = 0.5 + af - am
+        object.__setattr__(self, "alpha_m", am)
+        object.__setattr__(self, "alpha_f", af)
+        object.__setattr__(self, "gamma", g)
+        object.__setattr__(self, "beta", 0.25 * (g + 0.5) ** 2)
+
+
+class GeneralizedAlpha:
+    """Generalized-α with modified Newton: the factorized iteration matrix is kept across
+    iterations and steps and re-formed (at the current iterate) when the step size changes,
+    when an iteration contracts by less than ``contraction_limit``, or after a step that needed
+    more than ``refresh_after`` iterations.  The matrix is always a deterministic function of
+    the recorded point ``jacobian_point``, so a restored state continues bitwise identically."""
+
+    contraction_limit = 0.25
+    refresh_after = 4
+
+    def __init__(self, system: Any, *, rho_inf: float, tolerance: float, max_iterations: int):
+        self.system = system
+        self.par = GAParameters(rho_inf)
+        self.tolerance = tolerance
+        self.max_iterations = max_iterations
+        self._lu = None
+        self.jacobian_point: tuple | None = None  # (q, v, dv, lam, h, u) of the current matrix
+        self.last_info = StepInfo()
+
+    # ----- consistent initial conditions -----
+    def initial_state(self, t0: float, q0: np.ndarray, v0: np.ndarray, u: Any) -> GAState:
+        """Project ``v0`` onto ``Φ_q v = 0`` in the mass metric and solve the index-1
+        acceleration problem for ``dv0`` and ``λ0`` (model.md §10)."""
+        sys_ = self.system
+        q0 = np.asarray(q0, dtype=float)
+        zero = np.zeros_like(q0)
+        M, _, _ = sys_.iteration_matrices(q0, zero, zero, np.zeros(sys_.n_c), u)
+        Pq = sys_.constraint_jacobian(q0)
+        kkt = spla.splu(sp.bmat([[M, Pq.T], [Pq, None]], format="csc"))
+        v = kkt.solve(np.concatenate([M @ v0, np.zeros(sys_.n_c)]))[: sys_.n_q]
+        # M dv + Φ_qᵀ λ = -r(q, v, 0);  Φ_q dv = -(Φ_q v)_q v
+        rhs = np.concatenate([-sys_.residual(q0, v, zero, u), -(sys_.constraint_velocity_jacobian(q0, v) @ v)])
+        sol = kkt.solve(rhs)
+        dv, lam = sol[: sys_.n_q], sol[sys_.n_q:]
+        self._lu = None
+        self.jacobian_point = None
+        return GAState(t=float(t0), q=q0.copy(), v=v, dv=dv, a=dv.copy(), lam=lam)
+
+    # ----- iteration matrix -----
+    def _factorize(self, q, v, dv, lam, h, u) -> None:
+        """Scaled Newton matrix of the stabilized index-2 (GGL) form, unknowns
+        ``[Δq, β h² Δλ, Δμ]``; rows: dynamics x β h², position constraints, velocity
+        constraints / γ' (see the module docstring)."""
+        p = self.par
+        M, C, K = self.system.iteration_matrices(q, v, dv, lam, u)
+        Pq = self.system.constraint_jacobian(q)
+        Z = self.system.constraint_velocity_jacobian(q, v)
+        gamma_p = p.gamma / (p.beta * h)
+        c_m = (1.0 - p.alpha_m) / (1.0 - p.alpha_f)
+        damping_mass = c_m * M + (p.gamma * h) * C
+        top = damping_mass + (p.beta * h * h) * K
+        S = sp.bmat([[top, Pq.T, -damping_mass @ Pq.T],
+                     [Pq, None, None],
+                     [Pq + Z / gamma_p, None, -(Pq @ Pq.T)]], format="csc")
+        self._lu = spla.splu(S)
+        self._damping_mass = damping_mass
+        self.jacobian_point = (q.copy(), v.copy(), dv.copy(), lam.copy(), float(h), u)
+
+    def restore_jacobian(self, point: tuple | None) -> None:
+        """Re-form the iteration matrix at a recorded point (state restore)."""
+        self._lu = None
+        self.jacobian_point = None
+        if point is not None:
+            self._factorize(*point)
+
+    # ----- one step -----
+    def step(self, state: GAState, h: float, u: Any, t_new: float | None = None) -> GAState:
+        """Advance from ``state`` by ``h`` with inputs ``u``; returns the new state, stamped
+        ``t_new`` when given (callers keep time as ``t0 + n h`` instead of accumulating)."""
+        if not (h > 0 and np.isfinite(h)):
+            raise ValueError(f"step size must be positive and finite, got {h!r}")
+        t1 = state.t + h if t_new is None else float(t_new)
+        try:
+            return self._step(state, h, u, t1)
+        except NewtonDivergence:
+            # a stale matrix may be to blame: retry once with a freshly formed one
+            self._lu = None
+            return self._step(state, h, u, t1)
+
+    def _step(self, state: GAState, h: float, u: Any, t1: float) -> GAState:
+        p, sys_ = self.par, self.system
+        n_q, n_c = sys_.n_q, sys_.n_c
+        bh2 = p.beta * h * h
+        gamma_p = p.gamma / (p.beta * h)
+        dv_per_v = (1.0 - p.alpha_m) / ((1.0 - p.alpha_f) * h * p.gamma)
+        # predictor (Arnold & Brüls, Algorithm 1); μ = 0
+        a1 = (p.alpha_f * state.dv - p.alpha_m * state.a) / (1.0 - p.alpha_m)
+        q_hat = state.q + h * state.v + h * h * (0.5 - p.beta) * state.a
+        v_hat = state.v + h * (1.0 - p.gamma) * state.a
+        q = q_hat + bh2 * a1
+        v = v_hat + h * p.gamma * a1
+        lam = state.lam.copy()
+        mu = np.zeros(n_c)
+        info = StepInfo()
+        stale = (self._lu is None or not np.isclose(self.jacobian_point[4], h, rtol=1e-6, atol=0.0)
+                 or self.last_info.iterations > self.refresh_after)
+        previous = np.inf
+        for it in range(1, self.max_iterations + 1):
+            a1 = (v - v_hat) / (h * p.gamma)
+            dv = ((1.0 - p.alpha_m) * a1 + p.alpha_m * state.a - p.alpha_f * state.dv) / (1.0 - p.alpha_f)
+            if stale:
+                self._factorize(q, v, dv, lam, h, u)
+                info.refactorizations += 1
+                stale = False
+            Pq = sys_.constraint_jacobian(q)
+            r1 = q - Pq.T @ mu - q_hat - bh2 * a1  # GGL position relation
+            r2 = sys_.residual(q, v, dv, u) + Pq.T @ lam
+            r3 = sys_.constraint(q)
+            r4 = Pq @ v
+            c_mat = self._damping_mass  # γ' C + β' M, scaled by β h²
+            rhs = -np.concatenate([bh2 * r2 + c_mat @ r1, r3, (r4 + gamma_p * (Pq @ r1)) / gamma_p])
+            sol = self._lu.solve(rhs)
+            dq, dmu = sol[:n_q], sol[n_q + n_c:]
+            norm = float(np.max(np.abs(dq))) if n_q else 0.0
+            if not np.isfinite(norm) or not np.all(np.isfinite(sol)):
+                raise NewtonDivergence(t1, it, norm, "non-finite correction")
+            v = v + gamma_p * (dq - Pq.T @ dmu + r1)
+            q = q + dq
+            lam = lam + sol[n_q:n_q + n_c] / bh2
+            mu = mu + dmu
+            info.iterations = it
+            info.correction = norm
+            if norm <= self.tolerance:
+                break
+            if norm > 1e3 * previous and it > 2:
+                raise NewtonDivergence(t1, it, norm, "correction growing")
+            stale = norm > self.contraction_limit * previous
+            previous = norm
+        else:
+            raise NewtonDivergence(t1, self.max_iterations, info.correction,
+                                   f"no convergence to {self.tolerance:g} in {self.max_iterations} iterations")
+        a1 = (v - v_hat) / (h * p.gamma)
+        dv = ((1.0 - p.alpha_m) * a1 + p.alpha_m * state.a - p.alpha_f * state.dv) / (1.0 - p.alpha_f)
+        info.constraint_residual = float(np.max(np.abs(sys_.constraint(q)))) if n_c else 0.0
+        self.last_info = info
+        return GAState(t=t1, q=q, v=v, dv=dv, a=a1, lam=lam)
