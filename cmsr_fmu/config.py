@@ -148,7 +148,7 @@ def _tip() -> BodyConfig:
 class ArmConfig:
     """Cable-driven continuum manipulators (model.md §6-9); arm roots on the base +x face."""
 
-    count: int = _param(2, "", "number of arms", at_least(1))
+    count: int = _param(2, "", "number of arms (0: a bare spacecraft)", at_least(0))
     modules: int = _param(2, "", "modules per arm", at_least(1))
     module_length: float = _param(1.0, "m", "backbone length of one module", positive)
     disks_per_module: int = _param(4, "", "disks inside a module (equally spaced; connector at its end)",

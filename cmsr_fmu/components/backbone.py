@@ -33,7 +33,6 @@ from dataclasses import dataclass
 import numpy as np
 
 from cmsr_fmu.derivatives import complex_step_jacobian
-from cmsr_fmu.rotations import axis_e1, axis_e1_derivative, cross, dot
 
 __all__ = [
     "GAUSS_POINTS",
@@ -296,37 +295,76 @@ def centerline(qe: np.ndarray, length, xi: np.ndarray) -> np.ndarray:
 
 # ---------------------------------------------------------------------------------------------
 # Strain measures and energy (model.md §6)
+#
+# Internally the strain kernels put the vector components FIRST: nodal quantities are
+# (3 or 4, ..., 2 nodes), Gauss-point quantities (3, ..., 4 Gauss points), scalars (..., 4).
+# Then every product runs over long contiguous trailing axes, and the constant maps (Hermite
+# matrices, f(a), F(a)ᵀ, cross products) are single 2-D matrix products.  Same formulas.
 # ---------------------------------------------------------------------------------------------
-class _StrainState:
-    """Quantities the energy and its gradient share; g = the 4 Gauss points."""
+_NX = np.ascontiguousarray(np.concatenate([_N1, _N2], axis=0).T)  # es @ _NX = [r_ξ | r_ξξ] at g
+_NXW = np.ascontiguousarray(np.concatenate([_N1, _N2], axis=0) * np.tile(GAUSS_WEIGHTS, 2)[:, None])
+_Q16T = np.ascontiguousarray(_QF16.T)  # (3, 16): f(a) = _Q16T @ (a ⊗ a)
+_QFT4 = np.ascontiguousarray(_QF_T.T)  # (4, 12): F(a)ᵀ g = _QFT4 @ (a ⊗ g)
+_EPS39 = np.ascontiguousarray(_EPS9.T)  # (3, 9): x x y = _EPS39 @ (x ⊗ y)
+_SIGN_NODE = np.array([1.0, -1.0])
 
-    __slots__ = ("l", "a", "onep", "fa", "p", "pp", "n2", "n", "c", "c2", "ti_n", "u", "m", "den",
-                 "psi", "q0", "q1", "theta")  # fmt: skip
+
+def _lmap(mat: np.ndarray, x: np.ndarray, k: int) -> np.ndarray:
+    """``mat`` (m, n) applied to the first ``k`` axes of ``x`` (flattened to n): (m, ...)."""
+    return (mat @ x.reshape(mat.shape[1], -1)).reshape(mat.shape[:1] + x.shape[k:])
+
+
+def _cdot(x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """Non-conjugating dot over the FIRST axis (components first)."""
+    return np.add.reduce(x * y, axis=0)
+
+
+def _ccross(x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """Complex-safe cross product over the FIRST axis (components first)."""
+    return _lmap(_EPS39, x[:, None] * y[None, :], 2)
+
+
+class _StrainState:
+    """Quantities the energy and its gradient share (components-first layout, g = 4 Gauss)."""
 
     def __init__(self, qe: np.ndarray, length):
-        self.l = np.asarray(length, dtype=float)
-        es, self.a, self.onep, self.fa, t = _scaled_vectors(qe, self.l)
-        self.p = p = _N1 @ es  # r_ξ at the Gauss points (..., g, 3)
-        self.pp = pp = _N2 @ es  # r_ξξ
-        self.n2 = n2 = _dot(p, p)  # (..., g)
-        self.n = n = np.sqrt(n2)  # |r_ξ|
-        self.c = c = _cross(p, pp)  # r_ξ x r_ξξ
-        self.c2 = _dot(c, c)
+        lead = qe.shape[:-1]
+        self.l = l = np.asarray(length, dtype=float)
+        qn = qe.reshape(lead + (2, 8))
+        qn = qn.transpose((qn.ndim - 1,) + tuple(range(qn.ndim - 1)))  # (8, ..., 2)
+        r, self.a, eps = qn[0:3], qn[3:7], qn[7]
+        a = self.a
+        self.fa = fa = _lmap(_Q16T, a[:, None] * a[None, :], 2)  # f(a) = A(a) e1 (3, ..., 2)
+        self.onep = onep = 1.0 + eps
+        self.t = t = onep * fa  # nodal tangents t = (1 + eps) f(a), model.md §6
+        es = np.stack([r, l[..., None] * t], axis=-1)  # (3, ..., 2 nodes, [r, l t])
+        # [r_ξ | r_ξξ] at the Gauss points from r(ξ) = H1 r_i + H2 l t_i + H3 r_j + H4 l t_j
+        self.x = x = (es.reshape(-1, 4) @ _NX).reshape(es.shape[:-2] + (8,))
+        self.p = p = x[..., :4]  # p = r_ξ (3, ..., g)
+        self.pp = pp = x[..., 4:]  # p_ξ = r_ξξ
+        self.c = c = _ccross(p, pp)  # r_ξ x r_ξξ
         # holonomy of the Hermite unit tangent t̂ = p/|p| from u = t̂_i (model.md §6, Fuller):
         # (u x t̂)·t̂_ξ / (1 + u·t̂) = [u, p, p_ξ] / (|p| (|p| + u·p)),  [u, p, p_ξ] = u·(p x p_ξ)
-        ti = t[..., 0, :]
-        self.ti_n = ti_n = np.sqrt(_dot(ti, ti))
-        self.u = u = ti / ti_n[..., None]
-        ucol = u[..., :, None]
-        self.m = m = (p @ ucol)[..., 0]  # u·p
+        ti = t[..., 0]
+        self.ti_n = ti_n = np.sqrt(_cdot(ti, ti))
+        self.u = u = ti / ti_n
+        z = np.concatenate([x, c], axis=-1)  # [p | p_ξ | c] (3, ..., 12)
+        zz = _cdot(z, z)
+        uz = _cdot(u[..., None], z)
+        self.n2 = n2 = zz[..., :4]  # |p|²
+        self.pp2 = zz[..., 4:8]  # |p_ξ|²
+        self.c2 = zz[..., 8:]  # |p x p_ξ|²
+        self.pdp = _cdot(p, pp)  # p·p_ξ
+        self.n = n = np.sqrt(n2)  # |r_ξ|
+        self.m = m = uz[..., :4]  # u·p
         self.den = den = n * (n + m)
-        self.psi = psi = (c @ ucol)[..., 0] / den
+        self.psi = psi = uz[..., 8:] / den
         hol = psi @ GAUSS_WEIGHTS  # h_e
         # relative twist: q = a_i* ⊗ a_j, q0 = a_i·a_j, q1 = a_i·(P a_j); 2 atan2(q1, q0) in the
         # hemisphere q0 > 0 equals 2 arctan(q1/q0) for either sign of the product (module doc)
-        ai, aj = self.a[..., 0, :], self.a[..., 1, :]
-        self.q0 = q0 = _dot(ai, aj)
-        self.q1 = q1 = _dot(ai, aj @ _PT)
+        self.pa = pa = _lmap(_P, a, 1)  # [P a_i, P a_j]
+        self.q0 = q0 = _cdot(a[..., 0], a[..., 1])
+        self.q1 = q1 = _cdot(a[..., 0], pa[..., 1])
         self.theta = 2.0 * np.arctan(q1 / q0) - hol  # θ = κ_t l, model.md §6
 
 
@@ -346,8 +384,9 @@ def element_curvatures(qe: np.ndarray, length):
 def element_strain_energy(qe: np.ndarray, length, section: BackboneSection) -> np.ndarray:
     """Strain energy ``U = 1/2 ∫_0^l [EA ε² + EI κ_b² + GJ κ_t²] ds`` (...,) in J (model.md §6).
 
-    ``qe`` (..., 16), ``length`` l (...,) in m.  4-point Gauss in ξ, ``ds = l dξ``; κ_t is one
-    value per element, so its integral is ``GJ θ² / l`` with ``θ = κ_t l``.
+    ``qe`` (..., 16) real or complex, ``length`` l in m broadcastable to ``...``.  4-point
+    Gauss in ξ, ``ds = l dξ``; κ_t is one value per element, so its integral is ``GJ θ² / l``
+    with ``θ = κ_t l``.
     """
     st = _StrainState(qe, length)
     l, lg = st.l, st.l[..., None]
@@ -361,13 +400,14 @@ def element_strain_energy(qe: np.ndarray, length, section: BackboneSection) -> n
 def element_elastic_force(qe: np.ndarray, length, section: BackboneSection) -> np.ndarray:
     """Elastic generalized force ``-∂U/∂qe`` (..., 16) in N (r slots), N m (a, eps slots).
 
-    ``qe`` (..., 16) real or complex, ``length`` l (...,) in m.  Analytic chain rule
-    (model.md §6).  Per Gauss point, with ``p = r_ξ``, ``p_ξ = r_ξξ``, ``n = |p|``,
-    ``c = p x p_ξ``:
+    ``qe`` (..., 16) real or complex, ``length`` l in m broadcastable to ``...``.  Analytic
+    chain rule (model.md §6).  Per Gauss point, with ``p = r_ξ``, ``p_ξ = r_ξξ``, ``n = |p|``,
+    ``c = p x p_ξ`` (``|c|² = n² |p_ξ|² - (p·p_ξ)²``):
 
-    - axial ``w_a = l/2 EA (n/l - 1)²``: ``∂w_a/∂p = EA ε p / n``;
-    - bending ``w_b = EI |c|² / (2 l n⁴)``: ``∂w_b/∂p = EI/l [p_ξ x c / n⁴ - 2 |c|² p / n⁶]``,
-      ``∂w_b/∂p_ξ = EI/l (c x p) / n⁴``;
+    - axial ``w_a = l/2 EA (n/l - 1)²``: ``∂w_a/∂p = EA (1/l - 1/n) p``;
+    - bending ``w_b = EI |c|² / (2 l n⁴)``, ``k_b = EI / (l n⁴)``:
+      ``∂w_b/∂p = k_b [(|p_ξ|² - 2 |c|²/n²) p - (p·p_ξ) p_ξ]``,
+      ``∂w_b/∂p_ξ = k_b [n² p_ξ - (p·p_ξ) p]``;
     - torsion ``GJ θ²/(2l)``, ``θ = φ - h``, ``φ = 2 arctan(q1/q0)``, ``h = Σ w_g ψ_g``,
       ``ψ = u·c / D``, ``D = n (n + u·p)``:
       ``∂ψ/∂p = (p_ξ x u)/D - ψ (2p + (u·p) p/n + n u)/D``, ``∂ψ/∂p_ξ = (u x p)/D``,
@@ -379,43 +419,38 @@ def element_elastic_force(qe: np.ndarray, length, section: BackboneSection) -> n
     Complex-safe, so its complex-step Jacobian is the exact stiffness.
     """
     st = _StrainState(qe, length)
-    l, p, pp, n, n2, c = st.l, st.p, st.pp, st.n, st.n2, st.c
-    u, psi = st.u, st.psi
+    l, p, pp, n, n2, pdp, u, psi = st.l, st.p, st.pp, st.n, st.n2, st.pdp, st.u, st.psi
     ea, ei, gj = (np.asarray(x, dtype=float) for x in (section.EA, section.EI, section.GJ))
     lg = l[..., None]  # against the Gauss axis
-    tau = gj * st.theta / l  # ∂U/∂θ (..., )
+    tau = gj * st.theta / l  # ∂U/∂θ (...)
     kb = (ei / l)[..., None] / (n2 * n2)  # EI / (l n⁴)
     tpd = tau[..., None] / st.den  # τ / D
     tpsi = tpd * psi
-    # ∂U/∂p = s_p p + p_ξ x v + τψn/D u,  ∂U/∂p_ξ = v x p,  v = EI/(l n⁴) c - τ/D u  (see above)
-    s_p = ea[..., None] * (1.0 / lg - 1.0 / n) - 2.0 * kb * st.c2 / n2 + tpsi * (2.0 + st.m / n)
-    ug = u[..., None, :]
-    v = kb[..., None] * c - tpd[..., None] * ug
-    g_p = s_p[..., None] * p + _cross(pp, v) + (tpsi * n)[..., None] * ug
-    g_pp = _cross(v, p)
-    g_es = (_N1TW @ g_p + _N2TW @ g_pp).reshape(p.shape[:-2] + (2, 2, 3))  # ∂U/∂es
-    g_r = g_es[..., 0, :]  # ∂U/∂r (..., 2, 3)
-    g_t = l[..., None, None] * g_es[..., 1, :]  # ∂U/∂t through p, p_ξ (fresh array)
+    ug = u[..., None]
+    ux = _ccross(ug, st.x)  # [u x p | u x p_ξ]
+    # ∂U/∂p, ∂U/∂p_ξ at the Gauss points (3, ..., g): axial + bending + (-τ ∂h/∂.)
+    s_p = ea[..., None] * (1.0 / lg - 1.0 / n) + kb * (st.pp2 - 2.0 * st.c2 / n2) + tpsi * (2.0 + st.m / n)
+    g_p = s_p * p - (kb * pdp) * pp + tpd * ux[..., 4:] + (tpsi * n) * ug
+    g_pp = (kb * n2) * pp - (kb * pdp) * p - tpd * ux[..., :4]
+    g_x = np.concatenate([g_p, g_pp], axis=-1)
+    g_es = (g_x.reshape(-1, 8) @ _NXW).reshape(g_x.shape[:-1] + (2, 2))  # ∂U/∂[r, l t] (3, ..., 2, 2)
+    g_r = g_es[..., 0]  # ∂U/∂r (3, ..., 2)
+    g_t = lg * g_es[..., 1]  # ∂U/∂t through p, p_ξ (fresh array)
     # holonomy through u = t_i/|t_i|: ∂U/∂u = -τ Σ_g w_g (c - ψ n p)/D, projected by (I - u uᵀ)/|t_i|
     wt = tpd * GAUSS_WEIGHTS
-    g_u = ((wt * psi * n)[..., None, :] @ p - wt[..., None, :] @ c)[..., 0, :]
-    g_t[..., 0, :] += (g_u - u * _dot(u, g_u)[..., None]) / st.ti_n[..., None]
+    g_u = np.add.reduce((wt * psi * n) * p - wt * st.c, axis=-1)
+    g_t[..., 0] += (g_u - u * _cdot(u, g_u)) / st.ti_n
     # through t = (1 + eps) f(a): Bᵀ
     a = st.a
-    g_a = st.onep * _FT_times(a, g_t)
-    g_eps = _dot(st.fa, g_t)[..., None]
+    g_a = st.onep * _lmap(_QFT4, a[:, None] * g_t[None, :], 2)  # (1+eps) F(a)ᵀ ∂U/∂t
+    g_eps = _cdot(st.fa, g_t)
     # torsion, quaternion part: ∂U/∂a += τ ∂φ/∂a (model.md §6); with ā = [a_j, a_i]:
     # ∂q0/∂a = ā, ∂q1/∂a = [P a_j, -P a_i]
-    q0, q1 = st.q0, st.q1
-    k = (2.0 * tau / (q0 * q0 + q1 * q1))[..., None, None]
-    a_sw = a[..., ::-1, :]
-    dq1 = (a_sw @ _PT) * _SIGN_NODE
-    g_a = g_a + k * (q0[..., None, None] * dq1 - q1[..., None, None] * a_sw)
-    grad = np.concatenate([g_r, g_a, g_eps], axis=-1)  # (..., 2, 8)
-    return -grad.reshape(grad.shape[:-2] + (16,))
-
-
-_SIGN_NODE = np.array([[1.0], [-1.0]])
+    q0, q1 = st.q0[..., None], st.q1[..., None]
+    k = 2.0 * tau[..., None] / (q0 * q0 + q1 * q1)
+    g_a = g_a + (k * q0) * (st.pa[..., ::-1] * _SIGN_NODE) - (k * q1) * a[..., ::-1]
+    grad = np.concatenate([g_r, g_a, g_eps[None]], axis=0)  # (8, ..., 2)
+    return -grad.transpose(tuple(range(1, grad.ndim)) + (0,)).reshape(qe.shape[:-1] + (16,))
 
 
 def _force_kernel(qe, length, ea, ei, gj):
@@ -423,7 +458,8 @@ def _force_kernel(qe, length, ea, ei, gj):
 
 
 def element_stiffness(qe: np.ndarray, length, section: BackboneSection) -> np.ndarray:
-    """Tangent stiffness ``K = -∂f/∂qe = ∂²U/∂qe²`` (..., 16, 16), exact by complex step.
+    """Tangent stiffness ``K = -∂f/∂qe = ∂²U/∂qe²`` (..., 16, 16), exact by complex step of
+    ``element_elastic_force`` (``derivatives.complex_step_jacobian``).
 
     ``qe`` real (..., 16) (flattened internally to (n_el, 16)), ``length`` (...,) in m.
     Section fields may be scalars or arrays broadcastable to ``...``.
@@ -454,7 +490,10 @@ def _mass_blocks(length, section: BackboneSection) -> np.ndarray:
 
 
 def element_mass_matrix_constant(length, section: BackboneSection) -> np.ndarray:
-    """``M_e = ρA l ∫ SᵀS dξ`` (..., 12, 12) in kg (kg m, kg m² for tangent slots), constant."""
+    """``M_e = ρA l ∫ SᵀS dξ`` (..., 12, 12) over ``e = [r_i, t_i, r_j, t_j]``, constant.
+
+    Units kg (r-r), kg m (r-t), kg m² (t-t).  ``length`` (...,) in m.
+    """
     m = _mass_blocks(length, section)
     full = m[..., :, None, :, None] * _EYE3[:, None, :]
     return full.reshape(m.shape[:-2] + (12, 12))
@@ -463,46 +502,66 @@ def element_mass_matrix_constant(length, section: BackboneSection) -> np.ndarray
 def element_mass_matrix(qe: np.ndarray, length, section: BackboneSection) -> np.ndarray:
     """Generalized translational mass ``Bᵀ M_e B`` (..., 16, 16) (model.md §6).
 
-    Singular along ``(δa, δeps) = (a, -2(1+eps))`` of each node (unit ``a``), closed by the
-    norm constraint (model.md §2).
+    Assembled from the node blocks of B (``I3`` and ``T_k = [(1+eps) F(a), f(a)]``) without
+    forming B.  Singular along ``(δa, δeps) = (a, -2(1+eps))`` of each node (unit ``a``),
+    closed by the norm constraint (model.md §2).
     """
-    b = element_B(qe)
-    return np.swapaxes(b, -1, -2) @ element_mass_matrix_constant(length, section) @ b
+    tj = _node_tangent_jacobian(qe)  # (..., node, 3, 5)
+    mm = _mass_blocks(length, section)
+    mm = mm.reshape(mm.shape[:-2] + (2, 2, 2, 2))  # [node k, r|t, node l, r|t]
+    lead = np.broadcast_shapes(tj.shape[:-3], mm.shape[:-4])
+    out = np.zeros(lead + (2, 8, 2, 8), dtype=tj.dtype)
+    tj_l = np.moveaxis(tj, -3, -2)[..., None, :, :, :]  # T_l at (k, 3, l, 5)
+    tjt_k = np.swapaxes(tj, -1, -2)[..., :, :, None, :]  # T_kᵀ at (k, 5, l, 3)
+    ttt = np.swapaxes(tj, -1, -2)[..., :, None, :, :] @ tj[..., None, :, :, :]  # T_kᵀ T_l (k, l, 5, 5)
+    out[..., :, 0:3, :, 0:3] = mm[..., :, 0, :, 0][..., :, None, :, None] * _EYE3[:, None, :]
+    out[..., :, 0:3, :, 3:8] = mm[..., :, 0, :, 1][..., :, None, :, None] * tj_l
+    out[..., :, 3:8, :, 0:3] = mm[..., :, 1, :, 0][..., :, None, :, None] * tjt_k
+    out[..., :, 3:8, :, 3:8] = mm[..., :, 1, :, 1][..., :, None, :, None] * np.swapaxes(ttt, -3, -2)
+    return out.reshape(lead + (16, 16))
+
+
+def _generalized(qe: np.ndarray, g_e: np.ndarray) -> np.ndarray:
+    """``Bᵀ g_e`` (..., 16) for a covector ``g_e`` (..., 2, 6) = per node ``[g_r, g_t]``."""
+    _, a, eps = _nodes(qe)
+    g_t = g_e[..., 3:6]
+    return np.concatenate([g_e[..., 0:3], (1.0 + eps) * _FT_times(a, g_t), _dot(_f(a), g_t)[..., None]],
+                          axis=-1).reshape(g_e.shape[:-2] + (16,))  # fmt: skip
 
 
 def element_inertia_force(qe, dqe, ddqe, length, section: BackboneSection) -> np.ndarray:
-    """Generalized inertia force ``Bᵀ M_e (B ddq + γ)`` (..., 16) (model.md §6).
+    """Generalized inertia force ``Bᵀ M_e (B ddq + γ)`` (..., 16) in N / N m (model.md §6).
 
-    Equals ``d/dt ∂T/∂dq - ∂T/∂q`` of ``T = 1/2 deᵀ M_e de`` (e is a function of q only).
+    ``qe``, ``dqe``, ``ddqe`` (..., 16).  Equals ``d/dt ∂T/∂dq - ∂T/∂q`` of
+    ``T = 1/2 deᵀ M_e de`` (e is a function of q only, so ``∂T/∂q = Ḃᵀ M_e de`` cancels).
     """
-    b = element_B(qe)
-    dde = np.matmul(b, ddqe[..., None])[..., 0] + element_gamma(qe, dqe)
+    dde = _element_rates(qe, ddqe) + element_gamma(qe, dqe).reshape(dqe.shape[:-1] + (2, 6))
     m = _mass_blocks(length, section)
-    mdde = np.matmul(m, dde.reshape(dde.shape[:-1] + (4, 3)))
-    return np.matmul(mdde.reshape(mdde.shape[:-2] + (1, 12)), b)[..., 0, :]
+    mdde = m @ dde.reshape(dde.shape[:-2] + (4, 3))
+    return _generalized(qe, mdde.reshape(mdde.shape[:-2] + (2, 6)))
 
 
 def element_kinetic_energy(qe, dqe, length, section: BackboneSection) -> np.ndarray:
     """Translational kinetic energy ``T = 1/2 deᵀ M_e de`` (...,) in J, ``de = B dq``."""
-    de = np.matmul(element_B(qe), dqe[..., None])[..., 0]
-    de = de.reshape(de.shape[:-1] + (4, 3))
+    de = _element_rates(qe, dqe)
+    de = de.reshape(de.shape[:-2] + (4, 3))
     m = _mass_blocks(length, section)
-    return 0.5 * np.sum(de * np.matmul(m, de), axis=(-2, -1))
+    return 0.5 * np.sum(de * (m @ de), axis=(-2, -1))
 
 
 def element_momentum(qe, dqe, length, section: BackboneSection):
-    """Linear ``∫ρA ṙ ds`` (..., 3) in kg m/s and angular ``∫ρA r x ṙ ds`` about the inertial
-    origin (..., 3) in kg m²/s of the translational mass (exact: polynomial integrands).
+    """Momentum of the translational mass: linear ``∫ρA ṙ ds`` (..., 3) in kg m/s and angular
+    ``∫ρA r x ṙ ds`` about the inertial origin (..., 3) in kg m²/s.
 
-    With ``r = Σ N_a e_a``: linear ``= ρA l Σ_a (∫N_a) de_a``, angular ``= Σ_ab m_ab e_a x de_b``.
+    Exact (polynomial integrands): with ``r = Σ_a N_a e_a``, linear ``= ρA l Σ_a (∫N_a) de_a``,
+    angular ``= Σ_ab m_ab e_a x de_b`` (``m`` the scalar mass matrix of ``M_e = m ⊗ I3``).
     """
     e = element_vectors(qe)
-    lead = e.shape[:-1]
-    e = e.reshape(lead + (4, 3))
-    de = np.matmul(element_B(qe), dqe[..., None])[..., 0].reshape(lead + (4, 3))
+    e = e.reshape(e.shape[:-1] + (4, 3))
+    de = _element_rates(qe, dqe)
+    de = de.reshape(de.shape[:-2] + (4, 3))
     l = np.asarray(length, dtype=float)
-    w = (np.asarray(section.rho_A) * l)[..., None] * _block_scale(l) * _INT0  # (..., 4)
+    w = (np.asarray(section.rho_A, dtype=float) * l)[..., None] * _block_scale(l) * _INT0  # ρA l ∫N_a
     linear = np.sum(w[..., None] * de, axis=-2)
-    m = _mass_blocks(length, section)
-    angular = np.sum(cross(e, np.matmul(m, de)), axis=-2)
+    angular = np.sum(_cross(e, _mass_blocks(length, section) @ de), axis=-2)
     return linear, angular

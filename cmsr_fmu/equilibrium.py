@@ -1,0 +1,81 @@
+"""Static equilibrium under constant inputs (model.md §11.1).
+
+Solves ``r(q, 0, 0, u) + Φ_qᵀ λ = 0``, ``Φ(q) = 0`` by Newton with the exact tangent
+``K_t`` (which includes the multiplier-weighted constraint Hessian), stepping the load from
+zero in ``load_steps`` increments so that large bends converge.  The base is held (the
+configuration is solved with ``base.fixed = true``); for internal loads such as cable
+tensions its reaction, read from the multipliers of the fixed-pose rows, must come out zero.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.sparse as sp
+import scipy.sparse.linalg as spla
+
+from .config import replace
+from .rotations import G_matrix
+from .system import CMSRSystem, Inputs
+
+
+class EquilibriumError(RuntimeError):
+    """Newton did not converge for a load step."""
+
+
+@dataclass
+class Equilibrium:
+    """Equilibrium positions ``q`` and multipliers ``lam`` of the held-base system, and the
+    reaction the holder exerts on the base: force (inertial) and torque (body frame)."""
+
+    q: np.ndarray
+    lam: np.ndarray
+    base_reaction_force: np.ndarray
+    base_reaction_torque: np.ndarray
+    iterations: int
+
+
+def held_base_system(system: CMSRSystem) -> CMSRSystem:
+    """The same model with the base clamped (identical coordinate numbering, same dead loads)."""
+    if system.cfg.base.fixed:
+        return system
+    held = CMSRSystem(replace(system.cfg, base=replace(system.cfg.base, fixed=True)))
+    held.dead_loads = list(system.dead_loads)
+    held.groups += held.dead_loads
+    return held
+
+
+def solve_equilibrium(system: CMSRSystem, u: Inputs, *, q0: np.ndarray | None = None, load_steps: int = 1,
+                      tolerance: float = 1e-11, max_iterations: int = 30) -> Equilibrium:
+    """Static equilibrium of ``system`` under inputs ``u`` (and its dead loads), base held."""
+    held = held_base_system(system)
+    q = held.initial_positions() if q0 is None else np.array(q0, dtype=float)
+    lam = np.zeros(held.n_c)
+    zero = np.zeros(held.n_q)
+    total = 0
+    for step in range(1, load_steps + 1):
+        s = step / load_steps
+        us = Inputs(u.tensions * s, u.base_force * s, u.base_torque * s, u.load_scale * s)
+        for _ in range(max_iterations):
+            Pq = held.constraint_jacobian(q)
+            res = np.concatenate([held.residual(q, zero, zero, us) + Pq.T @ lam, held.constraint(q)])
+            _, _, K = held.iteration_matrices(q, zero, zero, lam, us)
+            sol = spla.splu(sp.bmat([[K, Pq.T], [Pq, None]], format="csc")).solve(-res)
+            total += 1
+            if not np.all(np.isfinite(sol)):
+                raise EquilibriumError(f"non-finite Newton correction at load step {step}/{load_steps}")
+            dq = sol[:held.n_q]
+            q = q + dq
+            lam = lam + sol[held.n_q:]
+            if np.max(np.abs(dq)) < tolerance:
+                break
+        else:
+            raise EquilibriumError(f"no static convergence at load step {step}/{load_steps} (last correction "
+                                   f"{np.max(np.abs(dq)):.2e}); try more load steps")
+    fixed = next(g for g in held.constraint_groups if g.name == "base fixed")
+    lam_base = lam[fixed.rows[0]]
+    # Φ = [r0, a0] - ref: the holder's generalized force on the base is -Φ_qᵀ λ = -λ; a
+    # generalized force Q_a on the quaternion is the body torque τ = 1/2 G(a0) Q_a.
+    return Equilibrium(q=q, lam=lam, base_reaction_force=-lam_base[:3],
+                       base_reaction_torque=-0.5 * G_matrix(q[3:7]) @ lam_base[3:7], iterations=total)

@@ -1,0 +1,224 @@
+"""Plain-Python model API: initial conditions, inputs, ``advance(t)``, outputs, state.
+
+This is what tests, scripts, the CLI and the FMU slave drive; it knows nothing of FMI.
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+import sys
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from . import config as config_mod
+from .config import ModelConfig
+from .integrator import GAState, GeneralizedAlpha, NewtonDivergence, StepInfo
+from .system import CMSRSystem, Inputs
+
+__all__ = ["Simulation", "SimulationResult", "NewtonDivergence", "InputError", "output_names"]
+
+XYZ = ("x", "y", "z")
+QUAT = ("a0", "a1", "a2", "a3")
+
+
+class InputError(ValueError):
+    """An input value is not admissible (names the input and the rule)."""
+
+
+def output_names(cfg: ModelConfig) -> list[str]:
+    """Names of all outputs, in order, as the FMU and the CSV files use them (1-based indices)."""
+    names = [f"base.position.{c}" for c in XYZ] + [f"base.velocity.{c}" for c in XYZ]
+    names += [f"base.quaternion.{c}" for c in QUAT] + [f"base.angular_velocity.{c}" for c in XYZ]
+    for i in range(1, cfg.arm.count + 1):
+        names += [f"arm[{i}].tip.position.{c}" for c in XYZ] + [f"arm[{i}].tip.velocity.{c}" for c in XYZ]
+        names += [f"arm[{i}].tip.quaternion.{c}" for c in QUAT]
+    for k in range(1, cfg.array.count + 1):
+        names += [f"array[{k}].edge.middle", f"array[{k}].edge.corner1", f"array[{k}].edge.corner2"]
+    names += ["energy.base", "energy.arrays.kinetic", "energy.arrays.elastic", "energy.arms.kinetic",
+              "energy.arms.strain", "energy.total"]
+    names += [f"momentum.linear.{c}" for c in XYZ] + [f"momentum.angular.{c}" for c in XYZ]
+    for i in range(1, cfg.arm.count + 1):
+        names += [f"arm[{i}].cable[{j}].length" for j in range(1, cfg.cables_per_arm + 1)]
+    names += ["solver.iterations", "solver.constraint_residual"]
+    return names
+
+
+@dataclass
+class SimulationResult:
+    """Time histories: ``time (n,)``, ``values (n, n_outputs)`` with column ``names``."""
+
+    names: list[str]
+    time: np.ndarray
+    values: np.ndarray
+
+    def __getitem__(self, name: str) -> np.ndarray:
+        if name == "time":
+            return self.time
+        return self.values[:, self.names.index(name)]
+
+    def to_csv(self, path: str | Path) -> None:
+        header = ",".join(["time"] + self.names)
+        np.savetxt(path, np.column_stack([self.time, self.values]), delimiter=",", header=header,
+                   comments="", fmt="%.17g")
+
+
+class Simulation:
+    """One CMSR simulation: ``Simulation(cfg)``, ``set_inputs(...)``, ``advance(t)``, ``outputs()``.
+
+    Time is kept as ``t_start + n h`` within each call of :meth:`advance` (internal steps of at
+    most ``solver.step``, the last one shortened to land on the target), never accumulated.
+    A failing step raises :class:`NewtonDivergence` and leaves the simulation exactly in its
+    state before the call.
+    """
+
+    def __init__(self, cfg: ModelConfig, *, t0: float = 0.0):
+        self.cfg = cfg
+        self.system = CMSRSystem(cfg)
+        s = cfg.solver
+        self.integrator = GeneralizedAlpha(self.system, rho_inf=s.rho_inf, tolerance=s.tolerance,
+                                           max_iterations=s.max_iterations)
+        self.output_names = output_names(cfg)
+        table = cfg.tension_table()
+        self.inputs = self.system.make_inputs(table, cfg.inputs.base_force, cfg.inputs.base_torque)
+        q0 = self.system.initial_positions()
+        v0 = self.system.initial_velocities(q0)
+        self.state: GAState = self.integrator.initial_state(t0, q0, v0, self.inputs)
+        self.steps_taken = 0
+
+    @classmethod
+    def from_file(cls, path: str | Path, overrides: Mapping[str, Any] | list[str] | None = None) -> Simulation:
+        return cls(config_mod.load(path, overrides))
+
+    @property
+    def time(self) -> float:
+        return self.state.t
+
+    # ----- inputs -------------------------------------------------------------------------
+    def set_inputs(self, *, tensions=None, base_force=None, base_torque=None) -> None:
+        """Set constant inputs (held until changed); ``None`` keeps the current value.
+        Tensions ``(n_arms, cables_per_arm)`` in N (>= 0); force N, torque N m, body frame."""
+        cur = self.inputs
+        t = cur.tensions if tensions is None else np.array(tensions, dtype=float)
+        f = cur.base_force if base_force is None else np.array(base_force, dtype=float)
+        tau = cur.base_torque if base_torque is None else np.array(base_torque, dtype=float)
+        expected = (self.system.n_arms, self.cfg.cables_per_arm)
+        if t.shape != expected:
+            raise InputError(f"tensions: expected shape {expected} (arms x cables), got {t.shape}")
+        for name, arr in (("cable tension", t), ("base force", f), ("base torque", tau)):
+            bad = np.argwhere(~np.isfinite(arr))
+            if bad.size:
+                raise InputError(f"{name} {self._input_label(name, bad[0])} = {arr[tuple(bad[0])]!r}: "
+                                 "must be finite")
+        neg = np.argwhere(t < 0)
+        if neg.size:
+            i, j = neg[0]
+            raise InputError(f"arm[{i + 1}].cable[{j + 1}].tension = {t[i, j]!r}: a cable cannot push "
+                             "(tension must be >= 0)")
+        if f.shape != (3,) or tau.shape != (3,):
+            raise InputError("base force and torque must have 3 components")
+        self.inputs = Inputs(t, f, tau)
+
+    @staticmethod
+    def _input_label(name: str, index) -> str:
+        if name == "cable tension":
+            return f"arm[{index[0] + 1}].cable[{index[1] + 1}]"
+        return XYZ[int(index[0])]
+
+    # ----- time stepping --------------------------------------------------------------------
+    def advance(self, t_end: float, *, max_step: float | None = None) -> None:
+        """Integrate to ``t_end`` with the current inputs."""
+        h_max = self.cfg.solver.step if max_step is None else max_step
+        t_start = self.state.t
+        span = t_end - t_start
+        if span < 0 or not math.isfinite(span):
+            raise ValueError(f"cannot advance from t = {t_start!r} to t = {t_end!r}")
+        if span <= 1e-12 * max(1.0, abs(t_end)):
+            return
+        n = max(1, math.ceil(span / h_max - 1e-9))
+        h = span / n
+        saved = (self.state, self.integrator.jacobian_point, copy.copy(self.integrator.last_info),
+                 self.steps_taken)
+        try:
+            for k in range(1, n + 1):
+                t_new = t_end if k == n else t_start + k * h
+                self.state = self.integrator.step(self.state, h, self.inputs, t_new=t_new)
+                self.steps_taken += 1
+        except NewtonDivergence:
+            self.state, point, self.integrator.last_info, self.steps_taken = saved
+            self.integrator.restore_jacobian(point)
+            raise
+
+    @property
+    def last_step(self) -> StepInfo:
+        return self.integrator.last_info
+
+    # ----- outputs --------------------------------------------------------------------------
+    def output_vector(self) -> np.ndarray:
+        """All outputs in the order of :attr:`output_names`."""
+        s, sys_ = self.state, self.system
+        q, v = s.q, s.v
+        vals = [q[:3], v[:3], q[3:7], sys_.body_angular_velocity(q, v)]
+        for i in range(sys_.n_arms):
+            d = sys_.tip_dofs(i)
+            vals += [q[d[:3]], v[d[:3]], q[d[3:7]]]
+        vals.append(sys_.edge_deflections(q).ravel())
+        e = sys_.energies(q, v)
+        vals.append([e["base"], e["arrays.kinetic"], e["arrays.elastic"], e["arms.kinetic"], e["arms.strain"],
+                     e["total"]])
+        vals += list(sys_.momentum(q, v))
+        vals.append(sys_.cable_lengths(q).ravel())
+        info = self.integrator.last_info
+        vals.append([info.iterations, info.constraint_residual])
+        return np.concatenate([np.asarray(x, dtype=float).ravel() for x in vals])
+
+    def outputs(self) -> dict[str, float]:
+        return dict(zip(self.output_names, self.output_vector().tolist(), strict=True))
+
+    # ----- state ----------------------------------------------------------------------------
+    def get_state(self) -> dict[str, Any]:
+        """Complete state (integrator vectors, multipliers, inputs, Newton matrix point)."""
+        return {"state": self.state, "inputs": self.inputs, "jacobian_point": self.integrator.jacobian_point,
+                "last_info": copy.copy(self.integrator.last_info), "steps_taken": self.steps_taken}
+
+    def set_state(self, saved: Mapping[str, Any]) -> None:
+        self.state = saved["state"]
+        self.inputs = saved["inputs"]
+        self.integrator.last_info = copy.copy(saved["last_info"])
+        self.steps_taken = saved["steps_taken"]
+        self.integrator.restore_jacobian(saved["jacobian_point"])
+
+    # ----- whole runs -----------------------------------------------------------------------
+    def run(self, stop_time: float, output_interval: float, *,
+            inputs: Callable[[float], Mapping[str, Any]] | None = None,
+            progress: bool | None = None) -> SimulationResult:
+        """Simulate to ``stop_time``, recording outputs every ``output_interval``.  ``inputs(t)``
+        (optional) returns keyword arguments of :meth:`set_inputs`, evaluated at the start of
+        each interval and held over it."""
+        t0 = self.state.t
+        n = max(1, round((stop_time - t0) / output_interval))
+        times = t0 + (stop_time - t0) * np.arange(n + 1) / n
+        show = sys.stderr.isatty() if progress is None else progress
+        rows = []
+        for k, t in enumerate(times):
+            if k:
+                if inputs is not None:
+                    self.set_inputs(**inputs(times[k - 1]))
+                self.advance(t)
+                if show:
+                    _progress(k, n)
+            rows.append(self.output_vector())
+        if show:
+            sys.stderr.write("\n")
+        return SimulationResult(self.output_names, times, np.array(rows))
+
+
+def _progress(k: int, n: int) -> None:
+    width = 40
+    done = int(width * k / n)
+    sys.stderr.write(f"\r[{'#' * done}{'.' * (width - done)}] {100 * k / n:5.1f} %")
+    sys.stderr.flush()

@@ -1,0 +1,499 @@
+"""Assembly of the CMSR equations of motion (model.md §3-9).
+
+Coordinate layout ``x = [r0, a0 | eta (arrays) | q_node (8 per backbone node, arm by arm)]``.
+Every physical part is a *group* of identical local kernels (one per element / body / cable
+segment / constraint) acting on local coordinates gathered by an index table.  Residuals are
+scattered with ``bincount``; the tangent matrices ``M = ∂r/∂dv``, ``C_t = ∂r/∂v`` and
+``K_t = ∂(r + Φ_qᵀ λ)/∂q`` are the exact complex-step Jacobians of the same kernels,
+assembled sparse, so a step costs O(number of elements).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+import scipy.sparse as sp
+
+from . import constraints as con
+from . import plate
+from .components import backbone as bb
+from .components import bodies, cables
+from .components import base as base_body
+from .config import ModelConfig
+from .derivatives import STEP
+from .rotations import E_matrix, G_matrix, axis_e1, quat_conj, quat_mul, rotate
+
+IDENTITY_QUAT = np.array([1.0, 0.0, 0.0, 0.0])
+
+
+@dataclass(frozen=True, eq=False)
+class Inputs:
+    """FMU inputs, held constant over a step: cable tensions ``(n_arms, cables_per_arm)`` (N),
+    base force (N) and torque (N m) in the body frame."""
+
+    tensions: np.ndarray
+    base_force: np.ndarray
+    base_torque: np.ndarray
+    load_scale: float = 1.0  # factor on the dead loads added with ``add_dead_load`` (load stepping)
+
+
+@dataclass(eq=False)
+class ForceGroup:
+    """Identical local kernels ``kernel(q_l, v_l, dv_l, *params) -> (..., n_loc)`` giving the
+    residual contribution (inertia minus applied force) on local coordinates ``dofs``."""
+
+    name: str
+    dofs: np.ndarray  # (N, n_loc)
+    kernel: Callable
+    params: Callable[[Inputs], tuple]
+    uses_v: bool = True
+    uses_dv: bool = True
+
+
+@dataclass(eq=False)
+class ConstraintGroup:
+    """Identical constraint kernels ``kernel(q_l, *params) -> (Φ (..., m), Φ_q (..., m, n_loc))``."""
+
+    name: str
+    dofs: np.ndarray  # (N, n_loc)
+    rows: np.ndarray  # (N, m) global constraint rows
+    kernel: Callable
+    params: tuple = ()
+
+
+def _spread(params: tuple) -> list:
+    """Insert the complex-step perturbation axis after the item axis."""
+    return [np.asarray(p)[:, None] for p in params]
+
+
+def _local_jacobians(f: Callable, x: np.ndarray) -> np.ndarray:
+    """``∂f/∂x`` of a kernel on ``x (N, n)`` -> ``(N, n_out, n)`` by complex step."""
+    n = x.shape[-1]
+    out = f(x[:, None, :] + (1j * STEP) * np.eye(n))
+    return np.swapaxes(out.imag, -1, -2) / STEP
+
+
+def _partial(kernel: Callable, local: list[np.ndarray], which: int, params: list) -> Callable:
+    """The kernel as a function of one of its local arguments (q, v or dv), the others held
+    fixed and broadcast to the perturbed shape."""
+    def f(x):
+        args = [np.broadcast_to(a[:, None, :], x.shape) for a in local]
+        args[which] = x
+        return kernel(*args, *params)
+    return f
+
+
+def _constraint_product(c: ConstraintGroup, weights: np.ndarray, subscripts: str) -> Callable:
+    """``x -> Φ_q(x)ᵀ λ`` or ``x -> Φ_q(x) v`` of a constraint group (for complex step)."""
+    par = _spread(c.params)
+    return lambda x: np.einsum(subscripts, c.kernel(x, *par)[1], weights[:, None])
+
+
+@dataclass(frozen=True)
+class ArmLayout:
+    """Node numbering of one arm (node 0 = root) and where its disks/connectors sit."""
+
+    n_nodes: int
+    element_length: float
+    disk_nodes: tuple[int, ...]
+    connector_nodes: tuple[int, ...]
+    tip_node: int
+    module_end_nodes: tuple[int, ...]
+    cable_path_nodes: tuple[int, ...]  # root, every disk and connector, in order
+
+
+def arm_layout(cfg: ModelConfig) -> ArmLayout:
+    arm = cfg.arm
+    intervals = arm.disks_per_module + 1
+    per_module = intervals * arm.elements_per_interval
+    n_nodes = arm.modules * per_module + 1
+    disks = tuple(m * per_module + k * arm.elements_per_interval
+                  for m in range(arm.modules) for k in range(1, intervals))
+    ends = tuple((m + 1) * per_module for m in range(arm.modules))
+    return ArmLayout(
+        n_nodes=n_nodes,
+        element_length=arm.module_length / per_module,
+        disk_nodes=disks,
+        connector_nodes=ends[:-1],
+        tip_node=ends[-1],
+        module_end_nodes=ends,
+        cable_path_nodes=tuple(range(0, n_nodes, arm.elements_per_interval)),
+    )
+
+
+def cable_angles(n: int) -> np.ndarray:
+    """Hole angles ``φ_c = π/2 + 2π c / n``: cable 0 at +z of the disk frame (model.md §9)."""
+    return 0.5 * np.pi + 2.0 * np.pi * np.arange(n) / max(n, 1)
+
+
+@dataclass(eq=False)
+class CMSRSystem:
+    """The assembled CMSR (model.md §3-9) for one configuration; see the module docstring."""
+
+    cfg: ModelConfig
+    groups: list[ForceGroup] = field(init=False)
+    constraint_groups: list[ConstraintGroup] = field(init=False)
+
+    def __post_init__(self):
+        cfg = self.cfg
+        self.n_arms = cfg.arm.count
+        self.layout = arm_layout(cfg)
+        self._build_arrays()
+        self.base_dofs = np.arange(7)
+        self.eta_offset = 7
+        self.node_offset = 7 + self.n_eta
+        n_nodes = self.n_arms * self.layout.n_nodes
+        self.node_dofs = self.node_offset + np.arange(8 * n_nodes).reshape(n_nodes, 8)
+        self.n_q = self.node_offset + 8 * n_nodes
+        self.section = bb.BackboneSection.circular(
+            modulus=cfg.arm.backbone.E, poisson=cfg.arm.backbone.nu,
+            density=cfg.arm.backbone.density, diameter=cfg.arm.backbone.diameter)
+        self.mounts = np.array([[cfg.arm.root_x, (k - 0.5 * (self.n_arms - 1)) * cfg.arm.root_spacing, 0.0]
+                                for k in range(self.n_arms)])
+        self.mount_quats = np.tile(IDENTITY_QUAT, (self.n_arms, 1))
+        self.node_bodies = self._node_body_group()
+        self.backbone = self._backbone_group()
+        self.cables = self._cable_group()
+        self.groups = [self._base_group()]
+        if self.n_arms:
+            self.groups += [self.node_bodies, self.backbone]
+        if self.cables is not None:
+            self.groups.append(self.cables)
+        self.dead_loads: list[ForceGroup] = []
+        self.constraint_groups = self._constraint_groups()
+        self.n_c = sum(g.rows.size for g in self.constraint_groups)
+
+    # ----- construction ------------------------------------------------------------------
+    def node(self, arm: int, k: int) -> int:
+        """Global node number of node ``k`` of arm ``arm``."""
+        return arm * self.layout.n_nodes + k
+
+    def _build_arrays(self) -> None:
+        cfg, ac = self.cfg, self.cfg.array
+        self.n_arrays = ac.count
+        self.plate_modes = None
+        inertia = []
+        if ac.count:
+            self.plate_modes = plate.clamped_plate_modes(
+                length=ac.length, width=ac.width, thickness=ac.thickness, density=ac.density,
+                modulus=ac.E, poisson=ac.nu, n_span=ac.elements_span, n_chord=ac.elements_chord,
+                n_modes=ac.n_modes)
+            for k in range(ac.count):
+                side = 1.0 if k == 0 else -1.0  # array 0 spans +y, array 1 spans -y (model.md §5)
+                inertia.append(plate.array_inertia(
+                    self.plate_modes, mount=np.array([0.0, side * ac.root_offset, 0.0]),
+                    span=np.array([0.0, side, 0.0]), normal=np.array([0.0, 0.0, 1.0])))
+        self.array_inertias = inertia
+        self.n_modes = ac.n_modes if ac.count else 0
+        self.n_eta = self.n_modes * ac.count
+        b = cfg.base
+        J_b = np.array(b.inertia, dtype=float)
+        mass = b.mass + sum(ai.mass for ai in inertia)
+        S = sum((ai.first_moment for ai in inertia), np.zeros(3))
+        I_o = np.diag(J_b) + sum((ai.inertia for ai in inertia), np.zeros((3, 3)))
+        P = np.hstack([ai.P for ai in inertia]) if inertia else np.zeros((3, 0))
+        H = np.hstack([ai.H for ai in inertia]) if inertia else np.zeros((3, 0))
+        k = np.concatenate([ai.stiffness for ai in inertia]) if inertia else np.zeros(0)
+        c = 2.0 * ac.damping_ratio * np.sqrt(k)  # C0 = diag(2 ζ ω_j), model.md §5.4
+        self.floating = base_body.FloatingBody(
+            base_mass=b.mass, base_inertia=J_b, mass=mass, first_moment=S, inertia=I_o,
+            P=P, H=H, modal_stiffness=k, modal_damping=c)
+        self.Mb = self.floating.quasi_mass_matrix()
+
+    def _base_group(self) -> ForceGroup:
+        fb, Mb = self.floating, self.Mb
+
+        def kernel(q, v, dv, force, torque):
+            return base_body.floating_body_residual(q, v, dv, fb, Mb, force, torque)
+
+        return ForceGroup("base", np.arange(7 + self.n_eta)[None, :], kernel,
+                          lambda u: (u.base_force[None, :], u.base_torque[None, :]))
+
+    def _node_body_group(self) -> ForceGroup:
+        """Disks, connectors and tip as rigid bodies, plus the lumped polar (and optionally
+        bending) rotary inertia of the rod cross sections (model.md §6, §7)."""
+        cfg, lay = self.cfg, self.layout
+        n = lay.n_nodes
+        mass = np.zeros(n)
+        inertia = np.zeros((n, 3))
+        sec = self.section
+        half = 0.5 * lay.element_length
+        inertia[:-1, 0] += sec.rho_Jp * half
+        inertia[1:, 0] += sec.rho_Jp * half
+        if cfg.arm.backbone.rotary_inertia:
+            rho_I = 0.5 * sec.rho_Jp  # ρ I = ρ J_p / 2 for a circular section
+            inertia[:-1, 1:] += rho_I * half
+            inertia[1:, 1:] += rho_I * half
+        for nodes, body in ((lay.disk_nodes, cfg.arm.disk), (lay.connector_nodes, cfg.arm.connector),
+                            ((lay.tip_node,), cfg.arm.tip)):
+            idx = list(nodes)
+            mass[idx] += body.mass
+            inertia[idx] += [body.inertia_axial, body.inertia_transverse, body.inertia_transverse]
+        self.node_mass = np.tile(mass, self.n_arms)
+        self.node_inertia = np.tile(inertia, (self.n_arms, 1))
+        dofs = self.node_dofs[:, :7]
+        m, J = self.node_mass, self.node_inertia
+        return ForceGroup("node bodies", dofs,
+                          lambda q, v, dv, mm, jj: bodies.rigid_body_inertia_force(q, v, dv, mm, jj),
+                          lambda u: (m, J))
+
+    def _backbone_group(self) -> ForceGroup:
+        lay = self.layout
+        first = np.array([self.node(a, k) for a in range(self.n_arms) for k in range(lay.n_nodes - 1)], dtype=int)
+        self.element_nodes = np.stack([first, first + 1], axis=1)
+        dofs = self.node_dofs[self.element_nodes].reshape(-1, 16)
+        self.element_lengths = np.full(len(first), lay.element_length)
+        sec = self.section
+
+        def kernel(q, v, dv, length):
+            return (bb.element_inertia_force(q, v, dv, length, sec)
+                    - bb.element_elastic_force(q, length, sec))
+
+        lengths = self.element_lengths
+        return ForceGroup("backbone", dofs, kernel, lambda u: (lengths,))
+
+    def _cable_group(self) -> ForceGroup | None:
+        """One segment per pair of consecutive holes of every cable (model.md §9)."""
+        cfg, lay = self.cfg, self.layout
+        n_c = cfg.arm.cables_per_module
+        if n_c == 0 or self.n_arms == 0:
+            return None
+        angles = cable_angles(n_c)
+        seg_nodes, holes, cable_of_seg = [], [], []
+        path = np.array(lay.cable_path_nodes)
+        for a in range(self.n_arms):
+            for m in range(cfg.arm.modules):
+                last = int(np.searchsorted(path, lay.module_end_nodes[m]))
+                for c in range(n_c):
+                    cable = m * n_c + c
+                    h = cables.hole_offset(cfg.arm.routing_radius, angles[c])
+                    for i in range(last):
+                        seg_nodes.append((self.node(a, path[i]), self.node(a, path[i + 1])))
+                        holes.append(h)
+                        cable_of_seg.append(a * cfg.cables_per_arm + cable)
+        seg_nodes = np.array(seg_nodes)
+        self.cable_segment_nodes = seg_nodes
+        self.cable_holes = np.array(holes)
+        self.cable_of_segment = np.array(cable_of_seg)
+        dofs = np.concatenate([self.node_dofs[seg_nodes[:, 0], :7], self.node_dofs[seg_nodes[:, 1], :7]], axis=1)
+        holes_arr, which = self.cable_holes, self.cable_of_segment
+        return ForceGroup("cables", dofs,
+                          lambda q, v, dv, t, h: cables.segment_residual(q, t, h),
+                          lambda u: (u.tensions.reshape(-1)[which], holes_arr),
+                          uses_v=False, uses_dv=False)
+
+    def _constraint_groups(self) -> list[ConstraintGroup]:
+        groups = []
+        row = 0
+
+        def add(name, dofs, m, kernel, params=()):
+            nonlocal row
+            if len(dofs) == 0:
+                return
+            rows = row + np.arange(len(dofs) * m).reshape(len(dofs), m)
+            row += rows.size
+            groups.append(ConstraintGroup(name, np.asarray(dofs), rows, kernel, params))
+
+        if self.cfg.base.fixed:
+            ref = np.concatenate([np.zeros(3), IDENTITY_QUAT])[None, :]
+            add("base fixed", self.base_dofs[None, :], 7, con.fixed_pose, (ref,))
+        else:
+            add("base norm", self.base_dofs[None, 3:7], 1, con.unit_norm)
+        roots = [self.node(a, 0) for a in range(self.n_arms)]
+        free = np.setdiff1d(np.arange(len(self.node_dofs)), roots)
+        add("node norms", self.node_dofs[free, 3:7], 1, con.unit_norm)
+        clamp_dofs = np.concatenate([np.tile(self.base_dofs, (self.n_arms, 1)), self.node_dofs[roots, :7]],
+                                    axis=1).astype(int)
+        add("root clamps", clamp_dofs, 7, con.root_clamp, (self.mounts, self.mount_quats))
+        return groups
+
+    def add_dead_load(self, arm: int, node: int, *, force=(0.0, 0.0, 0.0), moment=(0.0, 0.0, 0.0)) -> None:
+        """Apply a constant inertial force (N) and moment (N m) to a backbone node (tests,
+        static studies).  The moment enters as the body torque ``A(a)ᵀ M``: ``Q_a = 2 Gᵀ Aᵀ M``
+        (model.md §9); both are scaled by ``Inputs.load_scale``."""
+        f = np.asarray(force, float)[None, :]
+        m = np.asarray(moment, float)[None, :]
+
+        def kernel(q, v, dv, scale, f, m):
+            a = q[..., 3:7]
+            torque = rotate(quat_conj(a), m)
+            return -scale[..., None] * np.concatenate(
+                [np.broadcast_to(f, q[..., :3].shape), 2.0 * np.einsum("...ji,...j->...i", G_matrix(a), torque)],
+                axis=-1)
+
+        group = ForceGroup(f"dead load arm {arm} node {node}", self.node_dofs[[self.node(arm, node)], :7], kernel,
+                           lambda u: (np.array([u.load_scale]), f, m), uses_v=False, uses_dv=False)
+        self.dead_loads.append(group)
+        self.groups.append(group)
+
+    # ----- inputs ---------------------------------------------------------------------------
+    def make_inputs(self, tensions=None, base_force=None, base_torque=None) -> Inputs:
+        t = np.zeros((self.n_arms, self.cfg.cables_per_arm)) if tensions is None else np.asarray(tensions, float)
+        return Inputs(t.reshape(self.n_arms, self.cfg.cables_per_arm),
+                      np.zeros(3) if base_force is None else np.asarray(base_force, float),
+                      np.zeros(3) if base_torque is None else np.asarray(base_torque, float))
+
+    # ----- residual and matrices (integrator protocol) -------------------------------------
+    def residual(self, q, v, dv, u: Inputs) -> np.ndarray:
+        """``M(q) dv - Q(q, v, u)`` (n_q,)."""
+        r = np.zeros(self.n_q)
+        for g in self.groups:
+            loc = g.kernel(q[g.dofs], v[g.dofs], dv[g.dofs], *g.params(u))
+            r += np.bincount(g.dofs.ravel(), weights=loc.ravel(), minlength=self.n_q)
+        return r
+
+    def _assemble(self, blocks: list[tuple[np.ndarray, np.ndarray, np.ndarray]], shape) -> sp.csr_matrix:
+        rows = np.concatenate([np.broadcast_to(r[:, :, None], d.shape).ravel() for r, c, d in blocks])
+        cols = np.concatenate([np.broadcast_to(c[:, None, :], d.shape).ravel() for r, c, d in blocks])
+        data = np.concatenate([d.ravel() for _, _, d in blocks])
+        return sp.csr_matrix((data, (rows, cols)), shape=shape)
+
+    def iteration_matrices(self, q, v, dv, lam, u: Inputs):
+        """``(M, C_t, K_t)`` sparse, exact (complex step of the kernels)."""
+        Mb, Cb, Kb = [], [], []
+        for g in self.groups:
+            local = [q[g.dofs], v[g.dofs], dv[g.dofs]]
+            par = _spread(g.params(u))
+            for which, out in ((0, Kb), (1, Cb if g.uses_v else None), (2, Mb if g.uses_dv else None)):
+                if out is not None:
+                    out.append((g.dofs, g.dofs, _local_jacobians(_partial(g.kernel, local, which, par),
+                                                                 local[which])))
+        for c in self.constraint_groups:  # multiplier-weighted constraint Hessian (geometric stiffness)
+            Kb.append((c.dofs, c.dofs, _local_jacobians(
+                _constraint_product(c, lam[c.rows], "...mi,...m->...i"), q[c.dofs])))
+        shape = (self.n_q, self.n_q)
+        return self._assemble(Mb, shape), self._assemble(Cb, shape), self._assemble(Kb, shape)
+
+    def constraint(self, q) -> np.ndarray:
+        phi = np.zeros(self.n_c)
+        for c in self.constraint_groups:
+            phi[c.rows] = c.kernel(q[c.dofs], *c.params)[0]
+        return phi
+
+    def constraint_jacobian(self, q) -> sp.csr_matrix:
+        blocks = [(c.rows, c.dofs, c.kernel(q[c.dofs], *c.params)[1]) for c in self.constraint_groups]
+        return self._assemble(blocks, (self.n_c, self.n_q))
+
+    def constraint_velocity_jacobian(self, q, v) -> sp.csr_matrix:
+        """``Z = ∂(Φ_q v)/∂q`` (n_c, n_q)."""
+        blocks = [(c.rows, c.dofs, _local_jacobians(_constraint_product(c, v[c.dofs], "...mi,...i->...m"),
+                                                    q[c.dofs]))
+                  for c in self.constraint_groups]
+        return self._assemble(blocks, (self.n_c, self.n_q))
+
+    # ----- initial conditions (model.md §3, paper Fig. 7) ---------------------------------
+    def initial_positions(self) -> np.ndarray:
+        """Base at the origin with identity attitude, arrays undeformed, arms straight along
+        their mount axes with unstrained backbones."""
+        q = np.zeros(self.n_q)
+        q[3] = 1.0
+        s = np.arange(self.layout.n_nodes) * self.layout.element_length
+        for a in range(self.n_arms):
+            axis = rotate(self.mount_quats[a], np.array([1.0, 0.0, 0.0]))
+            for k in range(self.layout.n_nodes):
+                d = self.node_dofs[self.node(a, k)]
+                q[d[:3]] = self.mounts[a] + s[k] * axis
+                q[d[3:7]] = quat_mul(q[3:7], self.mount_quats[a])
+        return q
+
+    def initial_velocities(self, q: np.ndarray) -> np.ndarray:
+        """Base velocity/angular velocity from the config plus, per arm, a velocity field linear
+        in arc length with the given tip velocity (relative to the base, base frame; arm ``k``
+        gets ``(-1)^k`` of it in the 'opposite' pattern).  Not yet projected on the constraints."""
+        cfg = self.cfg
+        v = np.zeros(self.n_q)
+        a0 = q[3:7]
+        A0v = lambda x: rotate(a0, np.asarray(x, float))  # noqa: E731  base frame -> inertial
+        V, Om = A0v(cfg.base.initial_velocity), A0v(cfg.base.initial_angular_velocity)
+        v[:3] = V
+        v[3:7] = 0.5 * E_matrix(a0).T @ Om
+        L = cfg.arm.modules * cfg.arm.module_length
+        s = np.arange(self.layout.n_nodes) * self.layout.element_length
+        for a in range(self.n_arms):
+            sign = (-1.0) ** a if cfg.arm.initial_velocity_pattern == "opposite" else 1.0
+            v_tip = sign * A0v(cfg.arm.initial_tip_velocity)
+            for k in range(self.layout.n_nodes):
+                d = self.node_dofs[self.node(a, k)]
+                r, qa = q[d[:3]], q[d[3:7]]
+                t = axis_e1(qa)
+                omega = Om + np.cross(t, v_tip) / L  # rotates the tangent by dv/ds
+                v[d[:3]] = V + np.cross(Om, r - q[:3]) + v_tip * s[k] / L
+                v[d[3:7]] = 0.5 * E_matrix(qa).T @ omega
+                v[d[7]] = (t @ v_tip) / L
+        return v
+
+    # ----- diagnostics -----------------------------------------------------------------------
+    def _arm_locals(self, q, v):
+        e_dofs = self.backbone.dofs
+        return q[e_dofs], v[e_dofs], q[self.node_dofs[:, :7]], v[self.node_dofs[:, :7]]
+
+    def energies(self, q, v) -> dict[str, float]:
+        """Kinetic and strain energies per component (J)."""
+        base_T, arrays_T, arrays_U = base_body.floating_body_energies(q[:7 + self.n_eta], v[:7 + self.n_eta],
+                                                                      self.floating, self.Mb)
+        qe, ve, qn, vn = self._arm_locals(q, v)
+        arms_T = float(np.sum(bb.element_kinetic_energy(qe, ve, self.element_lengths, self.section))
+                       + np.sum(bodies.rigid_body_kinetic_energy(qn, vn, self.node_mass, self.node_inertia)))
+        arms_U = float(np.sum(bb.element_strain_energy(qe, self.element_lengths, self.section)))
+        out = {"base.kinetic": float(base_T), "arrays.kinetic": float(arrays_T), "arrays.elastic": float(arrays_U),
+               "arms.kinetic": arms_T, "arms.strain": arms_U}
+        out["base"] = out["base.kinetic"]
+        out["arrays"] = out["arrays.kinetic"] + out["arrays.elastic"]
+        out["arms"] = arms_T + arms_U
+        out["total"] = out["base"] + out["arrays"] + out["arms"]
+        return out
+
+    def momentum(self, q, v) -> tuple[np.ndarray, np.ndarray]:
+        """Total linear momentum and angular momentum about the inertial origin."""
+        lin, ang = base_body.floating_body_momentum(q[:7 + self.n_eta], v[:7 + self.n_eta], self.Mb)
+        qe, ve, qn, vn = self._arm_locals(q, v)
+        pe, he = bb.element_momentum(qe, ve, self.element_lengths, self.section)
+        pn, hn = bodies.rigid_body_momentum(qn, vn, self.node_mass, self.node_inertia)
+        return lin + pe.sum(0) + pn.sum(0), ang + he.sum(0) + hn.sum(0)
+
+    def tip_dofs(self, arm: int) -> np.ndarray:
+        return self.node_dofs[self.node(arm, self.layout.tip_node)]
+
+    def edge_deflections(self, q) -> np.ndarray:
+        """``(n_arrays, 3)``: transverse deflection at the middle of the free edge and at both
+        free corners (model.md §5.5)."""
+        if not self.n_arrays:
+            return np.zeros((0, 3))
+        phi = self.plate_modes.deflection(self.plate_modes.edge_points())  # (3, n_modes)
+        eta = q[self.eta_offset:self.node_offset].reshape(self.n_arrays, self.n_modes)
+        return eta @ phi.T
+
+    def cable_lengths(self, q) -> np.ndarray:
+        """``(n_arms, cables_per_arm)`` path lengths through the holes (m)."""
+        out = np.zeros(self.n_arms * self.cfg.cables_per_arm)
+        if self.cables is not None:
+            seg = cables.segment_length(q[self.cables.dofs], self.cable_holes)
+            np.add.at(out, self.cable_of_segment, seg)
+        return out.reshape(self.n_arms, self.cfg.cables_per_arm)
+
+    def center_of_mass(self, q, v) -> tuple[np.ndarray, float]:
+        """Velocity of the centre of mass follows from momentum; here its position (m) and the
+        total mass (kg), with the backbone mass integrated along the Hermite centerline."""
+        fb = self.floating
+        m_tot = fb.mass + float(self.node_mass.sum()) + float(self.section.rho_A * self.element_lengths.sum())
+        first = fb.mass * q[:3] + rotate(q[3:7], fb.first_moment)
+        first = first + (self.node_mass[:, None] * q[self.node_dofs[:, :3]]).sum(0)
+        qe = q[self.backbone.dofs]
+        xi, w = np.polynomial.legendre.leggauss(4)
+        xi, w = 0.5 * (xi + 1.0), 0.5 * w
+        pts = bb.centerline(qe, self.element_lengths, xi)  # (n_el, 4, 3)
+        first = first + self.section.rho_A * np.einsum("e,g,egi->i", self.element_lengths, w, pts)
+        return first / m_tot, m_tot
+
+    def body_angular_velocity(self, q, v) -> np.ndarray:
+        return bodies.body_angular_velocity(q[3:7], v[3:7])
+
+    def tip_quaternion(self, q, arm: int) -> np.ndarray:
+        """Tip orientation relative to the base frame would be ``a0* ⊗ a_tip``; this is the
+        inertial one."""
+        return q[self.tip_dofs(arm)[3:7]]
+
+    def relative_quaternion(self, q, arm: int) -> np.ndarray:
+        return quat_mul(quat_conj(q[3:7]), self.tip_quaternion(q, arm))
