@@ -301,7 +301,8 @@ def centerline(qe: np.ndarray, length, xi: np.ndarray) -> np.ndarray:
 # Then every product runs over long contiguous trailing axes, and the constant maps (Hermite
 # matrices, f(a), F(a)ᵀ, cross products) are single 2-D matrix products.  Same formulas.
 # ---------------------------------------------------------------------------------------------
-_NX = np.ascontiguousarray(np.concatenate([_N1, _N2], axis=0).T)  # es @ _NX = [r_ξ | r_ξξ] at g
+_N1T = np.ascontiguousarray(_N1.T)  # es @ _N1T = r_ξ at the Gauss points
+_N2T = np.ascontiguousarray(_N2.T)
 _NXW = np.ascontiguousarray(np.concatenate([_N1, _N2], axis=0) * np.tile(GAUSS_WEIGHTS, 2)[:, None])
 _Q16T = np.ascontiguousarray(_QF16.T)  # (3, 16): f(a) = _Q16T @ (a ⊗ a)
 _QFT4 = np.ascontiguousarray(_QF_T.T)  # (4, 12): F(a)ᵀ g = _QFT4 @ (a ⊗ g)
@@ -338,17 +339,18 @@ class _StrainState:
         self.onep = onep = 1.0 + eps
         self.t = t = onep * fa  # nodal tangents t = (1 + eps) f(a), model.md §6
         es = np.stack([r, l[..., None] * t], axis=-1)  # (3, ..., 2 nodes, [r, l t])
-        # [r_ξ | r_ξξ] at the Gauss points from r(ξ) = H1 r_i + H2 l t_i + H3 r_j + H4 l t_j
-        self.x = x = (es.reshape(-1, 4) @ _NX).reshape(es.shape[:-2] + (8,))
-        self.p = p = x[..., :4]  # p = r_ξ (3, ..., g)
-        self.pp = pp = x[..., 4:]  # p_ξ = r_ξξ
+        # r_ξ and r_ξξ at the Gauss points from r(ξ) = H1 r_i + H2 l t_i + H3 r_j + H4 l t_j
+        es2 = es.reshape(-1, 4)
+        gshape = es.shape[:-2] + (4,)
+        self.p = p = (es2 @ _N1T).reshape(gshape)  # p = r_ξ (3, ..., g)
+        self.pp = pp = (es2 @ _N2T).reshape(gshape)  # p_ξ = r_ξξ
         self.c = c = _ccross(p, pp)  # r_ξ x r_ξξ
         # holonomy of the Hermite unit tangent t̂ = p/|p| from u = t̂_i (model.md §6, Fuller):
         # (u x t̂)·t̂_ξ / (1 + u·t̂) = [u, p, p_ξ] / (|p| (|p| + u·p)),  [u, p, p_ξ] = u·(p x p_ξ)
         ti = t[..., 0]
         self.ti_n = ti_n = np.sqrt(_cdot(ti, ti))
         self.u = u = ti / ti_n
-        z = np.concatenate([x, c], axis=-1)  # [p | p_ξ | c] (3, ..., 12)
+        self.z = z = np.concatenate([p, pp, c], axis=-1)  # (3, ..., 12)
         zz = _cdot(z, z)
         uz = _cdot(u[..., None], z)
         self.n2 = n2 = zz[..., :4]  # |p|²
@@ -427,7 +429,7 @@ def element_elastic_force(qe: np.ndarray, length, section: BackboneSection) -> n
     tpd = tau[..., None] / st.den  # τ / D
     tpsi = tpd * psi
     ug = u[..., None]
-    ux = _ccross(ug, st.x)  # [u x p | u x p_ξ]
+    ux = _ccross(ug, st.z[..., :8])  # [u x p | u x p_ξ]
     # ∂U/∂p, ∂U/∂p_ξ at the Gauss points (3, ..., g): axial + bending + (-τ ∂h/∂.)
     s_p = ea[..., None] * (1.0 / lg - 1.0 / n) + kb * (st.pp2 - 2.0 * st.c2 / n2) + tpsi * (2.0 + st.m / n)
     g_p = s_p * p - (kb * pdp) * pp + tpd * ux[..., 4:] + (tpsi * n) * ug
