@@ -177,7 +177,7 @@ class SolverConfig:
 
     step: float = _param(0.005, "s", "largest internal time step", positive)
     rho_inf: float = _param(0.9, "", "spectral radius at infinity (1: no numerical damping)", unit_interval)
-    tolerance: float = _param(1e-10, "", "Newton tolerance on the position correction (m or 1)", positive)
+    tolerance: float = _param(1e-8, "", "Newton tolerance on the position correction (m or 1)", positive)
     max_iterations: int = _param(25, "", "Newton iteration cap per step", at_least(1))
 
 

@@ -13,30 +13,33 @@ import numpy as np
 E1 = np.array([1.0, 0.0, 0.0])
 
 
+def _empty(shape, *arrays) -> np.ndarray:
+    return np.empty(shape, dtype=np.result_type(*arrays, float))
+
+
 def skew(v: np.ndarray) -> np.ndarray:
     """Cross-product matrix, ``skew(v) @ w == cross(v, w)``; ``(..., 3) -> (..., 3, 3)``."""
     v = np.asarray(v)
-    z = np.zeros_like(v[..., 0])
-    return np.stack(
-        [
-            np.stack([z, -v[..., 2], v[..., 1]], axis=-1),
-            np.stack([v[..., 2], z, -v[..., 0]], axis=-1),
-            np.stack([-v[..., 1], v[..., 0], z], axis=-1),
-        ],
-        axis=-2,
-    )
+    out = np.zeros(v.shape[:-1] + (3, 3), dtype=np.result_type(v, float))
+    out[..., 0, 1] = -v[..., 2]
+    out[..., 0, 2] = v[..., 1]
+    out[..., 1, 0] = v[..., 2]
+    out[..., 1, 2] = -v[..., 0]
+    out[..., 2, 0] = -v[..., 1]
+    out[..., 2, 1] = v[..., 0]
+    return out
 
 
 def cross(u: np.ndarray, w: np.ndarray) -> np.ndarray:
-    """Complex-safe cross product over the last axis (np.cross conjugates nothing, but is slow)."""
-    return np.stack(
-        [
-            u[..., 1] * w[..., 2] - u[..., 2] * w[..., 1],
-            u[..., 2] * w[..., 0] - u[..., 0] * w[..., 2],
-            u[..., 0] * w[..., 1] - u[..., 1] * w[..., 0],
-        ],
-        axis=-1,
-    )
+    """Complex-safe cross product over the last axis (broadcasting)."""
+    u0, u1, u2 = u[..., 0], u[..., 1], u[..., 2]
+    w0, w1, w2 = w[..., 0], w[..., 1], w[..., 2]
+    first = u1 * w2 - u2 * w1
+    out = _empty(first.shape + (3,), u, w)
+    out[..., 0] = first
+    out[..., 1] = u2 * w0 - u0 * w2
+    out[..., 2] = u0 * w1 - u1 * w0
+    return out
 
 
 def dot(u: np.ndarray, w: np.ndarray) -> np.ndarray:
@@ -58,26 +61,49 @@ def rotation_matrix(a: np.ndarray) -> np.ndarray:
 
 def G_matrix(a: np.ndarray) -> np.ndarray:
     """``G(a) = [-v, a0 I - skew(v)]`` (3x4); body angular velocity ``w' = 2 G(a) da``."""
-    a0 = a[..., 0]
-    v = a[..., 1:]
-    return np.concatenate([-v[..., :, None], a0[..., None, None] * np.eye(3) - skew(v)], axis=-1)
+    a0, a1, a2, a3 = a[..., 0], a[..., 1], a[..., 2], a[..., 3]
+    out = _empty(a.shape[:-1] + (3, 4), a)
+    out[..., 0, :] = np.stack([-a1, a0, a3, -a2], axis=-1)
+    out[..., 1, :] = np.stack([-a2, -a3, a0, a1], axis=-1)
+    out[..., 2, :] = np.stack([-a3, a2, -a1, a0], axis=-1)
+    return out
 
 
 def E_matrix(a: np.ndarray) -> np.ndarray:
     """``E(a) = [-v, a0 I + skew(v)]`` (3x4); inertial angular velocity ``w = 2 E(a) da``."""
-    a0 = a[..., 0]
+    a0, a1, a2, a3 = a[..., 0], a[..., 1], a[..., 2], a[..., 3]
+    out = _empty(a.shape[:-1] + (3, 4), a)
+    out[..., 0, :] = np.stack([-a1, a0, -a3, a2], axis=-1)
+    out[..., 1, :] = np.stack([-a2, a3, a0, -a1], axis=-1)
+    out[..., 2, :] = np.stack([-a3, -a2, a1, a0], axis=-1)
+    return out
+
+
+def G_times(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``G(a) b`` for 4-vectors ``b`` without forming ``G``: ``-v b0 + a0 b_v - v x b_v``."""
+    v, bv = a[..., 1:], b[..., 1:]
+    return -v * b[..., :1] + a[..., :1] * bv - cross(v, bv)
+
+
+def G_transpose_times(a: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """``G(a)ᵀ y`` for 3-vectors ``y``: ``[-v·y, a0 y + v x y]``."""
     v = a[..., 1:]
-    return np.concatenate([-v[..., :, None], a0[..., None, None] * np.eye(3) + skew(v)], axis=-1)
+    head = -dot(v, y)
+    out = _empty(head.shape + (4,), a, y)
+    out[..., 0] = head
+    out[..., 1:] = a[..., :1] * y + cross(v, y)
+    return out
 
 
 def quat_mul(p: np.ndarray, q: np.ndarray) -> np.ndarray:
     """Hamilton product ``p ⊗ q``; with it ``A(p ⊗ q) = A(p) A(q)`` (model.md §8)."""
-    p0, pv = p[..., 0], p[..., 1:]
-    q0, qv = q[..., 0], q[..., 1:]
-    return np.concatenate(
-        [(p0 * q0 - dot(pv, qv))[..., None], p0[..., None] * qv + q0[..., None] * pv + cross(pv, qv)],
-        axis=-1,
-    )
+    p0, pv = p[..., :1], p[..., 1:]
+    q0, qv = q[..., :1], q[..., 1:]
+    head = p0[..., 0] * q0[..., 0] - dot(pv, qv)
+    out = _empty(head.shape + (4,), p, q)
+    out[..., 0] = head
+    out[..., 1:] = p0 * qv + q0 * pv + cross(pv, qv)
+    return out
 
 
 def quat_conj(a: np.ndarray) -> np.ndarray:
@@ -128,14 +154,45 @@ def rotate_derivative(a: np.ndarray, h: np.ndarray) -> np.ndarray:
     h = np.broadcast_to(h, a.shape[:-1] + (3,))
     a0 = a[..., 0]
     v = a[..., 1:]
-    d_a0 = 2.0 * a0[..., None] * h + 2.0 * cross(v, h)
-    d_v = (
-        -2.0 * h[..., :, None] * v[..., None, :]
-        + 2.0 * dot(v, h)[..., None, None] * np.eye(3)
-        + 2.0 * v[..., :, None] * h[..., None, :]
-        - 2.0 * a0[..., None, None] * skew(h)
-    )
-    return np.concatenate([d_a0[..., :, None], d_v], axis=-1)
+    out = _empty(a.shape[:-1] + (3, 4), a, h)
+    out[..., :, 0] = 2.0 * (a0[..., None] * h + cross(v, h))
+    d_v = 2.0 * (v[..., :, None] * h[..., None, :] - h[..., :, None] * v[..., None, :])
+    vh = 2.0 * dot(v, h)
+    d_v[..., 0, 0] += vh
+    d_v[..., 1, 1] += vh
+    d_v[..., 2, 2] += vh
+    two_a0 = 2.0 * a0
+    d_v[..., 0, 1] += two_a0 * h[..., 2]
+    d_v[..., 0, 2] -= two_a0 * h[..., 1]
+    d_v[..., 1, 0] -= two_a0 * h[..., 2]
+    d_v[..., 1, 2] += two_a0 * h[..., 0]
+    d_v[..., 2, 0] += two_a0 * h[..., 1]
+    d_v[..., 2, 1] -= two_a0 * h[..., 0]
+    out[..., :, 1:] = d_v
+    return out
+
+
+def rotate_directional(a: np.ndarray, h: np.ndarray, c: np.ndarray) -> np.ndarray:
+    """``∂(A(a) h)/∂a · c``, the rate of ``A(a) h`` when ``a`` moves along ``c`` (..., 3):
+    ``2 [(a0 c0 - v·c_v) h + v (c_v·h) + c_v (v·h) + (a0 c_v + c0 v) x h]``."""
+    a0, v = a[..., :1], a[..., 1:]
+    c0, cv = c[..., :1], c[..., 1:]
+    return 2.0 * ((a0 * c0 - dot(v, cv)[..., None]) * h + v * dot(cv, h)[..., None]
+                  + cv * dot(v, h)[..., None] + cross(a0 * cv + c0 * v, h))
+
+
+def rotate_gradient(a: np.ndarray, h: np.ndarray, e: np.ndarray) -> np.ndarray:
+    """``∂(e · A(a) h)/∂a`` (..., 4) for fixed ``h``, ``e``; equals ``rotate_derivative(a, h)ᵀ e``:
+    ``[2 a0 (e·h) + 2 v·(h x e), -2 v (e·h) + 2 e (v·h) + 2 h (v·e) + 2 a0 (h x e)]``."""
+    a0 = a[..., :1]
+    v = a[..., 1:]
+    eh = dot(e, h)[..., None]
+    hxe = cross(h, e)
+    head = 2.0 * (a0[..., 0] * eh[..., 0] + dot(v, hxe))
+    out = _empty(head.shape + (4,), a, h, e)
+    out[..., 0] = head
+    out[..., 1:] = 2.0 * (-v * eh + e * dot(v, h)[..., None] + h * dot(v, e)[..., None] + a0 * hxe)
+    return out
 
 
 def axis_e1(a: np.ndarray) -> np.ndarray:

@@ -162,6 +162,7 @@ class CMSRSystem:
         if self.cables is not None:
             self.groups.append(self.cables)
         self.dead_loads: list[ForceGroup] = []
+        self._patterns: dict = {}
         self.constraint_groups = self._constraint_groups()
         self.n_c = sum(g.rows.size for g in self.constraint_groups)
 
@@ -345,10 +346,22 @@ class CMSRSystem:
         return r
 
     def _assemble(self, blocks: list[tuple[np.ndarray, np.ndarray, np.ndarray]], shape) -> sp.csr_matrix:
-        rows = np.concatenate([np.broadcast_to(r[:, :, None], d.shape).ravel() for r, c, d in blocks])
-        cols = np.concatenate([np.broadcast_to(c[:, None, :], d.shape).ravel() for r, c, d in blocks])
-        data = np.concatenate([d.ravel() for _, _, d in blocks])
-        return sp.csr_matrix((data, (rows, cols)), shape=shape)
+        """Sparse matrix from dense local blocks ``(rows (N, m), cols (N, n), data (N, m, n))``.
+        The scatter pattern depends only on the index tables, so it is computed once per
+        distinct block structure and reused (duplicates summed by ``bincount``)."""
+        key = (shape, tuple((id(r), id(c), d.shape) for r, c, d in blocks))
+        pattern = self._patterns.get(key)
+        if pattern is None:
+            rows = np.concatenate([np.broadcast_to(r[:, :, None], d.shape).ravel() for r, c, d in blocks])
+            cols = np.concatenate([np.broadcast_to(c[:, None, :], d.shape).ravel() for r, c, d in blocks])
+            linear = rows.astype(np.int64) * shape[1] + cols
+            unique, slot = np.unique(linear, return_inverse=True)
+            indptr = np.searchsorted(unique // shape[1], np.arange(shape[0] + 1)).astype(np.int32)
+            pattern = (slot, (unique % shape[1]).astype(np.int32), indptr, len(unique))
+            self._patterns[key] = pattern
+        slot, indices, indptr, nnz = pattern
+        data = np.bincount(slot, weights=np.concatenate([d.ravel() for _, _, d in blocks]), minlength=nnz)
+        return sp.csr_matrix((data, indices, indptr), shape=shape)
 
     def iteration_matrices(self, q, v, dv, lam, u: Inputs):
         """``(M, C_t, K_t)`` sparse, exact (complex step of the kernels)."""

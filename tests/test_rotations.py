@@ -71,5 +71,19 @@ def test_analytic_derivatives_equal_complex_step():
     h = RNG.normal(size=3)
     assert np.abs(complex_step_jacobian(lambda x: rot.rotate(x, h), a) - rot.rotate_derivative(a, h)).max() < 1e-13
     assert np.abs(complex_step_jacobian(rot.axis_e1, a) - rot.axis_e1_derivative(a)).max() < 1e-13
+    e = RNG.normal(size=(10, 3))
+    assert np.abs(rot.rotate_gradient(a, h, e) - np.einsum("nij,ni->nj", rot.rotate_derivative(a, h), e)).max() < 1e-13
+    c = RNG.normal(size=(10, 4))
+    assert np.abs(rot.rotate_directional(a, h, c) - np.einsum("nij,nj->ni", rot.rotate_derivative(a, h), c)).max() < 1e-13
     F = rot.axis_e1_derivative(a)
     assert np.abs(np.einsum("nij,nj->ni", F, a) - 2 * rot.axis_e1(a)).max() < 1e-13  # F(a) a = 2 f(a)
+
+
+def test_matrix_free_products_equal_matrices():
+    a = RNG.normal(size=(7, 4))
+    b = RNG.normal(size=(7, 4))
+    y = RNG.normal(size=(7, 3))
+    G = rot.G_matrix(a)
+    assert np.abs(rot.G_times(a, b) - np.einsum("nij,nj->ni", G, b)).max() < TOL * 10
+    assert np.abs(rot.G_transpose_times(a, y) - np.einsum("nji,nj->ni", G, y)).max() < TOL * 10
+    assert np.abs(rot.rotate(a, y) - np.einsum("nij,nj->ni", rot.rotation_matrix(a), y)).max() < 1e-13

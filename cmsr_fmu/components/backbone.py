@@ -455,7 +455,9 @@ def element_elastic_force(qe: np.ndarray, length, section: BackboneSection) -> n
     return -grad.transpose(tuple(range(1, grad.ndim)) + (0,)).reshape(qe.shape[:-1] + (16,))
 
 
-def _force_kernel(qe, length, ea, ei, gj):
+def _force_kernel(y, length, ea, ei, gj):
+    """Force of ``qe = [0, y]``: ``y = [a_i, eps_i, r_j - r_i, a_j, eps_j]`` (..., 13)."""
+    qe = np.concatenate([np.zeros(y.shape[:-1] + (3,), dtype=y.dtype), y], axis=-1)
     return element_elastic_force(qe, length, BackboneSection(EA=ea, EI=ei, GJ=gj, rho_A=0.0, rho_Jp=0.0))
 
 
@@ -464,7 +466,10 @@ def element_stiffness(qe: np.ndarray, length, section: BackboneSection) -> np.nd
     ``element_elastic_force`` (``derivatives.complex_step_jacobian``).
 
     ``qe`` real (..., 16) (flattened internally to (n_el, 16)), ``length`` (...,) in m.
-    Section fields may be scalars or arrays broadcastable to ``...``.
+    Section fields may be scalars or arrays broadcastable to ``...``.  The force depends on
+    ``r_i, r_j`` only through ``r_j - r_i`` (H1' + H3' = 0), so the Jacobian is taken w.r.t.
+    the 13 coordinates ``[a_i, eps_i, r_j - r_i, a_j, eps_j]`` and ``∂f/∂r_i = -∂f/∂r_j``
+    (3 fewer complex evaluations per element).
     """
     qe = np.asarray(qe, dtype=float)
     lead = qe.shape[:-1]
@@ -474,9 +479,14 @@ def element_stiffness(qe: np.ndarray, length, section: BackboneSection) -> np.nd
     def spread(x):
         return np.broadcast_to(np.asarray(x, dtype=float), lead).reshape(n_el)
 
+    y = flat[:, 3:].copy()
+    y[:, 5:8] -= flat[:, 0:3]
     args = [spread(x) for x in (length, section.EA, section.EI, section.GJ)]
-    jac = complex_step_jacobian(_force_kernel, flat, *args)
-    return -jac.reshape(lead + (16, 16))
+    jac = complex_step_jacobian(_force_kernel, y, *args)  # (n_el, 16, 13) = ∂f/∂y
+    k = np.empty((n_el, 16, 16))
+    k[:, :, 3:] = -jac  # q[3:] = [a_i, eps_i, r_j, a_j, eps_j] ↔ y (∂/∂r_j = ∂/∂(r_j - r_i))
+    k[:, :, 0:3] = jac[:, :, 5:8]  # ∂f/∂r_i = -∂f/∂(r_j - r_i)
+    return k.reshape(lead + (16, 16))
 
 
 # ---------------------------------------------------------------------------------------------

@@ -24,10 +24,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..rotations import G_matrix, cross, quat_conj, rotate, rotate_derivative, skew
-
-CONJ = np.array([1.0, -1.0, -1.0, -1.0])
-
+from ..rotations import G_times, G_transpose_times, cross, quat_conj, rotate, rotate_directional, rotate_gradient, skew
 
 @dataclass(frozen=True, eq=False)
 class FloatingBody:
@@ -67,7 +64,7 @@ def quasi_velocities(q, v):
     """``ν = [A0ᵀ ṙ0, 2 G(a0) ȧ0, η̇]`` (..., 6+n)."""
     a = q[..., 3:7]
     u = rotate(quat_conj(a), v[..., :3])
-    w = 2.0 * np.einsum("...ij,...j->...i", G_matrix(a), v[..., 3:7])
+    w = 2.0 * G_times(a, v[..., 3:7])
     return np.concatenate([u, w, v[..., 7:]], axis=-1)
 
 
@@ -78,25 +75,23 @@ def floating_body_residual(q, v, dv, body: FloatingBody, Mb, force, torque):
     ``f`` / torque ``τ`` in the body frame, ``Q_r0 = A0 f``, ``Q_a0 = 2 G(a0)ᵀ τ`` (§9).
     """
     a, da = q[..., 3:7], v[..., 3:7]
-    G = G_matrix(a)
-    dAt = rotate_derivative(quat_conj(a), v[..., :3]) * CONJ  # ∂(A0ᵀ ṙ0)/∂a0
-    nu = quasi_velocities(q, v)
-    dnu = np.concatenate([
-        np.einsum("...ij,...j->...i", dAt, da) + rotate(quat_conj(a), dv[..., :3]),
-        2.0 * np.einsum("...ij,...j->...i", G, dv[..., 3:7]),
-        dv[..., 7:],
-    ], axis=-1)
-    p = np.einsum("ij,...j->...i", Mb, nu)
-    dp = np.einsum("ij,...j->...i", Mb, dnu)
+    ac = quat_conj(a)
+    dr = v[..., :3]
+    # d/dt (A0ᵀ ṙ0) = (∂(A0ᵀ ṙ0)/∂a0) ȧ0 + A0ᵀ r̈0, and ∂(A0ᵀ x)/∂a0 ȧ0 = rotate_derivative(a0*, x) ȧ0*
+    du = rotate_directional(ac, dr, quat_conj(da))
+    nu = np.concatenate([rotate(ac, dr), 2.0 * G_times(a, da), v[..., 7:]], axis=-1)
+    dnu = np.concatenate([du + rotate(ac, dv[..., :3]),
+                          2.0 * G_times(a, dv[..., 3:7]), dv[..., 7:]], axis=-1)
+    p = nu @ Mb.T
+    dp = dnu @ Mb.T
     p_u, p_w = p[..., :3], p[..., 3:6]
-    f_r = rotate(a, dp[..., :3]) + np.einsum("...ij,...j->...i", rotate_derivative(a, p_u), da)
-    f_a = (2.0 * np.einsum("...ji,...j->...i", G, dp[..., 3:6])
-           + 4.0 * np.einsum("...ji,...j->...i", G_matrix(da), p_w)
-           - np.einsum("...ji,...j->...i", dAt, p_u))
+    # F_r0 = A0 ṗ_u + Ȧ0 p_u ;  Ȧ0 x = rotate_derivative(a0, x) ȧ0
+    f_r = rotate(a, dp[..., :3]) + rotate_directional(a, p_u, da)
+    # (∂(A0ᵀ ṙ0)/∂a0)ᵀ p_u = conj of the gradient of p_u · A(a0*) ṙ0 with respect to a0*
+    f_a = (2.0 * G_transpose_times(a, dp[..., 3:6] - torque) + 4.0 * G_transpose_times(da, p_w)
+           - quat_conj(rotate_gradient(ac, dr, p_u)))
     f_eta = dp[..., 6:] + body.modal_damping * v[..., 7:] + body.modal_stiffness * q[..., 7:]
-    f_r = f_r - rotate(a, force)
-    f_a = f_a - 2.0 * np.einsum("...ji,...j->...i", G, torque)
-    return np.concatenate([f_r, f_a, f_eta], axis=-1)
+    return np.concatenate([f_r - rotate(a, force), f_a, f_eta], axis=-1)
 
 
 def floating_body_energies(q, v, body: FloatingBody, Mb):

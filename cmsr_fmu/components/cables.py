@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..rotations import dot, rotate, rotate_derivative
+from ..rotations import dot, rotate, rotate_gradient
 
 
 def hole_offset(radius: float, angle: float) -> np.ndarray:
@@ -36,6 +36,9 @@ def segment_residual(q, tension, hole):
     d = segment_vector(q, hole)
     e = d / np.sqrt(dot(d, d))[..., None]  # unit vector from hole k to hole k+1
     t = tension[..., None]
-    g_a_k = np.einsum("...ij,...i->...j", rotate_derivative(q[..., 3:7], hole), e)
-    g_a_j = np.einsum("...ij,...i->...j", rotate_derivative(q[..., 10:14], hole), e)
-    return t * np.concatenate([-e, -g_a_k, e, g_a_j], axis=-1)
+    out = np.empty(e.shape[:-1] + (14,), dtype=np.result_type(q, tension, float))
+    out[..., 0:3] = -e
+    out[..., 3:7] = -rotate_gradient(q[..., 3:7], hole, e)
+    out[..., 7:10] = e
+    out[..., 10:14] = rotate_gradient(q[..., 10:14], hole, e)
+    return t * out
