@@ -486,19 +486,22 @@ class CMSRSystem:
             np.add.at(out, self.cable_of_segment, seg)
         return out.reshape(self.n_arms, self.cfg.cables_per_arm)
 
-    def center_of_mass(self, q, v) -> tuple[np.ndarray, float]:
-        """Velocity of the centre of mass follows from momentum; here its position (m) and the
-        total mass (kg), with the backbone mass integrated along the Hermite centerline."""
+    def centers_of_mass(self, q) -> dict[str, tuple[float, np.ndarray]]:
+        """``{component: (mass, centre of mass)}`` for ``base`` (with the undeformed arrays'
+        share, as in the floating-frame kinetic energy), ``arms`` and ``total``; the backbone mass
+        is integrated along the Hermite centerline (4-point Gauss, exact for the cubic)."""
         fb = self.floating
-        m_tot = fb.mass + float(self.node_mass.sum()) + float(self.section.rho_A * self.element_lengths.sum())
-        first = fb.mass * q[:3] + rotate(q[3:7], fb.first_moment)
-        first = first + (self.node_mass[:, None] * q[self.node_dofs[:, :3]]).sum(0)
-        qe = q[self.backbone.dofs]
-        xi, w = np.polynomial.legendre.leggauss(4)
-        xi, w = 0.5 * (xi + 1.0), 0.5 * w
-        pts = bb.centerline(qe, self.element_lengths, xi)  # (n_el, 4, 3)
-        first = first + self.section.rho_A * np.einsum("e,g,egi->i", self.element_lengths, w, pts)
-        return first / m_tot, m_tot
+        base_first = fb.mass * q[:3] + rotate(q[3:7], fb.first_moment)
+        arm_mass = float(self.node_mass.sum() + self.section.rho_A * self.element_lengths.sum())
+        arm_first = (self.node_mass[:, None] * q[self.node_dofs[:, :3]]).sum(0)
+        if self.n_arms:
+            xi, w = np.polynomial.legendre.leggauss(4)
+            pts = bb.centerline(q[self.backbone.dofs], self.element_lengths, 0.5 * (xi + 1.0))
+            arm_first = arm_first + self.section.rho_A * np.einsum("e,g,egi->i", self.element_lengths, 0.5 * w, pts)
+        m_tot = fb.mass + arm_mass
+        return {"base": (fb.mass, base_first / fb.mass),
+                "arms": (arm_mass, arm_first / arm_mass if arm_mass else np.zeros(3)),
+                "total": (m_tot, (base_first + arm_first) / m_tot)}
 
     def body_angular_velocity(self, q, v) -> np.ndarray:
         return bodies.body_angular_velocity(q[3:7], v[3:7])

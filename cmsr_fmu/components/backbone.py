@@ -129,8 +129,6 @@ del _x, _w
 _N0 = hermite_shape(GAUSS_POINTS, 0)  # (4 gauss, 4 blocks)
 _N1 = hermite_shape(GAUSS_POINTS, 1)
 _N2 = hermite_shape(GAUSS_POINTS, 2)
-_N1TW = np.ascontiguousarray(_N1.T * GAUSS_WEIGHTS)  # Σ_g w_g N'_ga (.)_g  as a matmul
-_N2TW = np.ascontiguousarray(_N2.T * GAUSS_WEIGHTS)
 _MASS0 = _N0.T @ (GAUSS_WEIGHTS[:, None] * _N0)  # ∫ H_a H_b dξ (exact by Gauss: degree 6)
 _INT0 = GAUSS_WEIGHTS @ _N0  # ∫ H_a dξ = [1/2, 1/12, 1/2, -1/12]
 _EYE3 = np.eye(3)
@@ -138,8 +136,8 @@ _EYE3 = np.eye(3)
 
 # ---------------------------------------------------------------------------------------------
 # Small complex-safe kernels in matmul form.  They equal rotations.cross / dot / axis_e1 /
-# axis_e1_derivative (tested), but cost one or two numpy calls each, which is what keeps a
-# 20-element force evaluation under 100 µs.
+# axis_e1_derivative (tested), but cost one or two numpy calls each instead of ten to twenty:
+# at 20 elements the force is dominated by the per-call overhead of numpy.
 # ---------------------------------------------------------------------------------------------
 def _levi_civita() -> np.ndarray:
     eps = np.zeros((3, 3, 3))
@@ -254,7 +252,8 @@ def _element_rates(qe: np.ndarray, dqe: np.ndarray) -> np.ndarray:
     _, a, eps = _nodes(qe)
     dr, da, deps = _nodes(dqe)
     dt = (1.0 + eps) * (_F(a) @ da[..., None])[..., 0] + deps * _f(a)  # model.md §6 dt
-    return np.concatenate([dr, dt], axis=-1)
+    shape = np.broadcast_shapes(dr.shape, dt.shape)
+    return np.concatenate([np.broadcast_to(dr, shape), np.broadcast_to(dt, shape)], axis=-1)
 
 
 def element_gamma(qe: np.ndarray, dqe: np.ndarray) -> np.ndarray:
@@ -271,16 +270,12 @@ def element_gamma(qe: np.ndarray, dqe: np.ndarray) -> np.ndarray:
     return np.concatenate([np.zeros_like(gt), gt], axis=-1).reshape(gt.shape[:-2] + (12,))
 
 
-def _scaled_vectors(qe: np.ndarray, length):
-    """``es = [r_i, l t_i, r_j, l t_j]`` (..., 4, 3), so ``r(ξ) = N(ξ) @ es``; also ``a``,
-    ``1 + eps`` (..., 2, 1), ``f(a)`` and ``t`` (..., 2, 3)."""
+def _scaled_vectors(qe: np.ndarray, length) -> np.ndarray:
+    """``es = [r_i, l t_i, r_j, l t_j]`` (..., 4, 3), so that ``r(ξ) = N(ξ) @ es``."""
     r, a, eps = _nodes(qe)
     l = np.asarray(length, dtype=float)
-    fa = _f(a)
-    onep = 1.0 + eps
-    t = onep * fa  # nodal tangents, model.md §6
-    es = np.concatenate([r, l[..., None, None] * t], axis=-1).reshape(qe.shape[:-1] + (4, 3))
-    return es, a, onep, fa, t
+    t = (1.0 + eps) * _f(a)  # nodal tangents, model.md §6
+    return np.concatenate([r, l[..., None, None] * t], axis=-1).reshape(qe.shape[:-1] + (4, 3))
 
 
 def centerline(qe: np.ndarray, length, xi: np.ndarray) -> np.ndarray:
@@ -289,8 +284,7 @@ def centerline(qe: np.ndarray, length, xi: np.ndarray) -> np.ndarray:
     ``qe`` (..., 16), ``length`` l (...,) in m (broadcastable), ``xi`` (n_xi,) in [0, 1].
     Returns (..., n_xi, 3) in m.
     """
-    es = _scaled_vectors(qe, length)[0]
-    return hermite_shape(xi, 0) @ es
+    return hermite_shape(xi, 0) @ _scaled_vectors(qe, length)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -466,6 +460,7 @@ def element_stiffness(qe: np.ndarray, length, section: BackboneSection) -> np.nd
     ``element_elastic_force`` (``derivatives.complex_step_jacobian``).
 
     ``qe`` real (..., 16) (flattened internally to (n_el, 16)), ``length`` (...,) in m.
+    Units: N/m (r-r), N (r-a, r-eps), N m (a, eps blocks).
     Section fields may be scalars or arrays broadcastable to ``...``.  The force depends on
     ``r_i, r_j`` only through ``r_j - r_i`` (H1' + H3' = 0), so the Jacobian is taken w.r.t.
     the 13 coordinates ``[a_i, eps_i, r_j - r_i, a_j, eps_j]`` and ``∂f/∂r_i = -∂f/∂r_j``
@@ -515,8 +510,9 @@ def element_mass_matrix(qe: np.ndarray, length, section: BackboneSection) -> np.
     """Generalized translational mass ``Bᵀ M_e B`` (..., 16, 16) (model.md §6).
 
     Assembled from the node blocks of B (``I3`` and ``T_k = [(1+eps) F(a), f(a)]``) without
-    forming B.  Singular along ``(δa, δeps) = (a, -2(1+eps))`` of each node (unit ``a``),
-    closed by the norm constraint (model.md §2).
+    forming B.  Rank 12: per node it is singular along the gauge ``(δa, δeps) = (a, -2(1+eps))``
+    (unit ``a``; closed by the norm constraint, model.md §2) and along the twist
+    ``δa = a ⊗ [0, e1]`` (the twist inertia is lumped on the nodes by the system, model.md §6).
     """
     tj = _node_tangent_jacobian(qe)  # (..., node, 3, 5)
     mm = _mass_blocks(length, section)
@@ -537,8 +533,9 @@ def _generalized(qe: np.ndarray, g_e: np.ndarray) -> np.ndarray:
     """``Bᵀ g_e`` (..., 16) for a covector ``g_e`` (..., 2, 6) = per node ``[g_r, g_t]``."""
     _, a, eps = _nodes(qe)
     g_t = g_e[..., 3:6]
-    return np.concatenate([g_e[..., 0:3], (1.0 + eps) * _FT_times(a, g_t), _dot(_f(a), g_t)[..., None]],
-                          axis=-1).reshape(g_e.shape[:-2] + (16,))  # fmt: skip
+    g_a = (1.0 + eps) * _FT_times(a, g_t)  # (1+eps) F(a)ᵀ g_t
+    g_eps = _dot(_f(a), g_t)[..., None]  # f(a)·g_t
+    return np.concatenate([g_e[..., 0:3], g_a, g_eps], axis=-1).reshape(g_e.shape[:-2] + (16,))
 
 
 def element_inertia_force(qe, dqe, ddqe, length, section: BackboneSection) -> np.ndarray:
@@ -547,7 +544,8 @@ def element_inertia_force(qe, dqe, ddqe, length, section: BackboneSection) -> np
     ``qe``, ``dqe``, ``ddqe`` (..., 16).  Equals ``d/dt ∂T/∂dq - ∂T/∂q`` of
     ``T = 1/2 deᵀ M_e de`` (e is a function of q only, so ``∂T/∂q = Ḃᵀ M_e de`` cancels).
     """
-    dde = _element_rates(qe, ddqe) + element_gamma(qe, dqe).reshape(dqe.shape[:-1] + (2, 6))
+    gam = element_gamma(qe, dqe)
+    dde = _element_rates(qe, ddqe) + gam.reshape(gam.shape[:-1] + (2, 6))
     m = _mass_blocks(length, section)
     mdde = m @ dde.reshape(dde.shape[:-2] + (4, 3))
     return _generalized(qe, mdde.reshape(mdde.shape[:-2] + (2, 6)))
