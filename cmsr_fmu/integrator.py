@@ -182,7 +182,6 @@ class GeneralizedAlpha:
         n_q, n_c = sys_.n_q, sys_.n_c
         bh2 = p.beta * h * h
         gamma_p = p.gamma / (p.beta * h)
-        dv_per_v = (1.0 - p.alpha_m) / ((1.0 - p.alpha_f) * h * p.gamma)
         # predictor (Arnold & Brüls, Algorithm 1); μ = 0
         a1 = (p.alpha_f * state.dv - p.alpha_m * state.a) / (1.0 - p.alpha_m)
         q_hat = state.q + h * state.v + h * h * (0.5 - p.beta) * state.a

@@ -19,8 +19,8 @@ import scipy.sparse as sp
 from . import constraints as con
 from . import plate
 from .components import backbone as bb
-from .components import bodies, cables
 from .components import base as base_body
+from .components import bodies, cables
 from .config import ModelConfig
 from .derivatives import STEP
 from .rotations import E_matrix, G_matrix, axis_e1, quat_conj, quat_mul, rotate

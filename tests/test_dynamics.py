@@ -139,4 +139,5 @@ def test_case_b_centre_of_mass_stays_while_base_moves_plus_x():
     assert np.linalg.norm(c1["total"][1] - c0["total"][1]) < 1e-9
     # and the base rotates about x (antisymmetric arm motion)
     w = sim.outputs()
-    assert abs(w["base.angular_velocity.x"]) > 10 * max(abs(w["base.angular_velocity.y"]), abs(w["base.angular_velocity.z"]))
+    off_axis = max(abs(w["base.angular_velocity.y"]), abs(w["base.angular_velocity.z"]))
+    assert abs(w["base.angular_velocity.x"]) > 10 * off_axis

@@ -45,7 +45,8 @@ def test_angular_velocity_matches_finite_rotation():
 
 def test_hamilton_product_composes_rotations():
     p, q = unit_quats(), unit_quats()
-    assert np.abs(rot.rotation_matrix(rot.quat_mul(p, q)) - rot.rotation_matrix(p) @ rot.rotation_matrix(q)).max() < 1e-13
+    composed = rot.rotation_matrix(p) @ rot.rotation_matrix(q)
+    assert np.abs(rot.rotation_matrix(rot.quat_mul(p, q)) - composed).max() < 1e-13
     assert np.abs(np.einsum("nij,nj->ni", rot.left_product_matrix(p), q) - rot.quat_mul(p, q)).max() < TOL
     assert np.abs(np.einsum("nij,nj->ni", rot.right_product_matrix(q), p) - rot.quat_mul(p, q)).max() < TOL
 
@@ -74,7 +75,8 @@ def test_analytic_derivatives_equal_complex_step():
     e = RNG.normal(size=(10, 3))
     assert np.abs(rot.rotate_gradient(a, h, e) - np.einsum("nij,ni->nj", rot.rotate_derivative(a, h), e)).max() < 1e-13
     c = RNG.normal(size=(10, 4))
-    assert np.abs(rot.rotate_directional(a, h, c) - np.einsum("nij,nj->ni", rot.rotate_derivative(a, h), c)).max() < 1e-13
+    directional = np.einsum("nij,nj->ni", rot.rotate_derivative(a, h), c)
+    assert np.abs(rot.rotate_directional(a, h, c) - directional).max() < 1e-13
     F = rot.axis_e1_derivative(a)
     assert np.abs(np.einsum("nij,nj->ni", F, a) - 2 * rot.axis_e1(a)).max() < 1e-13  # F(a) a = 2 f(a)
 

@@ -26,6 +26,7 @@ import numpy as np
 
 from ..rotations import G_times, G_transpose_times, cross, quat_conj, rotate, rotate_directional, rotate_gradient, skew
 
+
 @dataclass(frozen=True, eq=False)
 class FloatingBody:
     """Constant inertia data of base + arrays; SI units, base frame at the centroid."""

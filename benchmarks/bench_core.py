@@ -1,0 +1,70 @@
+"""Core benchmark: time per step, Newton iterations per step and real-time factor of the direct
+Python API for the cantilever and the paper case, and the scaling with the element count.
+
+    python benchmarks/bench_core.py [--stop-time T]
+
+Prints a table; every figure is the median of repeated runs on one core.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+import statistics
+import time
+from pathlib import Path
+
+import numpy as np
+
+from cmsr_fmu import config
+from cmsr_fmu.simulation import Simulation
+
+MODELS = Path(__file__).resolve().parent.parent / "models"
+
+
+def measure(model: str, stop_time: float, repeats: int, overrides=None):
+    times, iters = [], []
+    for _ in range(repeats):
+        sim = Simulation(config.load(MODELS / model, overrides or {}))
+        sim.advance(min(0.05, stop_time))  # warm-up: first factorization and patterns
+        n0 = sim.steps_taken
+        it = []
+        t = time.perf_counter()
+        t_end = sim.time + stop_time
+        while sim.time < t_end - 1e-12:
+            sim.advance(min(t_end, sim.time + sim.cfg.solver.step))
+            it.append(sim.last_step.iterations)
+        times.append(time.perf_counter() - t)
+        steps = sim.steps_taken - n0
+        iters.append(np.mean(it))
+    wall = statistics.median(times)
+    return {"wall": wall, "per_step_ms": 1e3 * wall / steps, "iterations": statistics.median(iters),
+            "rtf": stop_time / wall, "n_q": sim.system.n_q, "n_el": len(sim.system.element_lengths)}
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("--stop-time", type=float, default=2.0)
+    ap.add_argument("--repeats", type=int, default=3)
+    args = ap.parse_args()
+    print(f"# cmsr-fmu core benchmark  ({platform.processor() or platform.machine()}, "
+          f"{os.cpu_count()} cores, Python {platform.python_version()}, numpy {np.__version__})")
+    print(f"# simulated {args.stop_time} s per run, median of {args.repeats}, h = 5 ms\n")
+    print(f"{'case':<28}{'n_q':>6}{'elements':>10}{'ms/step':>10}{'Newton it/step':>16}{'real-time x':>13}")
+    rows = [("cantilever (16 el.)", "cantilever_arm.toml", None),
+            ("paper case (1x)", "paper_case.toml", None)]
+    for label, model, over in rows:
+        r = measure(model, args.stop_time, args.repeats, over)
+        print(f"{label:<28}{r['n_q']:>6}{r['n_el']:>10}{r['per_step_ms']:>10.3f}{r['iterations']:>16.2f}{r['rtf']:>13.2f}")
+    print("\n# scaling: paper case with k elements per disk interval")
+    print(f"{'k':<6}{'elements':>10}{'ms/step':>10}{'ratio':>8}")
+    base = None
+    for k in (1, 2, 4):
+        r = measure("paper_case.toml", args.stop_time / 2, max(1, args.repeats - 1), {"arm.elements_per_interval": k})
+        base = base or r["per_step_ms"]
+        print(f"{k:<6}{r['n_el']:>10}{r['per_step_ms']:>10.3f}{r['per_step_ms'] / base:>8.2f}")
+
+
+if __name__ == "__main__":
+    main()

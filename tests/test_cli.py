@@ -1,0 +1,51 @@
+"""The ``cmsr`` command line: outputs, exit codes, clear errors (no tracebacks for user error)."""
+
+import subprocess
+import sys
+
+import numpy as np
+
+from cmsr_fmu.cli import main
+
+from .conftest import MODELS
+
+
+def test_simulate_writes_every_output(tmp_path):
+    out = tmp_path / "r.csv"
+    code = main(["simulate", str(MODELS / "cantilever_arm.toml"), "--stop-time", "0.1", "--output-interval", "0.05",
+                 "--set", "arm.backbone.E=60e6", "--output", str(out), "--quiet"])
+    assert code == 0
+    header = out.read_text().splitlines()[0].split(",")
+    data = np.loadtxt(out, delimiter=",", skiprows=1)
+    assert header[0] == "time" and "arm[1].tip.position.z" in header and "energy.total" in header
+    assert "arm[1].cable[4].length" in header and "solver.iterations" in header
+    assert data.shape == (3, len(header))
+    assert np.allclose(data[:, 0], [0.0, 0.05, 0.1])
+    assert np.all(np.isfinite(data))
+
+
+def run_cli(*args):
+    return subprocess.run([sys.executable, "-m", "cmsr_fmu", *args], capture_output=True, text=True, timeout=120)
+
+
+def test_bad_parameter_exits_2_naming_the_key():
+    p = run_cli("simulate", str(MODELS / "cantilever_arm.toml"), "--set", "arm.backbone.nu=0.7")
+    assert p.returncode == 2
+    assert "arm.backbone.nu = 0.7" in p.stderr and "(-1, 0.5)" in p.stderr
+    assert "Traceback" not in p.stderr
+
+
+def test_unknown_option_and_missing_file_exit_2():
+    p = run_cli("simulate", "--no-such-flag")
+    assert p.returncode == 2 and "unrecognized arguments" in p.stderr
+    p = run_cli("simulate", "nowhere.toml")
+    assert p.returncode == 2 and "not found" in p.stderr and "Traceback" not in p.stderr
+
+
+def test_divergence_exits_1():
+    # an absurd tension the arm cannot follow within the Newton cap: a clear failure, exit code 1
+    row = "[" + ",".join(["1e7"] + ["0"] * 3) + "]"
+    p = run_cli("simulate", str(MODELS / "cantilever_arm.toml"), "--stop-time", "0.05", "--quiet",
+                "--set", f"inputs.tensions=[{row}]", "--set", "solver.max_iterations=4")
+    assert p.returncode == 1, p.stderr
+    assert "simulation failed" in p.stderr and "Newton" in p.stderr and "Traceback" not in p.stderr
