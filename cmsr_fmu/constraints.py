@@ -17,19 +17,20 @@ def unit_norm(q):
     return (np.sum(q * q, axis=-1) - 1.0)[..., None], 2.0 * q[..., None, :]
 
 
+_CLAMP_IDENTITY = np.zeros((7, 14))
+_CLAMP_IDENTITY[0:3, 0:3] = -np.eye(3)
+_CLAMP_IDENTITY[0:3, 7:10] = np.eye(3)
+_CLAMP_IDENTITY[3:7, 10:14] = np.eye(4)
+
+
 def root_clamp(q, mount, mount_quat):
     """Arm root clamped to the base (model.md §8), local ``q = [r0, a0, r1, a1] (..., 14)``:
     ``[r1 - r0 - A(a0) d_m, a1 - a0 ⊗ a_m]`` (7) and its Jacobian (..., 7, 14)."""
     r0, a0, r1, a1 = q[..., 0:3], q[..., 3:7], q[..., 7:10], q[..., 10:14]
     phi = np.concatenate([r1 - r0 - rotate(a0, mount), a1 - quat_mul(a0, mount_quat)], axis=-1)
-    shape = q.shape[:-1]
-    jac = np.zeros(shape + (7, 14), dtype=q.dtype)
-    eye3, eye4 = np.eye(3), np.eye(4)
-    jac[..., 0:3, 0:3] = -eye3
+    jac = np.array(np.broadcast_to(_CLAMP_IDENTITY, q.shape[:-1] + (7, 14)), dtype=q.dtype)
     jac[..., 0:3, 3:7] = -rotate_derivative(a0, mount)
-    jac[..., 0:3, 7:10] = eye3
-    jac[..., 3:7, 3:7] = -right_product_matrix(np.broadcast_to(mount_quat, shape + (4,)))
-    jac[..., 3:7, 10:14] = eye4
+    jac[..., 3:7, 3:7] = -right_product_matrix(mount_quat)  # a0 ⊗ a_m = R(a_m) a0
     return phi, jac
 
 

@@ -9,7 +9,8 @@ The integrator works on any *system* object providing
 
 - ``n_q``, ``n_c``: numbers of coordinates and constraints,
 - ``residual(q, v, dv, u) -> (n_q,)``: ``M(q) dv - Q(q, v, u)`` (inertia minus applied forces),
-- ``constraint(q) -> (n_c,)`` and ``constraint_jacobian(q) -> sparse (n_c, n_q)``,
+- ``constraint(q) -> (n_c,)``, ``constraint_jacobian(q) -> sparse (n_c, n_q)`` and
+  ``constraint_terms(q) -> (Φ, Φ_q)`` with ``Φ_q`` any operator supporting ``@`` and ``.T @``,
 - ``iteration_matrices(q, v, dv, lam, u) -> (M, C_t, K_t)``: sparse ``∂r/∂dv``, ``∂r/∂v`` and
   ``∂(r + Φ_qᵀ λ)/∂q`` (the constraint Hessian weighted by ``λ`` included),
 - ``constraint_velocity_jacobian(q, v) -> sparse (n_c, n_q)``: ``Z = ∂(Φ_q v)/∂q``.
@@ -201,10 +202,9 @@ class GeneralizedAlpha:
                 self._factorize(q, v, dv, lam, h, u)
                 info.refactorizations += 1
                 stale = False
-            Pq = sys_.constraint_jacobian(q)
+            r3, Pq = sys_.constraint_terms(q)
             r1 = q - Pq.T @ mu - q_hat - bh2 * a1  # GGL position relation
             r2 = sys_.residual(q, v, dv, u) + Pq.T @ lam
-            r3 = sys_.constraint(q)
             r4 = Pq @ v
             c_mat = self._damping_mass  # γ' C + β' M, scaled by β h²
             rhs = -np.concatenate([bh2 * r2 + c_mat @ r1, r3, (r4 + gamma_p * (Pq @ r1)) / gamma_p])
@@ -219,11 +219,15 @@ class GeneralizedAlpha:
             mu = mu + dmu
             info.iterations = it
             info.correction = norm
+            # Stop on the size of the last correction.  (An error estimate from the contraction
+            # rate, θ/(1-θ)|Δq|, saves an iteration but lets stiff axial components, small in q
+            # yet large in energy, go unconverged: energy drifted 1e3x more in the paper case.)
+            theta = norm / previous if it > 1 else np.inf
             if norm <= self.tolerance:
                 break
             if norm > 1e3 * previous and it > 2:
                 raise NewtonDivergence(t1, it, norm, "correction growing")
-            stale = norm > self.contraction_limit * previous
+            stale = it > 1 and theta > self.contraction_limit
             previous = norm
         else:
             raise NewtonDivergence(t1, self.max_iterations, info.correction,

@@ -44,6 +44,8 @@ def cross(u: np.ndarray, w: np.ndarray) -> np.ndarray:
 
 def dot(u: np.ndarray, w: np.ndarray) -> np.ndarray:
     """Complex-safe (non-conjugating) dot product over the last axis."""
+    if u.shape[-1] == 3 and w.shape[-1] == 3:  # unrolled: the hot case, cheaper than a reduction
+        return u[..., 0] * w[..., 0] + u[..., 1] * w[..., 1] + u[..., 2] * w[..., 2]
     return np.sum(u * w, axis=-1)
 
 

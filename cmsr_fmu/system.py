@@ -63,6 +63,38 @@ class ConstraintGroup:
     params: tuple = ()
 
 
+class BlockOperator:
+    """A sparse matrix kept as its dense local blocks ``(rows (N, m), cols (N, n), data (N, m, n))``:
+    products are scatter-adds of small batched mat-vecs, cheaper than building a CSR matrix
+    when the blocks change every Newton iteration.  ``.T`` is the transposed operator;
+    ``tocsr()`` assembles it for factorization."""
+
+    def __init__(self, blocks, shape, assemble, transposed=False):
+        self.blocks, self.shape, self._assemble, self._transposed = blocks, shape, assemble, transposed
+
+    @property
+    def T(self) -> BlockOperator:
+        return BlockOperator(self.blocks, self.shape[::-1], self._assemble, not self._transposed)
+
+    def __matmul__(self, x: np.ndarray) -> np.ndarray:
+        out = np.zeros(self.shape[0])
+        for rows, cols, data in self.blocks:
+            if self._transposed:
+                loc = np.einsum("nij,ni->nj", data, x[rows])
+                out += np.bincount(cols.ravel(), weights=loc.ravel(), minlength=self.shape[0])
+            else:
+                loc = np.einsum("nij,nj->ni", data, x[cols])
+                out += np.bincount(rows.ravel(), weights=loc.ravel(), minlength=self.shape[0])
+        return out
+
+    def tocsr(self) -> sp.csr_matrix:
+        m = self._assemble(self.blocks, self.shape[::-1] if self._transposed else self.shape)
+        return m.T.tocsr() if self._transposed else m
+
+    def toarray(self) -> np.ndarray:
+        return self.tocsr().toarray()
+
+
 def _spread(params: tuple) -> list:
     """Insert the complex-step perturbation axis after the item axis."""
     return [np.asarray(p)[:, None] for p in params]
@@ -385,9 +417,18 @@ class CMSRSystem:
             phi[c.rows] = c.kernel(q[c.dofs], *c.params)[0]
         return phi
 
+    def constraint_terms(self, q) -> tuple[np.ndarray, BlockOperator]:
+        """``Φ(q)`` and ``Φ_q(q)`` (as a :class:`BlockOperator`) in one pass."""
+        phi = np.zeros(self.n_c)
+        blocks = []
+        for c in self.constraint_groups:
+            value, jac = c.kernel(q[c.dofs], *c.params)
+            phi[c.rows] = value
+            blocks.append((c.rows, c.dofs, jac))
+        return phi, BlockOperator(blocks, (self.n_c, self.n_q), self._assemble)
+
     def constraint_jacobian(self, q) -> sp.csr_matrix:
-        blocks = [(c.rows, c.dofs, c.kernel(q[c.dofs], *c.params)[1]) for c in self.constraint_groups]
-        return self._assemble(blocks, (self.n_c, self.n_q))
+        return self.constraint_terms(q)[1].tocsr()
 
     def constraint_velocity_jacobian(self, q, v) -> sp.csr_matrix:
         """``Z = ∂(Φ_q v)/∂q`` (n_c, n_q)."""

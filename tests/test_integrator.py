@@ -28,6 +28,9 @@ class Pendulum:
     def constraint_jacobian(self, q):
         return sp.csr_matrix(2.0 * q[None, :])
 
+    def constraint_terms(self, q):
+        return self.constraint(q), self.constraint_jacobian(q)
+
     def iteration_matrices(self, q, v, dv, lam, u):
         return (sp.identity(2, format="csr") * M_P, sp.csr_matrix((2, 2)),
                 sp.identity(2, format="csr") * 2.0 * lam[0])
