@@ -34,6 +34,7 @@ class Equilibrium:
     base_reaction_force: np.ndarray
     base_reaction_torque: np.ndarray
     iterations: int
+    held_system: CMSRSystem
 
 
 def held_base_system(system: CMSRSystem) -> CMSRSystem:
@@ -78,4 +79,5 @@ def solve_equilibrium(system: CMSRSystem, u: Inputs, *, q0: np.ndarray | None = 
     # Φ = [r0, a0] - ref: the holder's generalized force on the base is -Φ_qᵀ λ = -λ; a
     # generalized force Q_a on the quaternion is the body torque τ = 1/2 G(a0) Q_a.
     return Equilibrium(q=q, lam=lam, base_reaction_force=-lam_base[:3],
-                       base_reaction_torque=-0.5 * G_matrix(q[3:7]) @ lam_base[3:7], iterations=total)
+                       base_reaction_torque=-0.5 * G_matrix(q[3:7]) @ lam_base[3:7], iterations=total,
+                       held_system=held)
