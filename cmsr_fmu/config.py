@@ -195,6 +195,8 @@ class SimulationConfig:
     """Run settings of ``cmsr simulate``."""
 
     stop_time: float = _param(20.0, "s", "end time of the simulation", positive)
+    initial_equilibrium: bool = _param(False, "", "start from the static equilibrium under inputs.tensions "
+                                       "(paper Fig. 19) instead of straight arms")
     output_interval: float = _param(0.05, "s", "interval between output rows", positive)
 
 

@@ -17,6 +17,7 @@ import numpy as np
 
 from . import config as config_mod
 from .config import ModelConfig
+from .equilibrium import solve_equilibrium
 from .integrator import GAState, GeneralizedAlpha, NewtonDivergence, StepInfo
 from .system import CMSRSystem, Inputs
 
@@ -86,6 +87,8 @@ class Simulation:
         table = cfg.tension_table()
         self.inputs = self.system.make_inputs(table, cfg.inputs.base_force, cfg.inputs.base_torque)
         q0 = self.system.initial_positions()
+        if cfg.simulation.initial_equilibrium:
+            q0 = solve_equilibrium(self.system, self.inputs, load_steps=4).q
         v0 = self.system.initial_velocities(q0)
         self.state: GAState = self.integrator.initial_state(t0, q0, v0, self.inputs)
         self.steps_taken = 0
