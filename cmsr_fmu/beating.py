@@ -107,8 +107,9 @@ def predict(analysis: linear.ModalAnalysis, v0: np.ndarray | None = None, *, dur
 
 
 def design_sweep(cfg: ModelConfig, key: str, values, *, tensions=None) -> list[dict]:
-    """The paper's Fig. 20 flow chart over one parameter: for each value the coupled-model
-    frequencies, the closest arm/array pair's ε, energy fraction and verdict."""
+    """The paper's Fig. 20 flow chart over one parameter: for each value the arms' symmetric
+    bending frequencies and the most dangerous arm/array pair (largest energy fraction) with its
+    ε, fraction and verdict."""
     rows = []
     for value in values:
         c = with_overrides(cfg, {key: float(value)})

@@ -49,3 +49,26 @@ def test_divergence_exits_1():
                 "--set", f"inputs.tensions=[{row}]", "--set", "solver.max_iterations=4")
     assert p.returncode == 1, p.stderr
     assert "simulation failed" in p.stderr and "Newton" in p.stderr and "Traceback" not in p.stderr
+
+
+def test_modes_beating_design_json():
+    import json
+    p = run_cli("modes", str(MODELS / "paper_case.toml"), "--json")
+    assert p.returncode == 0, p.stderr
+    d = json.loads(p.stdout)
+    assert d["rigid_body_modes"] == 6
+    assert round(d["arms_symmetric_bending_hz"][0], 2) == 0.10 and round(d["arms_symmetric_bending_hz"][1], 2) == 0.49
+    assert {"frequency_hz", "energy_fractions", "symmetry", "component"} <= set(d["coupled"][0])
+    p = run_cli("beating", str(MODELS / "paper_case.toml"), "--json")
+    pair = json.loads(p.stdout)["pairs"][0]
+    assert {"epsilon", "gamma", "period_s", "energy_fraction", "verdict", "edge_amplitude_m"} <= set(pair)
+    p = run_cli("design", str(MODELS / "paper_case.toml"), "--vary", "arm.backbone.E=45e6:120e6:2", "--json")
+    d = json.loads(p.stdout)
+    # the paper's 45 vs 120 MPa (at 120 MPa a higher arm mode near the arrays' 3.1 Hz gives a weak exchange)
+    assert [r["verdict"] for r in d["rows"]] == ["beating", "weak exchange"]
+    assert d["avoided"] == [120e6]
+
+
+def test_design_rejects_bad_range():
+    p = run_cli("design", str(MODELS / "paper_case.toml"), "--vary", "arm.backbone.E=1:2")
+    assert p.returncode == 2 and "START:STOP:N" in p.stderr
