@@ -125,7 +125,8 @@ def _parse_range(text: str) -> tuple[str, list[float]]:
         start, stop, n = spec.split(":")
         values = list(np.linspace(float(start), float(stop), int(n)))
     except ValueError:
-        raise config_mod.ConfigError([f"--vary {text!r}: expected KEY=START:STOP:N, e.g. arm.backbone.E=30e6:150e6:9"])
+        raise config_mod.ConfigError([f"--vary {text!r}: expected KEY=START:STOP:N, e.g. arm.backbone.E=30e6:150e6:9"]
+                                     ) from None
     return key.strip(), values
 
 
