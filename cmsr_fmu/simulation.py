@@ -115,12 +115,12 @@ class Simulation:
         for name, arr in (("cable tension", t), ("base force", f), ("base torque", tau)):
             bad = np.argwhere(~np.isfinite(arr))
             if bad.size:
-                raise InputError(f"{name} {self._input_label(name, bad[0])} = {arr[tuple(bad[0])]!r}: "
+                raise InputError(f"{name} {self._input_label(name, bad[0])} = {float(arr[tuple(bad[0])])!r}: "
                                  "must be finite")
         neg = np.argwhere(t < 0)
         if neg.size:
             i, j = neg[0]
-            raise InputError(f"arm[{i + 1}].cable[{j + 1}].tension = {t[i, j]!r}: a cable cannot push "
+            raise InputError(f"arm[{i + 1}].cable[{j + 1}].tension = {float(t[i, j])!r}: a cable cannot push "
                              "(tension must be >= 0)")
         if f.shape != (3,) or tau.shape != (3,):
             raise InputError("base force and torque must have 3 components")

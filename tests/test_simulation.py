@@ -1,0 +1,75 @@
+"""The plain-Python model API: inputs, time keeping, failure semantics, state round trips."""
+
+import numpy as np
+import pytest
+
+from cmsr_fmu import config
+from cmsr_fmu.simulation import InputError, NewtonDivergence, Simulation
+
+from .conftest import MODELS
+
+
+@pytest.fixture
+def sim():
+    return Simulation(config.load(MODELS / "cantilever_arm.toml"))
+
+
+@pytest.mark.parametrize(("kwargs", "words"), [
+    ({"tensions": [[np.nan, 0, 0, 0]]}, ["arm[1].cable[1]", "finite"]),
+    ({"tensions": [[0, -1.0, 0, 0]]}, ["arm[1].cable[2].tension = -1.0", "cannot push"]),
+    ({"tensions": [[0, 0, 0]]}, ["expected shape (1, 4)"]),
+    ({"base_force": [0, np.inf, 0]}, ["base force y", "finite"]),
+    ({"base_torque": [0, 0, np.nan]}, ["base torque z", "finite"]),
+])
+def test_bad_inputs_are_rejected(sim, kwargs, words):
+    with pytest.raises(InputError) as exc:
+        sim.set_inputs(**kwargs)
+    for w in words:
+        assert w in str(exc.value)
+
+
+def test_lands_exactly_on_the_target_time(sim):
+    sim.advance(0.0123)  # not a multiple of the 5 ms step: the last step is shortened
+    assert sim.time == 0.0123
+    assert sim.steps_taken == 3
+    sim.advance(0.1)
+    assert sim.time == 0.1
+
+
+def test_changing_step_sizes_agree_to_solver_accuracy():
+    # the same 0.3 s with a regular 5 ms grid and with irregular communication points: second-order
+    # scheme, h <= 5 ms, so the trajectories differ by O(h²) relative to the motion (tolerance 1e-3)
+    a = Simulation(config.load(MODELS / "cantilever_arm.toml"))
+    b = Simulation(config.load(MODELS / "cantilever_arm.toml"))
+    a.advance(0.3)
+    for t in (0.0071, 0.013, 0.1, 0.1004, 0.23, 0.3):
+        b.advance(t)
+    za, zb = a.outputs()["arm[1].tip.position.z"], b.outputs()["arm[1].tip.position.z"]
+    assert abs(za - zb) < 1e-3 * abs(za)
+
+
+def test_divergence_restores_state_and_retry_with_smaller_step_succeeds():
+    cfg = config.load(MODELS / "cantilever_arm.toml", {"solver.max_iterations": 6})
+    sim = Simulation(cfg)
+    sim.advance(0.05)
+    before = sim.get_state()
+    q, v = sim.state.q.copy(), sim.state.v.copy()
+    sim.set_inputs(tensions=[[2.0, 0, 0, 0]])  # a sudden pull the Newton cap cannot follow in 5 ms
+    with pytest.raises(NewtonDivergence) as exc:
+        sim.advance(0.1)
+    assert "Newton failed" in str(exc.value) and "iteration" in str(exc.value)
+    assert sim.time == 0.05 and np.array_equal(sim.state.q, q) and np.array_equal(sim.state.v, v)
+    sim.advance(0.1, max_step=0.0005)  # the master's retry with smaller steps
+    assert sim.time == pytest.approx(0.1)
+    sim.set_state(before)
+    assert np.array_equal(sim.state.q, q)
+
+
+def test_state_round_trip_is_bitwise(sim):
+    sim.advance(0.05)
+    saved = sim.get_state()
+    sim.advance(0.1)
+    ref = sim.output_vector()
+    sim.set_state(saved)
+    sim.advance(0.1)
+    assert np.array_equal(sim.output_vector(), ref)
