@@ -106,8 +106,8 @@ class GeneralizedAlpha:
     more than ``refresh_after`` iterations.  The matrix is always a deterministic function of
     the recorded point ``jacobian_point``, so a restored state continues bitwise identically."""
 
-    contraction_limit = 0.5
-    refresh_after = 6
+    contraction_limit = 0.25
+    refresh_after = 4
 
     def __init__(self, system: Any, *, rho_inf: float, tolerance: float, max_iterations: int):
         self.system = system
