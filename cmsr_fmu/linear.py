@@ -71,8 +71,12 @@ def operating_point(system: CMSRSystem, u: Inputs | None = None, *, load_steps: 
     lam = np.zeros(system.n_c)
     rows = {g.name: g.rows for g in held.constraint_groups}
     for g in system.constraint_groups:
-        if g.name in rows:  # node norms and clamps; the base norm multiplier is 0 at rest
+        if g.name in rows:  # node norms and clamps carry over unchanged
             lam[g.rows] = eq.lam[rows[g.name]]
+        elif g.name == "base norm":
+            # internal loads leave no body torque on the held base, so the holder's quaternion
+            # force λ_a is parallel to a0 and equals the norm constraint's 2 a0 λ_n
+            lam[g.rows] = 0.5 * eq.q[3:7] @ eq.lam[rows["base fixed"][0, 3:7]]
     return OperatingPoint(system, u, eq.q, lam)
 
 

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from functools import lru_cache
 
 import numpy as np
 import scipy.sparse as sp
@@ -21,7 +22,7 @@ from . import plate
 from .components import backbone as bb
 from .components import base as base_body
 from .components import bodies, cables
-from .config import ModelConfig
+from .config import ArrayConfig, ModelConfig
 from .derivatives import STEP
 from .rotations import E_matrix, G_matrix, axis_e1, quat_conj, quat_mul, rotate
 
@@ -123,6 +124,15 @@ def _constraint_product(c: ConstraintGroup, weights: np.ndarray, subscripts: str
     return lambda x: np.einsum(subscripts, c.kernel(x, *par)[1], weights[:, None])
 
 
+@lru_cache(maxsize=16)
+def _clamped_modes(ac: ArrayConfig) -> plate.PlateModes:
+    """Plate modes depend only on the (frozen, hashable) array section of the config: computed
+    once per distinct array, shared by every system built from it (e.g. the held-base copy)."""
+    return plate.clamped_plate_modes(length=ac.length, width=ac.width, thickness=ac.thickness, density=ac.density,
+                                     modulus=ac.E, poisson=ac.nu, n_span=ac.elements_span,
+                                     n_chord=ac.elements_chord, n_modes=ac.n_modes)
+
+
 @dataclass(frozen=True)
 class ArmLayout:
     """Node numbering of one arm (node 0 = root) and where its disks/connectors sit."""
@@ -209,10 +219,7 @@ class CMSRSystem:
         self.plate_modes = None
         inertia = []
         if ac.count:
-            self.plate_modes = plate.clamped_plate_modes(
-                length=ac.length, width=ac.width, thickness=ac.thickness, density=ac.density,
-                modulus=ac.E, poisson=ac.nu, n_span=ac.elements_span, n_chord=ac.elements_chord,
-                n_modes=ac.n_modes)
+            self.plate_modes = _clamped_modes(ac)
             for k in range(ac.count):
                 side = 1.0 if k == 0 else -1.0  # array 0 spans +y, array 1 spans -y (model.md §5)
                 inertia.append(plate.array_inertia(
@@ -532,7 +539,8 @@ class CMSRSystem:
         share, as in the floating-frame kinetic energy), ``arms`` and ``total``; the backbone mass
         is integrated along the Hermite centerline (4-point Gauss, exact for the cubic)."""
         fb = self.floating
-        base_first = fb.mass * q[:3] + rotate(q[3:7], fb.first_moment)
+        eta = q[self.eta_offset:self.node_offset]
+        base_first = fb.mass * q[:3] + rotate(q[3:7], fb.first_moment + fb.P @ eta)  # P η: arrays' deflection
         arm_mass = float(self.node_mass.sum() + self.section.rho_A * self.element_lengths.sum())
         arm_first = (self.node_mass[:, None] * q[self.node_dofs[:, :3]]).sum(0)
         if self.n_arms:
