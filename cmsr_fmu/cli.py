@@ -14,6 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from . import config as config_mod
+from .equilibrium import EquilibriumError
 from .simulation import InputError, NewtonDivergence, Simulation
 
 EXIT_OK, EXIT_FAILED, EXIT_USAGE = 0, 1, 2
@@ -149,6 +150,14 @@ def cmd_design(args) -> int:
     return EXIT_OK
 
 
+def cmd_build_fmu(args) -> int:
+    from .fmu.build import build_fmu
+
+    path = build_fmu(Path(args.config) if args.config else default_model(), Path(args.output))
+    print(f"wrote {path}")
+    return EXIT_OK
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="cmsr", description="Continuum-manipulator space robot dynamics (cmsr-fmu).")
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
@@ -186,6 +195,17 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--vary", required=True, metavar="KEY=START:STOP:N", help="parameter range (linear grid)")
     p.add_argument("--json", action="store_true", help="machine-readable JSON on stdout")
     p.set_defaults(execute=cmd_design)
+
+    from . import statespace
+
+    statespace.register_cli(sub)
+    p = sub.add_parser("build-fmu", help="build CMSR.fmu (FMI 2.0 co-simulation) from a model file",
+                       description="Build the FMU with pythonfmu; the model file fixes the structure.",
+                       epilog="example:\n  cmsr build-fmu --config models/cantilever_arm.toml --output out/CMSR.fmu",
+                       formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--config", default=None, help="model file (default: the embedded paper case)")
+    p.add_argument("--output", default="models/CMSR.fmu", help="FMU to write (default: %(default)s)")
+    p.set_defaults(execute=cmd_build_fmu)
     return parser
 
 
@@ -199,7 +219,7 @@ def main(argv: list[str] | None = None) -> int:
     except InputError as exc:
         sys.stderr.write(f"cmsr {args.command}: bad input: {exc}\n")
         return EXIT_USAGE
-    except NewtonDivergence as exc:
+    except (NewtonDivergence, EquilibriumError) as exc:
         sys.stderr.write(f"cmsr {args.command}: simulation failed: {exc}\n")
         return EXIT_FAILED
 

@@ -32,7 +32,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from cmsr_fmu.derivatives import complex_step_jacobian
+from ..derivatives import complex_step_jacobian
 
 __all__ = [
     "GAUSS_POINTS",

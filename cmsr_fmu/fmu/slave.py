@@ -1,0 +1,391 @@
+"""FMI 2.0 co-simulation slave (pythonfmu 0.7): a thin adapter over :class:`Simulation`.
+
+The variables come from :func:`cmsr_fmu.variables.table` of the model file bundled in the FMU
+(``resources/model.toml``); value reference = table position.  ``__init__`` only registers
+them with the model file's values as start values (pythonfmu instantiates the class at build
+time and again on ``fmi2Reset``).  Leaving initialization mode builds the configuration from
+the parameter values (``config.with_overrides``) and the :class:`Simulation`; parameters are
+``fixed`` afterwards.  The initial accelerations are consistent with the inputs' values at
+initialization.
+
+``do_step(t, h)`` checks that ``t`` is the FMU's time, holds the inputs constant and calls
+``Simulation.advance(t + h)`` (internal steps of at most ``solver.step``, the last one landing
+on ``t + h``).  Status mapping - pythonfmu 0.7 turns every Python exception into fmi2Fatal and
+``do_step`` returning False into fmi2Discard; fmi2Error cannot be returned from Python:
+
+=========================================  =======================================================
+Newton divergence                           fmi2Discard, state restored to ``t`` (retry smaller)
+NaN/inf input                               fmi2Discard without stepping, error logged naming it
+negative cable tension                      clamped to 0, warning logged (once per excursion)
+wrong communication point, step < 0,        fmi2Discard, error logged, nothing changed
+doStep before initialization
+unexpected exception in doStep (a bug)      fmi2Discard, state restored, traceback logged
+invalid parameter or input at               every violated rule logged (naming the variable), then
+fmi2ExitInitializationMode                  fmi2Fatal (the only failure status Python can give)
+bad state in fmi2SetFMUstate                fmi2Fatal with the reason
+setting an output or a fixed parameter      ignored, error / warning logged
+after initialization
+=========================================  =======================================================
+
+Messages go to the FMU logger (pythonfmu forwards them only when the master enabled debug
+logging) and to the Python logger ``cmsr_fmu.fmu`` (warnings and errors then reach stderr of
+in-process masters).  Before re-raising, :meth:`_raise_fatal` compensates pythonfmu 0.7's
+double release of the instance after a Python exception, so a master that still calls
+``fmi2FreeInstance`` after fmi2Fatal does not corrupt the interpreter.
+
+FMU state (``fmi2GetFMUstate``/``fmi2SerializeFMUstate``): the variable values plus
+``Simulation.get_state()`` (integrator vectors incl. the acceleration-like ``a`` and the
+multipliers, Newton-matrix point, last step info), pickled.  Restore-and-continue is bitwise
+identical, also in another process with the same FMU; a state from another build is refused.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import logging
+import math
+import pickle
+import traceback
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from pythonfmu import DefaultExperiment, Fmi2Causality, Fmi2Initial, Fmi2Slave, Fmi2Variability, Real
+from pythonfmu.enums import Fmi2Status
+
+from .. import config as config_mod
+from .. import variables as variables_mod
+from ..simulation import InputError, NewtonDivergence, Simulation
+from . import model_description
+
+MODEL_FILE = "model.toml"
+STATE_FORMAT = "cmsr-fmu-state/1"
+LOGGER = logging.getLogger("cmsr_fmu.fmu")
+_PY_LEVEL = {Fmi2Status.ok: logging.INFO, Fmi2Status.warning: logging.WARNING, Fmi2Status.discard: logging.WARNING,
+             Fmi2Status.error: logging.ERROR, Fmi2Status.fatal: logging.CRITICAL}
+
+
+class ParameterError(ValueError):
+    """Invalid parameter or input values at initialization (``messages`` lists each rule)."""
+
+    def __init__(self, messages: list[str]):
+        self.messages = list(messages)
+        super().__init__("invalid parameters: " + "; ".join(self.messages))
+
+
+def hold_namespace(namespace: dict) -> None:
+    """Keep the FMU entry script's namespace alive; called at the script's top level.
+
+    pythonfmu 0.7's C wrapper executes the script once more on every ``fmi2Instantiate`` (to
+    find the slave class) and then releases a *borrowed* reference to the module's namespace,
+    so after the first instance the namespace is freed and the next ``fmi2Instantiate`` fails or
+    crashes.  Taking one reference per execution of the script balances that release.
+    """
+    ctypes.pythonapi.Py_IncRef(ctypes.py_object(namespace))
+
+
+class CMSRSlave(Fmi2Slave):
+    """The CMSR co-simulation slave; the FMU's script subclasses it as ``CMSR``."""
+
+    author = "cmsr-fmu"
+    description = ("Continuum-manipulator space robot: rigid base, flexible solar arrays and cable-driven "
+                   "continuum arms (generalized-alpha, FMI 2.0 co-simulation)")
+    build_id = "dev"  # set by the generated FMU script: the bundled package is cmsr_fmu_<build_id>
+
+    def __init__(self, **kwargs):
+        super().__init__(**kwargs)
+        self.modelName = "CMSR"
+        # pythonfmu's C wrapper passes ``logger``; then exceptions are turned into fmi2Fatal
+        self._hosted = "logger" in kwargs
+        path = kwargs.get("model_file") or Path(self.resources or ".") / MODEL_FILE
+        cfg = config_mod.load(path)
+        self._model_cfg = cfg
+        self.default_experiment = DefaultExperiment(start_time=0.0, stop_time=cfg.simulation.stop_time,
+                                                    step_size=cfg.simulation.output_interval)
+        self._table = variables_mod.table(cfg)
+        self._values = np.array([math.nan if v.start is None else v.start for v in self._table])
+        causality = np.array([v.causality for v in self._table])
+        self._is_output = causality == "output"
+        self._outputs = np.flatnonzero(self._is_output)
+        self._inputs = np.flatnonzero(causality == "input")
+        self._parameters = np.flatnonzero(causality == "parameter")
+        by_source: dict[str, list[int]] = {}
+        for vr, v in enumerate(self._table):
+            by_source.setdefault(v.source, []).append(vr)
+        self._tension_vrs = np.array(by_source.get("tensions", []), dtype=int).reshape(
+            cfg.arm.count, cfg.cables_per_arm)
+        self._force_vrs = np.array(by_source["base_force"])
+        self._torque_vrs = np.array(by_source["base_torque"])
+        self._parameter_keys = [(key, np.array(vrs), self._table[vrs[0]].index != ())
+                                for key, vrs in by_source.items() if self._table[vrs[0]].causality == "parameter"]
+        for vr, v in enumerate(self._table):
+            self.register_variable(Real(
+                v.name, start=v.start, description=v.description, causality=getattr(Fmi2Causality, v.causality),
+                variability=getattr(Fmi2Variability, v.variability),
+                initial=None if v.initial is None else getattr(Fmi2Initial, v.initial),
+                getter=lambda vr=vr: self._values[vr], setter=lambda x, vr=vr: self.set_real([vr], [x])),
+                nested=False)
+        self._start_time = 0.0
+        self._initialized = False
+        self._sim: Simulation | None = None
+        self._sim_parameters: tuple | None = None  # parameter values the simulation was built with
+        self._sim_inputs: tuple | None = None  # and input values (initial accelerations, equilibrium)
+        self._outputs_valid = False
+        self._clamped: set[int] = set()
+
+    # ----- model description --------------------------------------------------------------
+    def to_xml(self, model_options: dict[str, str] | None = None):
+        return model_description.decorate(super().to_xml(model_options or {}), self._table)
+
+    # ----- logging ---------------------------------------------------------------------------
+    def _report(self, message: str, status: Fmi2Status = Fmi2Status.ok) -> None:
+        self.log(message, status)
+        LOGGER.log(_PY_LEVEL[status], "%s: %s", self.instance_name, message)
+
+    def _raise_fatal(self, exc: BaseException) -> None:
+        """Raise ``exc`` out of an FMI call (pythonfmu makes it fmi2Fatal).  pythonfmu 0.7's
+        exception handler releases the instance, its log queue and the class, and
+        ``fmi2FreeInstance`` releases them again: take one extra reference to each first."""
+        if self._hosted:
+            for obj in (self, self.log_queue, type(self)):
+                ctypes.pythonapi.Py_IncRef(ctypes.py_object(obj))
+        raise exc
+
+    def _bug(self, where: str) -> str:
+        text = f"{where}: unexpected error (a bug in cmsr-fmu, please report it):\n{traceback.format_exc()}"
+        self._report(text, Fmi2Status.error)
+        return text
+
+    # ----- configuration ---------------------------------------------------------------------
+    def _parameter_values(self) -> tuple:
+        return tuple(self._values[self._parameters].tolist())
+
+    def _input_values(self) -> tuple:
+        return tuple(self._values[self._inputs].tolist())
+
+    def _input_arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        v = self._values
+        return v[self._tension_vrs], v[self._force_vrs], v[self._torque_vrs]
+
+    def _check_inputs(self) -> list[str]:
+        """Messages for non-finite inputs; warns about (and clamps later) negative tensions."""
+        values = self._values
+        bad = [f"input {self._table[vr].name} = {float(values[vr])!r}: must be a finite number"
+               for vr in self._inputs[~np.isfinite(values[self._inputs])].tolist()]
+        tensions = self._tension_vrs.ravel()
+        if self._clamped or (values[tensions] < 0).any():
+            for vr in tensions.tolist():
+                x = float(values[vr])
+                if x < 0 and vr not in self._clamped:
+                    self._clamped.add(vr)
+                    self._report(f"input {self._table[vr].name} = {x!r} N < 0: a cable cannot push, clamped to "
+                                 "0 N (warned once until it is >= 0 again)", Fmi2Status.warning)
+                elif x >= 0:
+                    self._clamped.discard(vr)
+        return bad
+
+    def _inputs_for_simulation(self) -> dict[str, Any]:
+        tensions, force, torque = self._input_arrays()
+        return {"tensions": np.maximum(tensions, 0.0), "base_force": force, "base_torque": torque}
+
+    def _config(self) -> config_mod.ModelConfig:
+        """The model file's configuration with the current parameter and input values."""
+        overrides: dict[str, Any] = {}
+        for key, vrs, is_vector in self._parameter_keys:
+            values = self._values[vrs].tolist()
+            overrides[key] = values if is_vector else values[0]
+        inputs = self._inputs_for_simulation()
+        overrides["inputs.tensions"] = inputs["tensions"].tolist()
+        overrides["inputs.base_force"] = inputs["base_force"].tolist()
+        overrides["inputs.base_torque"] = inputs["base_torque"].tolist()
+        return config_mod.with_overrides(self._model_cfg, overrides)
+
+    def _fmu_names(self, message: str) -> str:
+        """Append the FMU names of a 3-vector key that a config message starts with."""
+        for key, _, is_vector in self._parameter_keys:
+            if is_vector and message.startswith(key + " ="):
+                return f"{message} [FMU parameters {key}.x, {key}.y, {key}.z]"
+        return message
+
+    def _build(self) -> Simulation:
+        """Build the simulation for the current values (raises ParameterError naming every violated rule)."""
+        messages = self._check_inputs()
+        if messages:
+            raise ParameterError(messages)
+        try:
+            cfg = self._config()
+        except config_mod.ConfigError as exc:
+            raise ParameterError([self._fmu_names(m) for m in exc.messages]) from None
+        sim = Simulation(cfg, t0=self._start_time)
+        self._sim, self._sim_parameters, self._sim_inputs = sim, self._parameter_values(), self._input_values()
+        self._outputs_valid = False
+        return sim
+
+    # ----- FMI: initialization -----------------------------------------------------------------
+    def setup_experiment(self, start_time: float, stop_time: float | None = None, tolerance: float | None = None):
+        self._start_time = float(start_time)
+
+    def enter_initialization_mode(self):
+        pass
+
+    def exit_initialization_mode(self):
+        try:
+            self._build()
+        except ParameterError as exc:
+            for message in exc.messages:
+                self._report(f"fmi2ExitInitializationMode: {message}", Fmi2Status.error)
+            self._raise_fatal(exc)
+        except Exception as exc:
+            self._bug("fmi2ExitInitializationMode")
+            self._raise_fatal(exc)
+        self._initialized = True
+
+    def terminate(self):
+        pass
+
+    # ----- FMI: values ---------------------------------------------------------------------------
+    def get_real(self, vrs: list[int]) -> list[float]:
+        try:
+            index = np.asarray(vrs, dtype=int)
+            if not self._outputs_valid and self._is_output[index].any():
+                self._refresh_outputs()
+            return self._values[index].tolist()
+        except Exception:
+            self._bug(f"fmi2GetReal({list(vrs)})")
+            return [math.nan] * len(vrs)
+
+    def _refresh_outputs(self) -> None:
+        sim = self._sim
+        if sim is None or (not self._initialized and (self._sim_parameters, self._sim_inputs)
+                           != (self._parameter_values(), self._input_values())):
+            try:  # outputs asked for in initialization mode: a provisional build
+                sim = self._build()
+            except ParameterError as exc:
+                self._report("outputs are not available yet: " + "; ".join(exc.messages), Fmi2Status.warning)
+                self._values[self._outputs] = math.nan
+                return
+        self._values[self._outputs] = sim.output_vector()
+        self._outputs_valid = True
+
+    def set_real(self, vrs: list[int], values: list[float]) -> None:
+        try:
+            for vr, x in zip(vrs, values, strict=True):
+                var = self._table[vr]
+                if var.causality == "input":
+                    self._values[vr] = x
+                    if not self._initialized:  # initial outputs may depend on them (initial_equilibrium)
+                        self._outputs_valid = False
+                elif var.causality == "parameter":
+                    if self._initialized:
+                        if x != self._values[vr]:
+                            self._report(f"fmi2SetReal: {var.name} is a fixed parameter, the change to {x!r} after "
+                                         "initialization is ignored (reset the FMU to change it)",
+                                         Fmi2Status.warning)
+                    else:
+                        self._values[vr] = x
+                        self._outputs_valid = False
+                else:
+                    self._report(f"fmi2SetReal: {var.name} is an output and cannot be set", Fmi2Status.error)
+        except Exception:
+            self._bug(f"fmi2SetReal({list(vrs)})")
+
+    # ----- FMI: stepping -------------------------------------------------------------------------
+    def do_step(self, current_time: float, step_size: float) -> bool:
+        sim = self._sim
+        saved = None
+        try:
+            if not self._initialized or sim is None:
+                self._report("fmi2DoStep called before fmi2ExitInitializationMode", Fmi2Status.error)
+                return False
+            t, h = float(current_time), float(step_size)
+            if not (math.isfinite(h) and h >= 0.0):
+                self._report(f"fmi2DoStep: communication step {h!r} must be finite and >= 0", Fmi2Status.error)
+                return False
+            if not math.isclose(t, sim.time, rel_tol=1e-9, abs_tol=1e-12):
+                self._report(f"fmi2DoStep: communication point t = {t!r} but the FMU is at t = {sim.time!r} "
+                             "(use fmi2SetFMUstate to go back in time)", Fmi2Status.error)
+                return False
+            messages = self._check_inputs()
+            if messages:
+                self._report(f"fmi2DoStep at t = {t!r}: " + "; ".join(messages) + " (no step taken)",
+                             Fmi2Status.error)
+                return False
+            try:
+                sim.set_inputs(**self._inputs_for_simulation())
+            except InputError as exc:
+                self._report(f"fmi2DoStep at t = {t!r}: {exc} (no step taken)", Fmi2Status.error)
+                return False
+            saved = sim.get_state()
+            self._outputs_valid = False
+            try:
+                sim.advance(t + h)
+            except NewtonDivergence as exc:
+                self._report(f"fmi2DoStep from t = {t!r} by {h!r}: {exc}; state restored to t = {t!r}, retry with "
+                             "a smaller communication step (or smaller solver.step)", Fmi2Status.discard)
+                return False
+            return True
+        except Exception:
+            self._bug(f"fmi2DoStep({current_time!r}, {step_size!r})")
+            if saved is not None:
+                try:
+                    sim.set_state(saved)
+                    self._report(f"state restored to t = {sim.time!r}", Fmi2Status.error)
+                except Exception:
+                    self._bug("restoring the state after a failed step")
+            return False
+
+    # ----- FMI: state --------------------------------------------------------------------------
+    def _get_fmu_state(self) -> dict[str, Any]:
+        try:
+            return {"format": STATE_FORMAT, "build": self.build_id, "values": self._values.copy(),
+                    "initialized": self._initialized, "start_time": self._start_time,
+                    "parameters": self._sim_parameters, "clamped": set(self._clamped),
+                    "simulation": None if self._sim is None else self._sim.get_state()}
+        except Exception as exc:
+            self._bug("fmi2GetFMUstate")
+            self._raise_fatal(exc)
+
+    def _set_fmu_state(self, state: dict[str, Any]) -> None:
+        problem = self._state_problem(state)
+        if problem:
+            self._report(f"fmi2SetFMUstate: {problem}", Fmi2Status.error)
+            self._raise_fatal(ValueError(problem))
+        try:
+            self._values = state["values"].copy()
+            self._start_time = state["start_time"]
+            self._clamped = set(state["clamped"])
+            saved = state["simulation"]
+            if saved is None:
+                self._sim, self._sim_parameters = None, None
+            else:
+                if self._sim is None or self._sim_parameters != state["parameters"]:
+                    self._build()
+                self._sim.set_state(saved)
+            self._initialized = state["initialized"]
+            self._outputs_valid = False
+        except Exception as exc:
+            self._bug("fmi2SetFMUstate")
+            self._raise_fatal(exc)
+
+    def _state_problem(self, state: Any) -> str | None:
+        if not isinstance(state, dict) or state.get("format") != STATE_FORMAT:
+            reason = state.get("error") if isinstance(state, dict) else None
+            return f"not a CMSR FMU state ({reason or type(state).__name__})"
+        if state["build"] != self.build_id:
+            return (f"the state comes from another CMSR.fmu build ({state['build']}, this is {self.build_id}); "
+                    "states can only be restored into the FMU that produced them")
+        if len(state["values"]) != len(self._values):
+            return "the state has a different number of variables"
+        return None
+
+    @staticmethod
+    def _fmu_state_to_bytes(state: dict[str, Any]) -> bytes:
+        return pickle.dumps(state, protocol=pickle.HIGHEST_PROTOCOL)
+
+    @staticmethod
+    def _fmu_state_from_bytes(data: bytes) -> dict[str, Any]:
+        # Never raise here (no instance to compensate pythonfmu's release): fmi2SetFMUstate reports it.
+        try:
+            return pickle.loads(data)
+        except Exception as exc:
+            return {"format": None, "error": f"cannot deserialize: {exc!r}"}

@@ -1,0 +1,84 @@
+"""Per-doStep cost of CMSR.fmu in FMPy against the direct Python API, same steps and outputs.
+
+    python examples/fmu_overhead.py [--model models/paper_case.toml] [--steps 200] [--step 0.005]
+
+(``arm[1].cable[1].tension`` = 0.2 N on both sides.)
+
+Both sides take the same communication steps (one internal step each by default), set the same
+inputs and read every output after each step; the difference is the FMI adapter (ctypes,
+pythonfmu's C wrapper, value-reference lists) plus the slave's own bookkeeping.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+HERE = Path(__file__).resolve().parent
+sys.path.insert(0, str(HERE.parent))  # run from a checkout without installing
+
+
+def measure(model: Path, fmu: Path, steps: int = 200, step: float = 0.005,
+            tension_value: float = 0.2) -> dict[str, float]:
+    """Seconds per step: ``fmu``, ``direct`` and the ``overhead`` (their difference)."""
+    import numpy as np
+    from fmpy import extract, read_model_description
+    from fmpy.fmi2 import FMU2Slave
+
+    from cmsr_fmu import config
+    from cmsr_fmu.simulation import Simulation
+
+    md = read_model_description(str(fmu))
+    vr = {v.name: v.valueReference for v in md.modelVariables}
+    outputs = [vr[v.name] for v in md.modelVariables if v.causality == "output"]
+    tension = vr["arm[1].cable[1].tension"]
+    unzipdir = extract(str(fmu))
+    slave = FMU2Slave(guid=md.guid, unzipDirectory=unzipdir, modelIdentifier="CMSR", instanceName="overhead")
+    slave.instantiate()
+    slave.setupExperiment(startTime=0.0)
+    slave.enterInitializationMode()
+    slave.exitInitializationMode()
+    sim = Simulation(config.load(model))
+    tensions = np.zeros((sim.system.n_arms, sim.cfg.cables_per_arm))
+
+    fmu_time = direct_time = 0.0
+    for k in range(steps):  # interleaved, so that load from other processes hits both alike
+        start = time.perf_counter()
+        slave.setReal([tension], [tension_value])
+        slave.doStep(currentCommunicationPoint=k * step, communicationStepSize=step)
+        slave.getReal(outputs)
+        middle = time.perf_counter()
+        tensions[0, 0] = tension_value
+        sim.set_inputs(tensions=tensions)
+        sim.advance((k + 1) * step)
+        sim.output_vector()
+        fmu_time += middle - start
+        direct_time += time.perf_counter() - middle
+    fmu_time /= steps
+    direct_time /= steps
+    slave.terminate()
+    slave.freeInstance()
+    return {"fmu": fmu_time, "direct": direct_time, "overhead": fmu_time - direct_time}
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--model", default=str(HERE.parent / "models" / "paper_case.toml"))
+    parser.add_argument("--steps", type=int, default=200)
+    parser.add_argument("--step", type=float, default=0.005, help="communication step in s")
+    args = parser.parse_args(argv)
+    from cmsr_fmu.fmu.build import build_fmu
+
+    with tempfile.TemporaryDirectory() as tmp:
+        fmu = build_fmu(args.model, Path(tmp) / "CMSR.fmu")
+        r = measure(Path(args.model), fmu, args.steps, args.step)
+    print(f"per step: FMU {1e3 * r['fmu']:.3f} ms, direct API {1e3 * r['direct']:.3f} ms, "
+          f"overhead {1e3 * r['overhead']:.3f} ms ({100 * r['overhead'] / r['direct']:.1f} %)")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

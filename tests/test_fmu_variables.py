@@ -1,0 +1,120 @@
+"""The FMU variable table (cmsr_fmu/variables.py) against the config schema, the output names
+and the committed docs/variables.md; the model description generated from it."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from xml.etree.ElementTree import tostring
+
+import pytest
+
+from cmsr_fmu import config, variables
+from cmsr_fmu.fmu import model_description
+from cmsr_fmu.fmu.slave import CMSRSlave
+from cmsr_fmu.simulation import output_names
+
+from .conftest import MODELS
+
+DOCS = Path(__file__).resolve().parent.parent / "docs" / "variables.md"
+MODEL_FILES = sorted(MODELS.glob("*.toml"))
+
+
+@pytest.fixture(params=MODEL_FILES, ids=lambda p: p.stem)
+def model(request) -> Path:
+    return request.param
+
+
+@pytest.fixture
+def cfg(model):
+    return config.load(model)
+
+
+def test_docs_variables_md_is_generated_from_the_paper_case():
+    cfg = config.load(MODELS / "paper_case.toml")
+    assert DOCS.read_text() == variables.markdown(cfg, variables.DOCS_MODEL), (
+        "docs/variables.md is stale: python -m cmsr_fmu.variables models/paper_case.toml --output docs/variables.md")
+
+
+def test_names_unique_and_every_unit_defined(cfg):
+    rows = variables.table(cfg)
+    names = [v.name for v in rows]
+    assert len(names) == len(set(names))
+    assert all(v.unit in variables.UNITS and v.description for v in rows)
+
+
+def test_inputs_are_every_cable_tension_and_the_base_wrench(cfg):
+    inputs = [v for v in variables.table(cfg) if v.causality == "input"]
+    tensions = [f"arm[{i}].cable[{j}].tension" for i in range(1, cfg.arm.count + 1)
+                for j in range(1, cfg.cables_per_arm + 1)]
+    wrench = [f"base.{w}.{c}" for w in ("force", "torque") for c in "xyz"]
+    assert [v.name for v in inputs] == tensions + wrench
+    assert all(v.variability == "continuous" and v.start == 0.0 for v in inputs)
+    assert {v.unit for v in inputs if v.source == "base_torque"} == {"N.m"}
+
+
+def test_outputs_are_the_simulation_outputs_in_order(cfg):
+    outputs = [v for v in variables.table(cfg) if v.causality == "output"]
+    assert [v.name for v in outputs] == output_names(cfg)
+    assert [v.index[0] for v in outputs] == list(range(len(outputs)))
+    units = {v.name: v.unit for v in outputs}
+    assert units["base.angular_velocity.x"] == "rad/s"
+    assert units["energy.total"] == "J"
+    assert units["momentum.angular.z"] == "N.m.s"
+
+
+def test_an_output_without_a_pattern_is_an_error():
+    with pytest.raises(KeyError, match="no unit"):
+        variables.describe_output("base.temperature")
+
+
+def test_parameters_are_the_numeric_config_leaves_under_their_dotted_keys(cfg):
+    params = {v.name: v for v in variables.table(cfg) if v.causality == "parameter"}
+    leaves = {key: (value, f) for key, value, f in config.iter_parameters(cfg)}
+    for name, v in params.items():
+        value, f = leaves[v.source]
+        assert v.unit == (f.metadata["unit"] or "1")
+        assert v.start == (value[v.index[0]] if v.index else value)
+        assert name == v.source + (f".{'xyz'[v.index[0]]}" if v.index else "")
+    for key in ("arm.backbone.E", "arm.backbone.nu", "array.E", "arm.module_length", "arm.backbone.diameter",
+                "arm.routing_radius", "array.length", "array.thickness", "base.mass", "base.inertia.x",
+                "arm.tip.mass", "array.damping_ratio", "arm.initial_tip_velocity.z", "base.initial_velocity.x",
+                "solver.step", "solver.rho_inf", "solver.tolerance"):
+        assert key in params, key
+    assert all(v.variability == "fixed" and v.initial == "exact" for v in params.values())
+
+
+def test_structural_settings_stay_in_the_model_file(cfg):
+    only = {key for key, _, _ in variables.model_file_only(cfg)}
+    assert {"arm.count", "arm.modules", "arm.cables_per_module", "array.count", "base.fixed", "inputs.tensions",
+            "solver.max_iterations", "name"} <= only
+    params = {v.source for v in variables.table(cfg) if v.causality == "parameter"}
+    assert not only & params
+    assert only | params == {key for key, _, _ in config.iter_parameters(cfg)}
+
+
+def test_model_description_has_units_exact_starts_and_initial_unknowns(model, cfg):
+    slave = CMSRSlave(instance_name="xml", model_file=model)
+    root = slave.to_xml()
+    rows = variables.table(cfg)
+    assert {u.get("name") for u in root.find("UnitDefinitions")} == {v.unit for v in rows}
+    scalars = root.find("ModelVariables").findall("ScalarVariable")
+    for node, v in zip(scalars, rows, strict=True):
+        real = node.find("Real")
+        assert real.get("unit") == v.unit
+        assert (real.get("start") is None) == (v.start is None)
+        if v.start is not None:
+            assert float(real.get("start")) == v.start
+    structure = root.find("ModelStructure")
+    outputs = [str(i + 1) for i, v in enumerate(rows) if v.causality == "output"]
+    assert [u.get("index") for u in structure.find("Outputs")] == outputs
+    assert all(u.get("dependencies") == "" for u in structure.find("Outputs"))
+    assert [u.get("index") for u in structure.find("InitialUnknowns")] == outputs
+    tags = [child.tag for child in root]
+    assert tags == sorted(tags, key=model_description._ORDER.index)
+    assert b"CoSimulation" in tostring(root)
+
+
+def test_markdown_lists_every_variable(cfg):
+    text = variables.markdown(cfg, f"models/{cfg.name}.toml")
+    for v in variables.table(cfg):
+        assert f"`{v.name}`" in text
