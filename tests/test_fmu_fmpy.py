@@ -5,6 +5,8 @@ in the loop, communication-step independence and failure statuses."""
 from __future__ import annotations
 
 import csv
+import os
+import shutil
 import subprocess
 import sys
 import textwrap
@@ -74,6 +76,21 @@ def test_fmpy_info_and_simulate_from_the_command_line(tmp_path):
     assert sim.returncode == 0, sim.stderr
     rows = list(csv.reader(out.open()))
     assert rows[0][0] == "time" and float(rows[-1][0]) == pytest.approx(0.2)
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(shutil.which("valgrind") is None, reason="needs valgrind")
+def test_no_use_after_free_in_pythonfmu_teardown(tmp_path):
+    # pythonfmu 0.7's binary resets a static shared_ptr after its destructor ran; whether the heap
+    # corruption aborts the process depends on memory layout (it did in a fresh venv), so check
+    # deterministically with valgrind that the slave's atexit guard removes the invalid access.
+    env = dict(os.environ, PYTHONMALLOC="malloc")
+    p = subprocess.run(["valgrind", "--num-callers=8", sys.executable, "-m", "fmpy", "simulate",
+                        str(built_fmu(CANTILEVER)), "--stop-time", "0.02", "--output-file", str(tmp_path / "o.csv")],
+                       capture_output=True, text=True, timeout=900, env=env)
+    assert p.returncode == 0, p.stderr[-2000:]
+    assert "finalizePythonInterpreter" not in p.stderr
+    assert "Invalid free" not in p.stderr and "Invalid write" not in p.stderr
 
 
 @pytest.mark.slow

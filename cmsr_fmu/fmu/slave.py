@@ -41,10 +41,13 @@ identical, also in another process with the same FMU; a state from another build
 
 from __future__ import annotations
 
+import atexit
 import ctypes
 import logging
 import math
+import os
 import pickle
+import sys
 import traceback
 from pathlib import Path
 from typing import Any
@@ -84,6 +87,37 @@ def hold_namespace(namespace: dict) -> None:
     ctypes.pythonapi.Py_IncRef(ctypes.py_object(namespace))
 
 
+_GUARDED_BINARIES: set[str] = set()
+
+
+def guard_pythonfmu_teardown(resources: str | None, model_identifier: str) -> None:
+    """Work around a use-after-free in pythonfmu 0.7's binary at process exit.
+
+    The binary keeps its interpreter state in a static ``std::shared_ptr`` and resets it once more
+    from an ``__attribute__((destructor))`` function, which runs after the C++ static destructors
+    have already destroyed that pointer: at exit the heap is corrupted (glibc aborts with
+    "free(): corrupted unsorted chunks", seen with ``fmpy simulate``; valgrind shows the read in
+    ``finalizePythonInterpreter``).  Calling the binary's own ``finalizePythonInterpreter`` from a
+    Python ``atexit`` handler, while everything is still alive, drops the static reference cleanly
+    and makes both later resets no-ops.  The ``RTLD_NOLOAD`` handle also pins the library so that
+    it cannot be unloaded before the handler runs.  Linux only (the FMU ships linux64 and win64;
+    on Windows the same reset runs from ``DllMain`` and was not observed to fail).
+    """
+    if not sys.platform.startswith("linux") or not resources:
+        return
+    binary = str(Path(resources).parent / "binaries" / "linux64" / f"{model_identifier}.so")
+    if binary in _GUARDED_BINARIES:
+        return
+    try:
+        finalize = ctypes.CDLL(binary, mode=os.RTLD_NOLOAD | os.RTLD_NOW).finalizePythonInterpreter
+    except (OSError, AttributeError):  # not loaded by this process (in-process tests) or another wrapper
+        return
+    finalize.restype = None
+    finalize.argtypes = []
+    atexit.register(finalize)
+    _GUARDED_BINARIES.add(binary)
+
+
 class CMSRSlave(Fmi2Slave):
     """The CMSR co-simulation slave; the FMU's script subclasses it as ``CMSR``."""
 
@@ -97,6 +131,8 @@ class CMSRSlave(Fmi2Slave):
         self.modelName = "CMSR"
         # pythonfmu's C wrapper passes ``logger``; then exceptions are turned into fmi2Fatal
         self._hosted = "logger" in kwargs
+        if self._hosted:
+            guard_pythonfmu_teardown(self.resources, self.modelName)
         path = kwargs.get("model_file") or Path(self.resources or ".") / MODEL_FILE
         cfg = config_mod.load(path)
         self._model_cfg = cfg
