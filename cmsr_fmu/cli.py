@@ -196,9 +196,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", action="store_true", help="machine-readable JSON on stdout")
     p.set_defaults(execute=cmd_design)
 
-    from . import statespace
+    from . import cli_studies, statespace
 
     statespace.register_cli(sub)
+    cli_studies.register(sub)
     p = sub.add_parser("build-fmu", help="build CMSR.fmu (FMI 2.0 co-simulation) from a model file",
                        description="Build the FMU with pythonfmu; the model file fixes the structure.",
                        epilog="example:\n  cmsr build-fmu --config models/cantilever_arm.toml --output out/CMSR.fmu",

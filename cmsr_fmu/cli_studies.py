@@ -1,0 +1,401 @@
+"""``cmsr sweep``, ``cmsr plot`` and ``cmsr snapshot``: parameter studies and pictures.
+
+``register(sub)`` adds the three subcommands to the ``cmsr`` parser's subparsers (built with
+``parser_class=_Parser``); ``main(argv)`` runs them on their own (``python -m
+cmsr_fmu.cli_studies``) with the same exit codes as ``cmsr``: 0 success, 1 a simulation
+failed (for ``sweep``: at least one point failed), 2 usage or bad input.
+"""
+
+from __future__ import annotations
+
+import argparse
+import functools
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from . import config as config_mod
+from .cli import EXIT_FAILED, EXIT_OK, EXIT_USAGE, _add_config_args, _load, _Parser
+from .simulation import InputError, NewtonDivergence
+
+_RAW = argparse.RawDescriptionHelpFormatter
+
+
+def _sweep_mod():
+    from cmsr_fmu.studies import sweep as sweep_mod  # cmsr_fmu/studies/sweep.py
+
+    return sweep_mod
+
+
+def _usage_errors(func):
+    """Sweep/plot request errors exit 2 with a one-line reason, like ConfigError in ``cmsr``."""
+
+    @functools.wraps(func)
+    def wrapper(args):
+        from .plots import PlotError
+
+        try:
+            return func(args)
+        except (_sweep_mod().SweepError, PlotError) as exc:
+            sys.stderr.write(f"cmsr {args.command}: {exc}\n")
+            return EXIT_USAGE
+
+    return wrapper
+
+
+# ---------------------------------------------------------------------------------------------
+# cmsr sweep
+# ---------------------------------------------------------------------------------------------
+@_usage_errors
+def cmd_sweep(args) -> int:
+    sw = _sweep_mod()
+    if args.list_metrics:
+        for name, m in sw.METRICS.items():
+            default = " (default)" if name in sw.DEFAULT_METRICS else ""
+            print(f"{name:22} [{m.unit or '-'}] {m.doc}{default}")
+        return EXIT_OK
+    if args.vary and args.points:
+        raise sw.SweepError("give --vary or --points, not both")
+    if not args.vary and not args.points:
+        raise sw.SweepError("nothing to sweep: give --vary KEY=START:STOP:N (repeatable) or --points FILE")
+    vary = None
+    if args.vary:
+        vary = {}
+        for text in args.vary:
+            key, values = sw.parse_vary(text)
+            if key in vary:
+                raise sw.SweepError(f"--vary {key} given twice")
+            vary[key] = values
+    cfg = _load(args)
+    rows = sw.sweep(cfg, vary=vary, points=args.points, metrics=args.metric or None, stop_time=args.stop_time,
+                    workers=args.workers, scheduler=args.scheduler, out=args.out,
+                    progress=False if args.quiet else None, output_interval=args.output_interval,
+                    retry_failed=args.retry_failed, histories=args.save_histories)
+    keys = sw.sweep_keys(rows)
+    metrics = [m for m in (args.metric or sw.DEFAULT_METRICS)]
+    print(_table(rows, keys, metrics))
+    failed = [r for r in rows if r["status"] != "ok"]
+    where = f"{args.out}" if args.out else "(no --out file)"
+    print(f"{len(rows)} points, {len(failed)} failed; results in {where}")
+    for r in failed:
+        print(f"  point {r['point']} ({', '.join(f'{k}={r[k]}' for k in keys)}): {r['error']}", file=sys.stderr)
+    return EXIT_FAILED if failed else EXIT_OK
+
+
+def _table(rows, keys, metrics) -> str:
+    def fmt(v):
+        if isinstance(v, float):
+            return f"{v:.5g}"
+        return str(v)
+
+    head = [*keys, *metrics, "status"]
+    body = [[fmt(r.get(c, "")) for c in head] for r in rows]
+    widths = [max(len(h), *(len(b[i]) for b in body)) for i, h in enumerate(head)]
+    lines = ["  ".join(h.rjust(w) for h, w in zip(head, widths, strict=True))]
+    lines += ["  ".join(c.rjust(w) for c, w in zip(b, widths, strict=True)) for b in body]
+    return "\n".join(lines)
+
+
+# ---------------------------------------------------------------------------------------------
+# cmsr plot
+# ---------------------------------------------------------------------------------------------
+def _is_sweep_csv(path: Path) -> bool:
+    try:
+        with open(path) as fh:
+            header = fh.readline().strip().split(",")
+    except OSError:
+        return False
+    return "status" in header and "point" in header
+
+
+@_usage_errors
+def cmd_plot(args) -> int:
+    from . import plots
+
+    path = Path(args.result)
+    if not path.is_file():
+        raise plots.PlotError(f"{path}: file not found")
+    out = Path(args.out) if args.out else path.with_suffix(".png")
+    if args.sweep or args.metric or _is_sweep_csv(path):
+        if not _is_sweep_csv(path):
+            raise plots.PlotError(f"{path}: --sweep/--metric need a `cmsr sweep` results CSV")
+        if args.vars:
+            raise plots.PlotError("--vars is for time histories; a sweep plot takes --sweep and --metric")
+        axes = {}
+        for text in args.sweep or []:
+            axis, _, key = text.rpartition("=")
+            axis = axis or "x"
+            if axis not in ("x", "y") or not key:
+                raise plots.PlotError(f"--sweep {text!r}: expected x=KEY or y=KEY")
+            axes[axis] = key
+        plots.plot_sweep(path, x=axes.get("x"), y=axes.get("y"), metrics=args.metric or None, out=out,
+                         title=args.title)
+    else:
+        plots.plot_history(path, vars=args.vars or None, out=out, title=args.title)
+    print(f"wrote {out}")
+    return EXIT_OK
+
+
+# ---------------------------------------------------------------------------------------------
+# cmsr snapshot
+# ---------------------------------------------------------------------------------------------
+def parse_times(tokens) -> list[float]:
+    """``["0", "5", "10"]``, ``["0,5,10"]`` or ``["0:20:5"]`` (START:STOP:N) -> sorted times."""
+    from .plots import PlotError
+
+    out: list[float] = []
+    try:
+        for tok in tokens:
+            for part in (p for p in tok.split(",") if p.strip()):
+                if ":" in part:
+                    a, b, n = part.split(":")
+                    out += list(np.linspace(float(a), float(b), int(n)))
+                else:
+                    out.append(float(part))
+    except ValueError:
+        raise PlotError(f"--times {' '.join(tokens)}: expected numbers (s) or START:STOP:N") from None
+    if any(t < 0 for t in out):
+        raise PlotError("--times: times must be >= 0")
+    return sorted(dict.fromkeys(float(t) for t in out))
+
+
+def _check_against_csv(cfg, states, csv_path: Path) -> list[str]:
+    """Compare the re-simulated tips with the CSV's rows at the same times (warnings)."""
+    from .plots import read_history
+    from .system import CMSRSystem
+
+    names, t, values = read_history(csv_path)
+    col = {n: i for i, n in enumerate(names)}
+    system = CMSRSystem(cfg)
+    warnings = []
+    for time_, q in states:
+        k = int(np.argmin(np.abs(t - time_)))
+        if abs(t[k] - time_) > 1e-9 * max(1.0, time_):
+            continue
+        for a in range(system.n_arms):
+            cols = [f"arm[{a + 1}].tip.position.{c}" for c in "xyz"]
+            if not all(c in col for c in cols):
+                continue
+            csv_tip = values[k, [col[c] for c in cols]]
+            sim_tip = q[system.tip_dofs(a)[:3]]
+            err = float(np.max(np.abs(csv_tip - sim_tip)))
+            if err > 1e-6 + 1e-4 * float(np.max(np.abs(csv_tip))):
+                warnings.append(f"at t = {time_:g} s arm {a + 1}'s tip is {sim_tip.round(6).tolist()} m here but "
+                                f"{csv_tip.round(6).tolist()} m in {csv_path} (off by {err:.3g} m): "
+                                "is this the model (and --set) that produced the CSV?")
+    return warnings
+
+
+@_usage_errors
+def cmd_snapshot(args) -> int:
+    from . import plots
+
+    src = Path(args.source) if args.source else None
+    times = parse_times(args.times) if args.times else None
+    if args.magnify < 0:
+        raise plots.PlotError(f"--magnify {args.magnify}: must be >= 0")
+    view = _view(args.view)
+    csv_source = None
+    if src is not None and src.suffix.lower() == ".npz":  # a states file: draw, no simulation
+        if args.overrides or args.model:
+            raise plots.PlotError("a states file carries its model: --model and --set do not apply")
+        cfg, states = plots.load_states(src)
+        if times is not None:
+            have = np.array([t for t, _ in states])
+            pick = []
+            for t in times:
+                k = int(np.argmin(np.abs(have - t)))
+                if abs(have[k] - t) > 1e-9 * max(1.0, t):
+                    raise plots.PlotError(f"--times {t:g}: not in {src} (it holds t = "
+                                          f"{', '.join(f'{x:g}' for x in have)} s)")
+                pick.append(states[k])
+            states = pick
+    else:
+        if src is not None and src.suffix.lower() == ".csv":  # a results CSV: re-simulate its model
+            if not args.model:
+                raise plots.PlotError(f"{src} is a results CSV: it holds outputs, not the full state; give the model "
+                                      "that produced it with --model FILE (and the same --set) to re-simulate")
+            csv_source = src
+            _, t_csv, _ = plots.read_history(src)
+            if times is None:
+                times = parse_times([f"{t_csv[0]}:{t_csv[-1]}:4"])
+            late = [t for t in times if t > t_csv[-1] + 1e-9]
+            if late:
+                raise plots.PlotError(f"--times {late[0]:g}: after the end of {src} (t = {t_csv[-1]:g} s)")
+            args.config = args.model
+        else:
+            if args.model:
+                raise plots.PlotError("--model is for a results CSV; give the model file as the first argument")
+            args.config = args.source
+        cfg = _load(args)
+        if times is None:
+            times = parse_times([f"0:{cfg.simulation.stop_time}:4"])
+        states = plots.simulate_states(cfg, times, progress=not args.quiet and sys.stderr.isatty())
+        if csv_source is not None:
+            for w in _check_against_csv(cfg, states, csv_source):
+                sys.stderr.write(f"cmsr snapshot: warning: {w}\n")
+    if args.save_states:
+        plots.save_states(args.save_states, cfg, states)
+        print(f"wrote {args.save_states} ({len(states)} states)")
+    if args.out or not args.animate:
+        out = args.out or "results/snapshot.png"
+        plots.plot_snapshot(cfg, states, magnify=args.magnify, out=out, view=view, columns=args.columns)
+        print(f"wrote {out} ({len(states)} views)")
+    if args.animate:
+        n = plots.animate(cfg, states, args.animate, magnify=args.magnify, fps=args.fps, view=view)
+        print(f"wrote {args.animate} ({n} frames)")
+    return EXIT_OK
+
+
+def _view(text: str) -> tuple[float, float]:
+    from .plots import PlotError
+
+    try:
+        elev, azim = (float(v) for v in text.split(","))
+    except ValueError:
+        raise PlotError(f"--view {text!r}: expected ELEV,AZIM in degrees, e.g. 24,-28") from None
+    return elev, azim
+
+
+# ---------------------------------------------------------------------------------------------
+# Registration
+# ---------------------------------------------------------------------------------------------
+SWEEP_EPILOG = """examples:
+  cmsr sweep models/paper_case.toml --vary arm.backbone.E=30e6:150e6:20 \\
+      --set solver.step=0.01 --set "arm.initial_tip_velocity=[0,0,0.5]" \\
+      --stop-time 80 --workers 2 --out results/sweep_E.csv
+  cmsr sweep models/paper_case.toml --vary arm.backbone.E=30e6:150e6:5 \\
+      --vary arm.backbone.diameter=0.03,0.04 --metric edge_amplitude --metric arm_f2 --stop-time 20
+  cmsr sweep models/paper_case.toml --points points.csv --scheduler tcp://10.0.0.5:8786
+  cmsr sweep --list-metrics
+
+Re-running the same command skips the points already in --out (resumable).  Metrics:
+edge_amplitude, beat_period, tip_displacement, array_energy_share, arm_f1, arm_f2 (default),
+array_f1, beat_period_linear, beat_fraction_linear (see --list-metrics).  Exit code 1 when
+a point failed (its row holds the error), 2 for bad usage."""
+
+PLOT_EPILOG = """examples:
+  cmsr plot results/simulate.csv --out results/history.png
+  cmsr plot results/simulate.csv --vars "arm[*].tip.position.z" "array[*].edge.middle" energy.total
+  cmsr plot results/sweep_E.csv --sweep x=arm.backbone.E --metric edge_amplitude --metric arm_f2
+  cmsr plot results/sweep_2d.csv --sweep x=arm.backbone.E --sweep y=arm.backbone.diameter \\
+      --metric edge_amplitude
+
+A `cmsr simulate` CSV gives stacked time histories (one panel per --vars entry: names
+separated by commas, '*' matches anything); a `cmsr sweep` CSV gives metric versus parameter
+(one panel per --metric) or, with --sweep y=KEY, heat maps."""
+
+SNAPSHOT_EPILOG = """examples:
+  cmsr snapshot models/paper_case.toml --set "arm.initial_tip_velocity=[0,0,0.5]" \\
+      --times 0 5 10 15 --magnify 50 --out results/snapshot.png
+  cmsr snapshot models/paper_case.toml --times 0:20:81 --magnify 50 --animate results/robot.gif \\
+      --save-states results/states.npz
+  cmsr snapshot results/states.npz --times 5 10 --magnify 100 --out results/two.png
+  cmsr snapshot results/simulate.csv --model models/paper_case.toml --times 10 20
+
+SOURCE is a model file (simulated to the requested times), a states file written by
+--save-states (drawn as it is; it carries the model), or a `cmsr simulate` CSV, which holds
+outputs only: then --model (and the same --set) gives its model, the model is re-simulated
+and checked against the CSV's tip positions."""
+
+
+def register(sub) -> None:
+    """Add ``sweep``, ``plot`` and ``snapshot`` to the ``cmsr`` subparsers ``sub``."""
+    p = sub.add_parser("sweep", help="parameter sweep: one simulation per point, metrics per point (CSV)",
+                       description="Run a model over a grid of parameter values (or a list of points), one "
+                                   "simulation and linear analysis per point, in a local process pool or on a "
+                                   "Dask cluster; one CSV row per finished point.",
+                       epilog=SWEEP_EPILOG, formatter_class=_RAW)
+    _add_config_args(p)
+    p.add_argument("--vary", action="append", default=[], metavar="KEY=START:STOP:N",
+                   help="varied parameter: N values from START to STOP, or KEY=V1,V2,... (repeatable: full grid)")
+    p.add_argument("--points", default=None, metavar="FILE",
+                   help="instead of --vary: a CSV (header of keys, one point per row) or JSON list of points")
+    p.add_argument("--metric", action="append", default=[], metavar="NAME",
+                   help="metric to compute (repeatable; default: edge_amplitude, beat_period, tip_displacement, "
+                        "array_energy_share, arm_f1, arm_f2)")
+    p.add_argument("--list-metrics", action="store_true", help="list the metrics and exit")
+    p.add_argument("--stop-time", type=float, default=None, help="simulated time per point in s "
+                                                                 "(default: simulation.stop_time)")
+    p.add_argument("--output-interval", type=float, default=None,
+                   help="sampling of the time histories in s (default: simulation.output_interval)")
+    where = p.add_mutually_exclusive_group()
+    where.add_argument("--workers", type=int, default=1, metavar="N",
+                       help="local worker processes (default: %(default)s; 0: one per core)")
+    where.add_argument("--scheduler", default=None, metavar="tcp://HOST:PORT",
+                       help="run on this Dask distributed scheduler instead (needs dask[distributed]; the "
+                            "workers need cmsr-fmu installed)")
+    p.add_argument("--out", default="results/sweep.csv", help="results CSV (default: %(default)s); "
+                                                              "finished points in it are skipped")
+    p.add_argument("--retry-failed", action="store_true", help="run the points that failed before again")
+    p.add_argument("--save-histories", default=None, metavar="DIR",
+                   help="also write each point's time history to DIR/point_NNNN.csv")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(execute=cmd_sweep)
+
+    p = sub.add_parser("plot", help="plot time histories or sweep results (PNG, paper style)",
+                       description="Plot a `cmsr simulate` CSV as stacked time histories, or a `cmsr sweep` "
+                                   "CSV as metric versus parameter / heat map.",
+                       epilog=PLOT_EPILOG, formatter_class=_RAW)
+    p.add_argument("result", help="results CSV (from cmsr simulate or cmsr sweep)")
+    p.add_argument("--vars", nargs="+", default=None, metavar="NAMES",
+                   help="one panel per entry: output names, comma-separated, '*' as wildcard")
+    p.add_argument("--sweep", action="append", default=[], metavar="x=KEY",
+                   help="parameter on the x axis (x=KEY) or, for a heat map, also the y axis (y=KEY)")
+    p.add_argument("--metric", action="append", default=[], metavar="NAME",
+                   help="sweep metric to plot (repeatable: one panel each)")
+    p.add_argument("--title", default=None, help="figure title")
+    p.add_argument("--out", default=None, help="picture file (default: RESULT with .png)")
+    p.set_defaults(execute=cmd_plot)
+
+    p = sub.add_parser("snapshot", help="3D views of the robot at given times (PNG) or an animation (GIF)",
+                       description="Draw the robot (base, deformed arrays, backbones with disks) at the "
+                                   "requested times, the arrays' deflection magnified by K.",
+                       epilog=SNAPSHOT_EPILOG, formatter_class=_RAW)
+    p.add_argument("source", nargs="?", default=None, metavar="CONFIG|RESULT",
+                   help="model file (default: the embedded paper case), states file (.npz) or results CSV")
+    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                   help="override a model parameter (repeatable)")
+    p.add_argument("--model", default=None, help="model file of a results CSV")
+    p.add_argument("--times", nargs="+", default=None, metavar="T",
+                   help="times in s (numbers or START:STOP:N; default: 4 over the run)")
+    p.add_argument("--magnify", type=float, default=1.0, metavar="K",
+                   help="multiply the arrays' deflection by K (default: %(default)s)")
+    p.add_argument("--out", default=None, help="picture file (default: results/snapshot.png unless --animate)")
+    p.add_argument("--animate", default=None, metavar="OUT.gif", help="write an animated GIF, one frame per time")
+    p.add_argument("--fps", type=float, default=10.0, help="frames per second of --animate (default: %(default)s)")
+    p.add_argument("--save-states", default=None, metavar="FILE.npz",
+                   help="write the model and states to a states file (redraw later without simulating)")
+    p.add_argument("--view", default="24,-28", metavar="ELEV,AZIM", help="view angles in degrees "
+                                                                         "(default: %(default)s)")
+    p.add_argument("--columns", type=int, default=None, help="panels per row (default: 2)")
+    p.add_argument("--quiet", action="store_true", help="no progress messages")
+    p.set_defaults(execute=cmd_snapshot, config=None)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """A ``cmsr``-like parser with only these subcommands (for tests and ``python -m``)."""
+    parser = _Parser(prog="cmsr", description="cmsr studies: sweep, plot, snapshot")
+    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
+    register(sub)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return args.execute(args)
+    except config_mod.ConfigError as exc:
+        sys.stderr.write(f"cmsr {args.command}: {exc}\n")
+        return EXIT_USAGE
+    except InputError as exc:
+        sys.stderr.write(f"cmsr {args.command}: bad input: {exc}\n")
+        return EXIT_USAGE
+    except NewtonDivergence as exc:
+        sys.stderr.write(f"cmsr {args.command}: simulation failed: {exc}\n")
+        return EXIT_FAILED
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,641 @@
+"""Pictures: time histories, 3D snapshots of the robot and sweep plots (paper style).
+
+matplotlib is imported lazily (inside the functions) and used headless: figures are plain
+``matplotlib.figure.Figure`` objects on the Agg canvas, never ``pyplot``, so nothing here
+needs a display or changes the caller's backend.
+
+* :func:`plot_history` - stacked time histories of outputs (a ``cmsr simulate`` CSV or a
+  ``SimulationResult``), one panel per variable group, axes labelled with units.
+* :func:`plot_snapshot` / :func:`animate` - 3D views of the robot at given times (the
+  paper's Figs. 8 and 11): base box, arrays as deformed plates (deflection magnified by
+  ``magnify``), backbones as thick lines through their Hermite centerlines, disks and
+  connectors as circles in their cross-section planes.  States come from
+  :func:`simulate_states` (a model simulated to the requested times) or a states file
+  (:func:`save_states`, ``.npz`` carrying the model and the full state vectors).
+* :func:`plot_sweep` - metric versus parameter (the paper's Fig. 18) or a heat map over two
+  parameters, from a ``cmsr sweep`` results CSV or the rows :func:`cmsr_fmu.studies.sweep.sweep`
+  returns.
+
+Every drawn data line carries its source as ``gid`` (the output name, ``arm1``, ``array1``...)
+and every axes its display scale as ``ax.cmsr_scale`` (plotted = scale x SI value), so tests
+and scripts can check the picture's data against the numbers.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import re
+import sys
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+__all__ = ["plot_history", "plot_sweep", "plot_snapshot", "animate", "simulate_states", "save_states",
+           "load_states", "robot_geometry", "read_history", "quantity", "PlotError"]
+
+STYLE = {
+    "font.family": "serif",
+    "font.size": 9,
+    "axes.labelsize": 9,
+    "axes.titlesize": 9,
+    "axes.linewidth": 0.8,
+    "lines.linewidth": 1.0,
+    "xtick.direction": "in",
+    "ytick.direction": "in",
+    "xtick.top": True,
+    "ytick.right": True,
+    "legend.frameon": False,
+    "legend.fontsize": 8,
+    "savefig.dpi": 150,
+    "figure.dpi": 100,
+}
+COLORS = ("#1f3b73", "#c0392b", "#2e7d32", "#e67e22", "#6a1b9a", "#00838f")
+
+
+class PlotError(ValueError):
+    """Bad plot request (unknown variable, file of the wrong kind, ...)."""
+
+
+def _figure(figsize):
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=figsize)
+    FigureCanvasAgg(fig)
+    return fig
+
+
+def _save(fig, out) -> None:
+    if out is not None:
+        out = Path(out)
+        out.parent.mkdir(parents=True, exist_ok=True)
+        fig.savefig(out, bbox_inches="tight")
+
+
+def _style():
+    import matplotlib
+
+    return matplotlib.rc_context(STYLE)
+
+
+# ---------------------------------------------------------------------------------------------
+# Names, units, scales
+# ---------------------------------------------------------------------------------------------
+def quantity(name: str) -> tuple[str, str]:
+    """``(pretty label, SI unit)`` of an output name, e.g. ``("array 1 edge middle", "m")``."""
+    pretty = re.sub(r"\[(\w+|\*)\]", lambda m: "" if m.group(1) == "*" else " " + m.group(1), name)
+    pretty = pretty.replace(".", " ").replace("_", " ")
+    pretty = re.sub(r"\bposition\b ", "", pretty)
+    rules = [(r"angular_velocity", "rad/s"), (r"\.velocity\.", "m/s"), (r"quaternion", "-"),
+             (r"\.position\.", "m"), (r"edge\.", "m"), (r"^energy", "J"), (r"momentum\.linear", "kg m/s"),
+             (r"momentum\.angular", "kg m²/s"), (r"cable\[\d+\]\.length", "m"), (r"^time$", "s")]
+    for pattern, unit in rules:
+        if re.search(pattern, name):
+            return " ".join(pretty.split()), unit
+    return " ".join(pretty.split()), "-"
+
+
+def _length_scale(unit: str, values: np.ndarray) -> tuple[float, str]:
+    """Millimetres for small lengths (the paper's habit), SI otherwise."""
+    finite = np.abs(values[np.isfinite(values)]) if np.size(values) else np.zeros(0)
+    peak = float(finite.max()) if finite.size else 0.0
+    if unit == "m" and peak < 0.1:
+        return 1e3, "mm"
+    if unit == "m/s" and peak < 0.1:
+        return 1e3, "mm/s"
+    return 1.0, unit
+
+
+_PREFIX = {"G": 1e9, "M": 1e6, "k": 1e3, "": 1.0}
+
+
+def _engineering(unit: str, values: np.ndarray) -> tuple[float, str]:
+    """Display scale and unit for a parameter axis: Pa/N with SI prefixes, small m in mm."""
+    finite = np.abs(np.asarray(values, float))
+    finite = finite[np.isfinite(finite)]
+    peak = float(finite.max()) if finite.size else 0.0
+    if unit in ("Pa", "N", "N.m", "kg/m3") and peak > 0:
+        for p, f in _PREFIX.items():
+            if peak >= f:
+                return 1.0 / f, p + unit
+    return _length_scale(unit, np.asarray(values, float))
+
+
+def _unit_text(unit: str) -> str:
+    return {"-": "-", "": "-", "kg.m2": "kg m²", "kg/m3": "kg/m³"}.get(unit, unit)
+
+
+def _capital(text: str) -> str:
+    return text[:1].upper() + text[1:]
+
+
+# ---------------------------------------------------------------------------------------------
+# Time histories
+# ---------------------------------------------------------------------------------------------
+def read_history(path: str | Path) -> tuple[list[str], np.ndarray, np.ndarray]:
+    """``(names, time, values)`` of a ``cmsr simulate`` CSV (header ``time,<outputs>``)."""
+    path = Path(path)
+    try:
+        with open(path) as fh:
+            header = fh.readline().strip().split(",")
+    except FileNotFoundError:
+        raise PlotError(f"{path}: file not found") from None
+    if not header or header[0] != "time":
+        raise PlotError(f"{path}: not a time-history CSV (its first column is {header[0]!r}, expected 'time')")
+    data = np.loadtxt(path, delimiter=",", skiprows=1, ndmin=2)
+    return header[1:], data[:, 0], data[:, 1:]
+
+
+def _match(spec: str, names: Sequence[str]) -> list[str]:
+    """Names matching one comma-separated spec; ``*`` is the only wildcard (brackets are literal)."""
+    out: list[str] = []
+    for part in (p.strip() for p in spec.split(",") if p.strip()):
+        rx = re.compile("^" + ".*".join(re.escape(s) for s in part.split("*")) + "$")
+        hits = [n for n in names if rx.match(n)]
+        if not hits:
+            raise PlotError(f"--vars {part!r}: no such output (outputs are named like arm[1].tip.position.z, "
+                            "array[1].edge.middle, energy.total; '*' matches anything)")
+        out += [h for h in hits if h not in out]
+    return out
+
+
+def _common_label(group: Sequence[str]) -> str:
+    """Words shared by all the pretty names of a panel, in order ("arm 1 tip z", "arm 2 tip z" ->
+    "arm tip z"); a single name is its own label."""
+    words = [quantity(n)[0].split() for n in group]
+    if len(words) == 1:
+        return " ".join(words[0])
+    common = [w for w in words[0] if not w.isdigit() and all(w in other for other in words[1:])]
+    return " ".join(common) or quantity(group[0])[0]
+
+
+def _legend_label(name: str, group: Sequence[str]) -> str:
+    """A name without the words its panel label already says ("arm 1 tip z" -> "arm 1")."""
+    words = quantity(name)[0].split()
+    common = set(_common_label(group).split())
+    rest = [w for w in words if w not in common]
+    if rest and all(w.isdigit() for w in rest):
+        rest = [words[0], *rest]
+    return " ".join(rest) or " ".join(words)
+
+
+DEFAULT_PANELS = ("arm[*].tip.position.z", "array[*].edge.middle", "base.angular_velocity.y",
+                  "energy.arms.*,energy.arrays.*")
+
+
+def plot_history(source, vars: Sequence[str] | None = None, out: str | Path | None = None, *,
+                 title: str | None = None, width: float = 6.0, panel_height: float = 1.6):
+    """Stacked time histories: one panel per entry of ``vars`` (each a comma-separated list of
+    output names, ``*`` as wildcard, e.g. ``"arm[*].tip.position.z"``), sharing the time axis.
+    ``source`` is a CSV path, a ``SimulationResult`` or ``(names, time, values)``.  Default
+    panels: tip z, array edge middle, base pitch rate, energies (those that exist).
+    Returns the figure (and writes ``out`` when given)."""
+    if isinstance(source, (str, Path)):
+        names, t, values = read_history(source)
+    elif hasattr(source, "names"):
+        names, t, values = list(source.names), np.asarray(source.time), np.asarray(source.values)
+    else:
+        names, t, values = source
+        names = list(names)
+    if vars:
+        panels = [_match(v, names) for v in vars]
+    else:
+        panels = []
+        for spec in DEFAULT_PANELS:
+            try:
+                panels.append(_match(spec, names))
+            except PlotError:
+                continue
+    if not panels:
+        raise PlotError("nothing to plot: give --vars")
+    col = {n: i for i, n in enumerate(names)}
+    with _style():
+        fig = _figure((width, panel_height * len(panels) + 0.6))
+        axes = fig.subplots(len(panels), 1, sharex=True, squeeze=False)[:, 0]
+        for ax, group in zip(axes, panels, strict=True):
+            units = list(dict.fromkeys(quantity(n)[1] for n in group))
+            data = values[:, [col[n] for n in group]]
+            scale, unit = _length_scale(units[0], data) if len(units) == 1 else (1.0, ", ".join(units))
+            ax.cmsr_scale = scale
+            for j, n in enumerate(group):
+                ax.plot(t, scale * values[:, col[n]], color=COLORS[j % len(COLORS)], label=_legend_label(n, group),
+                        gid=n)
+            ax.set_ylabel(f"{_capital(_common_label(group))}\n({_unit_text(unit)})")
+            if len(group) > 1:
+                ax.legend(loc="lower right", bbox_to_anchor=(1.0, 1.0), ncol=min(len(group), 4), borderaxespad=0.1,
+                          handlelength=1.5, columnspacing=1.0)
+            ax.set_xlim(t[0], t[-1])
+        axes[-1].set_xlabel("Time (s)")
+        if title:
+            fig.suptitle(title)
+        fig.align_ylabels(axes)
+        fig.tight_layout()
+        _save(fig, out)
+    return fig
+
+
+# ---------------------------------------------------------------------------------------------
+# Sweep plots
+# ---------------------------------------------------------------------------------------------
+def _sweep_rows(source) -> list[dict[str, Any]]:
+    if isinstance(source, (str, Path)):
+        from cmsr_fmu.studies.sweep import read_results
+
+        path = Path(source)
+        if not path.is_file():
+            raise PlotError(f"{path}: file not found")
+        rows = read_results(path)
+        if not rows or "status" not in rows[0]:
+            raise PlotError(f"{path}: not a sweep results CSV (no status column)")
+        return rows
+    return [dict(r) for r in source]
+
+
+def sweep_parameters(rows: Sequence[Mapping[str, Any]]) -> list[str]:
+    """The varied keys of a sweep: the columns between ``point`` and ``stop_time``."""
+    from cmsr_fmu.studies.sweep import sweep_keys
+
+    return sweep_keys(rows) or [c for c in rows[0] if "." in c]
+
+
+def _metric_info(name: str) -> tuple[str, str]:
+    from cmsr_fmu.studies.sweep import METRICS
+
+    m = METRICS.get(name)
+    return (m.label, m.unit) if m else (name.replace("_", " "), "-")
+
+
+def _param_info(key: str) -> tuple[str, str]:
+    from cmsr_fmu import config as config_mod
+
+    try:
+        unit, doc = config_mod.describe(key)
+    except KeyError:
+        return key, "-"
+    return (_capital(doc) if len(doc) <= 40 else key), unit
+
+
+def _latest(rows):
+    """One row per point (the last one written wins, as on resuming)."""
+    by_point: dict[Any, dict] = {}
+    for r in rows:
+        by_point[r.get("point", len(by_point))] = r
+    return [by_point[k] for k in sorted(by_point, key=lambda k: (isinstance(k, str), k))]
+
+
+def plot_sweep(source, x: str | None = None, y: str | None = None, metrics: Sequence[str] | None = None,
+               out: str | Path | None = None, *, title: str | None = None, width: float = 5.0):
+    """Metric(s) versus a swept parameter (stacked panels, the paper's Fig. 18), or with ``y``
+    a heat map per metric over two parameters.
+
+    ``x``, ``y``: varied keys (default: the first one or two).  ``metrics``: default
+    ``edge_amplitude`` (and ``arm_f2`` with the arrays' frequency when they are in the file).
+    Failed points are marked with a red x on the parameter axis; other varied keys give one
+    line each.  Frequency panels show ``array_f1`` as a dashed reference when it was computed.
+    """
+    rows = _latest(_sweep_rows(source))
+    if not rows:
+        raise PlotError("the sweep has no rows")
+    params = sweep_parameters(rows)
+    x = x or (params[0] if params else None)
+    if x not in rows[0]:
+        raise PlotError(f"--sweep x={x}: not a column of the sweep (varied keys: {', '.join(params)})")
+    if y is None and len(params) >= 2 and params[1] != x:
+        y = params[1] if len(params) == 2 else None
+    if y is not None and y not in rows[0]:
+        raise PlotError(f"--sweep y={y}: not a column of the sweep (varied keys: {', '.join(params)})")
+    if not metrics:
+        metrics = [m for m in ("edge_amplitude", "arm_f2") if m in rows[0]] or \
+            [c for c in rows[0] if c not in (*params, "point", "stop_time", "output_interval", "config", "status",
+                                              "error", "wall_s")][:1]
+    missing = [m for m in metrics if m not in rows[0]]
+    if missing:
+        raise PlotError(f"--metric {', '.join(missing)}: not in the sweep file")
+    num = lambda r, k: float(r[k]) if isinstance(r.get(k), (int, float)) else math.nan  # noqa: E731
+    with _style():
+        if y is None:
+            fig = _sweep_lines(rows, params, x, metrics, num, width)
+        else:
+            fig = _sweep_maps(rows, params, x, y, metrics, num, width)
+        if title:
+            fig.axes[0].set_title(title)
+        fig.tight_layout()
+        _save(fig, out)
+    return fig
+
+
+def _sweep_lines(rows, params, x, metrics, num, width):
+    others = [p for p in params if p != x]
+    groups: dict[tuple, list] = {}
+    for r in rows:
+        groups.setdefault(tuple(json.dumps(r[k]) for k in others), []).append(r)
+    xs_all = np.array([num(r, x) for r in rows])
+    xlabel, xunit = _param_info(x)
+    xscale, xunit = _engineering(xunit, xs_all)
+    fig = _figure((width, 1.9 * len(metrics) + 0.6))
+    axes = fig.subplots(len(metrics), 1, sharex=True, squeeze=False)[:, 0]
+    for ax, m in zip(axes, metrics, strict=True):
+        label, unit = _metric_info(m)
+        ys_all = np.array([num(r, m) for r in rows])
+        scale, unit = _length_scale(unit, ys_all)
+        ax.cmsr_scale, ax.cmsr_xscale = scale, xscale
+        for j, (gkey, grp) in enumerate(groups.items()):
+            grp = sorted(grp, key=lambda r: num(r, x))
+            xs = np.array([num(r, x) for r in grp])
+            ys = np.array([num(r, m) for r in grp])
+            ok = np.array([r.get("status") == "ok" for r in grp]) & np.isfinite(ys)
+            glabel = ", ".join(f"{k} = {v}" for k, v in zip(others, gkey, strict=True)) or None
+            ax.plot(xscale * xs[ok], scale * ys[ok], marker="o", ms=3.5, color=COLORS[j % len(COLORS)],
+                    label=glabel, gid=m if len(groups) == 1 else f"{m}|{glabel}")
+            bad = np.array([r.get("status") != "ok" for r in grp])
+            if bad.any():
+                ax.plot(xscale * xs[bad], np.zeros(bad.sum()), "x", color="red", ms=6, clip_on=False,
+                        transform=ax.get_xaxis_transform(), gid=f"{m}|failed",
+                        label="failed" if j == 0 else None)
+        if unit == "Hz" and "array_f1" in rows[0] and m != "array_f1":
+            fa = np.array([num(r, "array_f1") for r in rows])
+            fa = fa[np.isfinite(fa)]
+            if fa.size:
+                ax.axhspan(fa.min(), fa.max(), color="0.85", zorder=0, lw=0)
+                ax.axhline(float(np.median(fa)), color="0.4", ls="--", lw=0.8, gid="array_f1",
+                           label=f"arrays' 1st sym. bending ({np.median(fa):.3f} Hz)")
+        ax.set_ylabel(f"{label}\n({_unit_text(unit)})")
+        if len(groups) > 1 or ax.get_legend_handles_labels()[1]:
+            ax.legend(loc="best")
+    axes[-1].set_xlabel(f"{xlabel} ({_unit_text(xunit)})")
+    fig.align_ylabels(axes)
+    return fig
+
+
+def _sweep_maps(rows, params, x, y, metrics, num, width):
+    others = [p for p in params if p not in (x, y)]
+    if others and len({tuple(json.dumps(r[k]) for k in others) for r in rows}) > 1:
+        raise PlotError(f"a heat map over {x} and {y} needs the other varied keys ({', '.join(others)}) constant")
+    xv = np.array(sorted({num(r, x) for r in rows}))
+    yv = np.array(sorted({num(r, y) for r in rows}))
+    xlabel, xunit = _param_info(x)
+    ylabel, yunit = _param_info(y)
+    xscale, xunit = _engineering(xunit, xv)
+    yscale, yunit = _engineering(yunit, yv)
+    fig = _figure((width * len(metrics) * 0.9, width * 0.75))
+    axes = fig.subplots(1, len(metrics), squeeze=False)[0]
+    for ax, m in zip(axes, metrics, strict=True):
+        label, unit = _metric_info(m)
+        Z = np.full((yv.size, xv.size), np.nan)
+        for r in rows:
+            if r.get("status") == "ok":
+                Z[np.searchsorted(yv, num(r, y)), np.searchsorted(xv, num(r, x))] = num(r, m)
+        scale, unit = _length_scale(unit, Z)
+        ax.cmsr_scale, ax.cmsr_xscale, ax.cmsr_yscale = scale, xscale, yscale
+        mesh = ax.pcolormesh(_edges(xscale * xv), _edges(yscale * yv), scale * Z, cmap="viridis", shading="flat")
+        mesh.set_gid(m)
+        fig.colorbar(mesh, ax=ax, label=f"{label} ({_unit_text(unit)})")
+        ax.set_xlabel(f"{xlabel} ({_unit_text(xunit)})")
+        ax.set_ylabel(f"{ylabel} ({_unit_text(yunit)})")
+    return fig
+
+
+def _edges(v: np.ndarray) -> np.ndarray:
+    """Cell edges around sorted centres (uniform half spacing at the ends)."""
+    if v.size == 1:
+        return np.array([v[0] - 0.5, v[0] + 0.5]) if v[0] == 0 else np.array([0.95 * v[0], 1.05 * v[0]])
+    mid = 0.5 * (v[1:] + v[:-1])
+    return np.concatenate([[v[0] - (mid[0] - v[0])], mid, [v[-1] + (v[-1] - mid[-1])]])
+
+
+# ---------------------------------------------------------------------------------------------
+# Snapshots
+# ---------------------------------------------------------------------------------------------
+def simulate_states(cfg, times: Sequence[float], *, progress: bool = False) -> list[tuple[float, np.ndarray]]:
+    """Simulate ``cfg`` from its initial state and return ``[(t, q)]`` at the (sorted) ``times``."""
+    from cmsr_fmu.simulation import Simulation
+
+    sim = Simulation(cfg)
+    out = []
+    ts = sorted(float(t) for t in times)
+    if ts and ts[0] < sim.time - 1e-12:
+        raise PlotError(f"--times {ts[0]:g}: before the start time {sim.time:g} s")
+    for k, t in enumerate(ts):
+        sim.advance(t)
+        out.append((t, sim.state.q.copy()))
+        if progress:
+            sys.stderr.write(f"\rsnapshot: simulated to t = {t:g} s ({k + 1}/{len(ts)})")
+            sys.stderr.flush()
+    if progress:
+        sys.stderr.write("\n")
+    return out
+
+
+def save_states(path: str | Path, cfg, states: Sequence[tuple[float, np.ndarray]]) -> None:
+    """A states file (``.npz``): the model (JSON of :func:`cmsr_fmu.config.to_dict`), the times
+    and the full position vectors ``q`` - everything a snapshot needs, no simulation."""
+    from cmsr_fmu import config as config_mod
+
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    np.savez_compressed(path, model=np.array(json.dumps(config_mod.to_dict(cfg))),
+                        times=np.array([t for t, _ in states]), q=np.array([q for _, q in states]))
+
+
+def load_states(path: str | Path):
+    """``(cfg, [(t, q)])`` of a states file written by :func:`save_states`."""
+    from cmsr_fmu import config as config_mod
+
+    try:
+        with np.load(path, allow_pickle=False) as data:
+            cfg = config_mod.from_dict(json.loads(str(data["model"])))
+            return cfg, list(zip(data["times"].tolist(), np.asarray(data["q"]), strict=True))
+    except (KeyError, ValueError, OSError) as exc:
+        raise PlotError(f"{path}: not a snapshot states file ({exc})") from None
+
+
+def base_box(cfg) -> tuple[np.ndarray, np.ndarray]:
+    """Centre and half extents of the drawn base box, base frame: its +x face carries the arm
+    roots (x = arm.root_x), its +-y faces the array roots (y = +-array.root_offset)."""
+    arm, arr = cfg.arm, cfg.array
+    length = arm.modules * arm.module_length
+    hx = arm.root_x if arm.count and arm.root_x > 0 else (0.1 * length if arm.count else 1.0)
+    spread = 0.5 * (arm.count - 1) * arm.root_spacing + 2 * arm.disk.radius if arm.count else 0.0
+    hy = arr.root_offset if arr.count and arr.root_offset > 0 else max(hx, spread)
+    hz = min(hx, hy)
+    cx = arm.root_x - hx if arm.count else 0.0
+    return np.array([cx, 0.0, 0.0]), np.array([hx, hy, hz])
+
+
+def robot_geometry(system, q: np.ndarray, magnify: float = 1.0, *, n_span: int = 13, n_chord: int = 5,
+                   n_xi: int = 6) -> dict[str, Any]:
+    """Inertial geometry of the robot at state ``q`` (m):
+
+    ``base``: (8, 3) box corners; ``arrays``: per array an (n_span, n_chord, 3) grid of the plate
+    mid-surface with the deflection multiplied by ``magnify``; ``backbones``: per arm the
+    (n_points, 3) centerline; ``rings``: ``(centre, axis, e2, e3, radius, kind)`` per disk,
+    connector and tip; ``tips``: (n_arms, 3).
+    """
+    from cmsr_fmu.components import backbone as bb
+    from cmsr_fmu.rotations import rotation_matrix
+
+    cfg = system.cfg
+    rb, A = q[:3], rotation_matrix(q[3:7])
+    to_inertial = lambda p: rb + p @ A.T  # noqa: E731  base frame -> inertial
+    c, h = base_box(cfg)
+    corners = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)], float)
+    geo: dict[str, Any] = {"base": to_inertial(c + corners * h), "arrays": [], "backbones": [], "rings": [],
+                           "tips": np.zeros((system.n_arms, 3))}
+    if system.n_arrays:
+        pm = system.plate_modes
+        xs = np.linspace(0.0, pm.length, n_span)
+        ys = np.linspace(-0.5 * pm.width, 0.5 * pm.width, n_chord)
+        X, Y = np.meshgrid(xs, ys, indexing="ij")
+        phi = pm.deflection(np.column_stack([X.ravel(), Y.ravel()]))  # (n_pts, n_modes)
+        eta = q[system.eta_offset:system.node_offset].reshape(system.n_arrays, system.n_modes)
+        normal = np.array([0.0, 0.0, 1.0])
+        for k in range(system.n_arrays):
+            side = 1.0 if k == 0 else -1.0  # array 0 spans +y, array 1 spans -y (system.py)
+            span = np.array([0.0, side, 0.0])
+            chord = np.cross(normal, span)
+            w = (phi @ eta[k]).reshape(X.shape)
+            pts = (np.array([0.0, side * cfg.array.root_offset, 0.0]) + X[..., None] * span + Y[..., None] * chord
+                   + magnify * w[..., None] * normal)
+            geo["arrays"].append(to_inertial(pts))
+    if system.n_arms:
+        lay = system.layout
+        xi = np.linspace(0.0, 1.0, n_xi)
+        pts = bb.centerline(q[system.backbone.dofs], system.element_lengths, xi)  # (n_el, n_xi, 3)
+        per_arm = lay.n_nodes - 1
+        for a in range(system.n_arms):
+            seg = pts[a * per_arm:(a + 1) * per_arm]
+            line = np.concatenate([seg[0, :1], seg[:, 1:].reshape(-1, 3)])
+            geo["backbones"].append(line)
+            rings = [(n, "disk", cfg.arm.disk.radius) for n in lay.disk_nodes]
+            rings += [(n, "connector", 1.25 * cfg.arm.disk.radius) for n in lay.connector_nodes]
+            rings += [(lay.tip_node, "tip", 1.25 * cfg.arm.disk.radius)]
+            for node, kind, radius in rings:
+                d = system.node_dofs[system.node(a, node)]
+                R = rotation_matrix(q[d[3:7]])
+                geo["rings"].append((q[d[:3]].copy(), R[:, 0], R[:, 1], R[:, 2], radius, kind))
+            geo["tips"][a] = q[system.tip_dofs(a)[:3]]
+    return geo
+
+
+def _bounds(geos: Sequence[dict]) -> tuple[np.ndarray, np.ndarray]:
+    pts = []
+    for g in geos:
+        pts.append(g["base"])
+        pts += [a.reshape(-1, 3) for a in g["arrays"]] + list(g["backbones"])
+        pts += [r[0][None] for r in g["rings"]]
+    allp = np.concatenate(pts)
+    lo, hi = allp.min(0), allp.max(0)
+    centre, span = 0.5 * (lo + hi), hi - lo
+    span = np.maximum(span, 0.25 * span.max())  # flat scenes keep some depth
+    return centre - 0.55 * span, centre + 0.55 * span
+
+
+def _draw_robot(ax, geo: dict, cfg) -> None:
+    from mpl_toolkits.mplot3d.art3d import Poly3DCollection
+
+    b = geo["base"]
+    faces = [[0, 1, 3, 2], [4, 5, 7, 6], [0, 1, 5, 4], [2, 3, 7, 6], [0, 2, 6, 4], [1, 3, 7, 5]]
+    box = Poly3DCollection([b[f] for f in faces], facecolor="#c8c8c8", edgecolor="#404040", linewidth=0.6,
+                           alpha=0.9, zorder=2)
+    box.set_gid("base")
+    ax.add_collection3d(box)
+    for k, grid in enumerate(geo["arrays"], 1):
+        surf = ax.plot_surface(grid[..., 0], grid[..., 1], grid[..., 2], color="#2f5da8", edgecolor="#173060",
+                               linewidth=0.3, alpha=0.85, shade=True, rstride=1, cstride=1, zorder=1)
+        surf.set_gid(f"array{k}")
+    lw = 3.0 if cfg.array.count else 4.0
+    for a, line in enumerate(geo["backbones"], 1):
+        ax.plot(line[:, 0], line[:, 1], line[:, 2], color="#d35400", lw=lw, solid_capstyle="round", gid=f"arm{a}",
+                zorder=4)
+    theta = np.linspace(0.0, 2 * np.pi, 25)
+    polys, kinds = [], []
+    for centre, _axis, e2, e3, radius, kind in geo["rings"]:
+        polys.append(centre + radius * (np.cos(theta)[:, None] * e2 + np.sin(theta)[:, None] * e3))
+        kinds.append(kind)
+    if polys:
+        colors = {"disk": "#aeb6bf", "connector": "#34495e", "tip": "#7b241c"}
+        rings = Poly3DCollection(polys, facecolor=[colors[k] for k in kinds], edgecolor="#1b2631", linewidth=0.4,
+                                 alpha=0.8, zorder=3)
+        rings.set_gid("rings")
+        ax.add_collection3d(rings)
+        ax.scatter(*geo["tips"].T, color="#7b241c", s=10, depthshade=False, gid="tips", zorder=5)
+
+
+def _setup_axes(ax, lo, hi, view) -> None:
+    ax.set_xlim(lo[0], hi[0])
+    ax.set_ylim(lo[1], hi[1])
+    ax.set_zlim(lo[2], hi[2])
+    ax.set_box_aspect(hi - lo, zoom=1.1)
+    ax.view_init(elev=view[0], azim=view[1])
+    from matplotlib.ticker import MaxNLocator
+
+    for axis in (ax.xaxis, ax.yaxis, ax.zaxis):
+        axis.set_major_locator(MaxNLocator(4))
+    ax.set_xlabel("x (m)", labelpad=-4)
+    ax.set_ylabel("y (m)", labelpad=-4)
+    ax.set_zlabel("z (m)", labelpad=-4)
+    ax.tick_params(labelsize=6, pad=-2)
+    for axis in (ax.xaxis, ax.yaxis, ax.zaxis):
+        axis.pane.set_facecolor((0.97, 0.97, 0.97, 1.0))
+
+
+def plot_snapshot(cfg, states: Sequence[tuple[float, np.ndarray]], magnify: float = 1.0,
+                  out: str | Path | None = None, *, view: tuple[float, float] = (24.0, -28.0),
+                  columns: int | None = None, panel_size: float = 4.2):
+    """3D views of the robot at each ``(t, q)`` of ``states``, one panel per time, common axes.
+    The arrays' deflection is multiplied by ``magnify`` (noted in the panel titles)."""
+    from cmsr_fmu.system import CMSRSystem
+
+    if not states:
+        raise PlotError("no states to draw")
+    system = CMSRSystem(cfg)
+    geos = [robot_geometry(system, q, magnify) for _, q in states]
+    lo, hi = _bounds(geos)
+    n = len(states)
+    cols = columns or min(n, 2)
+    rows = math.ceil(n / cols)
+    note = f" (arrays x{magnify:g})" if system.n_arrays and magnify != 1 else ""
+    with _style():
+        fig = _figure((panel_size * cols, panel_size * rows * 0.75))
+        for i, ((t, _), geo) in enumerate(zip(states, geos, strict=True)):
+            ax = fig.add_subplot(rows, cols, i + 1, projection="3d", computed_zorder=False)
+            _draw_robot(ax, geo, cfg)
+            _setup_axes(ax, lo, hi, view)
+            ax.set_title(f"t = {t:g} s{note}")
+        fig.subplots_adjust(left=0.0, right=1.0, bottom=0.02, top=0.95, wspace=0.0, hspace=0.05)
+        _save(fig, out)
+    return fig
+
+
+def animate(cfg, states: Sequence[tuple[float, np.ndarray]], out: str | Path, magnify: float = 1.0, *,
+            fps: float = 10.0, view: tuple[float, float] = (24.0, -28.0), size: float = 4.5) -> int:
+    """An animated GIF, one frame per state (common axes); returns the number of frames."""
+    from PIL import Image
+
+    from cmsr_fmu.system import CMSRSystem
+
+    if not states:
+        raise PlotError("no states to animate")
+    system = CMSRSystem(cfg)
+    geos = [robot_geometry(system, q, magnify) for _, q in states]
+    lo, hi = _bounds(geos)
+    note = f" (arrays x{magnify:g})" if system.n_arrays and magnify != 1 else ""
+    frames = []
+    with _style():
+        for (t, _), geo in zip(states, geos, strict=True):
+            fig = _figure((size, size * 0.85))
+            ax = fig.add_subplot(1, 1, 1, projection="3d", computed_zorder=False)
+            _draw_robot(ax, geo, cfg)
+            _setup_axes(ax, lo, hi, view)
+            ax.set_title(f"t = {t:.2f} s{note}")
+            fig.subplots_adjust(left=0.0, right=1.0, bottom=0.02, top=0.95)
+            fig.canvas.draw()
+            rgba = np.asarray(fig.canvas.buffer_rgba())
+            frames.append(Image.fromarray(rgba[..., :3].copy()).convert("P", palette=Image.Palette.ADAPTIVE))
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    frames[0].save(out, save_all=True, append_images=frames[1:], duration=int(round(1000 / fps)), loop=0)
+    return len(frames)
