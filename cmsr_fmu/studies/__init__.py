@@ -1,0 +1,1 @@
+"""Studies built on the model API (paper reproduction, ...)."""
