@@ -223,6 +223,8 @@ class ModalAnalysis:
         modes_ = {"coupled": self.coupled, "arms": self.arms_rigid_arrays, "arrays": self.arrays_rigid_arms}[which]
         if which == "arrays":
             s = self.point.system
+            if not s.n_arrays:
+                return []
             bending = np.tile(chord_symmetry(s) > 0, s.n_arrays)
             eta = slice(s.eta_offset, s.node_offset)
             return [m for m in modes_ if m.symmetry == "symmetric"

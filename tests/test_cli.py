@@ -72,3 +72,15 @@ def test_modes_beating_design_json():
 def test_design_rejects_bad_range():
     p = run_cli("design", str(MODELS / "paper_case.toml"), "--vary", "arm.backbone.E=1:2")
     assert p.returncode == 2 and "START:STOP:N" in p.stderr
+
+
+def test_modes_and_beating_without_arrays():
+    # the cantilever has no arrays: modes are listed, no beating pairs, no crash
+    import json
+    p = run_cli("modes", str(MODELS / "cantilever_arm.toml"), "--json")
+    assert p.returncode == 0, p.stderr
+    d = json.loads(p.stdout)
+    assert d["arrays_symmetric_bending_hz"] == [] and round(d["coupled"][0]["frequency_hz"], 3) == 0.469
+    p = run_cli("beating", str(MODELS / "cantilever_arm.toml"), "--json")
+    assert p.returncode == 0, p.stderr
+    assert json.loads(p.stdout)["pairs"] == []
