@@ -62,7 +62,11 @@ def test_cantilever_free_response_frequencies():
 
 
 def conservative_paper_case(**over):
-    o = {"solver.rho_inf": 1.0, "array.damping_ratio": 0.0}
+    # A moderate case (a) excitation (0.1 m/s at the tips).  The calibrated Fig. 14 excitation of
+    # the model file (1.89 m/s; the tips sweep 3.4 m) keeps energy to 3e-5 over 20 s but its angular
+    # momentum drift at h = 5 ms is 6e-6, an O(h²) discretization effect (1.5e-6 at 2.5 ms, unchanged
+    # by a 100x tighter Newton tolerance): see test_calibrated_excitation_conserves_to_second_order.
+    o = {"solver.rho_inf": 1.0, "array.damping_ratio": 0.0, "arm.initial_tip_velocity": [0.0, 0.0, 0.1]}
     o.update(over)
     return Simulation(config.load(MODELS / "paper_case.toml", o))
 
@@ -122,6 +126,20 @@ def test_momentum_drift_is_second_order_in_h():
         h.append(h_rel)
     assert np.polyfit(np.log(hs), np.log(p), 1)[0] == pytest.approx(2.0, abs=0.3), p
     assert np.polyfit(np.log(hs), np.log(h), 1)[0] == pytest.approx(2.0, abs=0.3), h
+
+
+@pytest.mark.slow
+def test_calibrated_excitation_conserves_to_second_order():
+    # the model file's own (large) excitation: energy within 1e-4 over 20 s, and the angular momentum
+    # drift falls ~4x when h is halved (second order), i.e. it is the scheme's, not a bug's
+    drift = []
+    for step in (0.005, 0.0025):
+        sim = Simulation(config.load(MODELS / "paper_case.toml", {"solver.rho_inf": 1.0, "array.damping_ratio": 0.0,
+                                                                   "solver.step": step}))
+        e_rel, _, h_rel = drifts(sim.run(20.0, 0.1, progress=False))
+        assert e_rel.max() < 1e-4
+        drift.append(h_rel)
+    assert drift[0] / drift[1] == pytest.approx(4.0, rel=0.25)
 
 
 def test_case_b_centre_of_mass_stays_while_base_moves_plus_x():
