@@ -55,8 +55,13 @@ def cmd_simulate(args) -> int:
     cfg = _load(args)
     stop = cfg.simulation.stop_time if args.stop_time is None else args.stop_time
     dt = cfg.simulation.output_interval if args.output_interval is None else args.output_interval
-    if not (stop > 0 and dt > 0):
-        raise config_mod.ConfigError([f"--stop-time {stop!r} and --output-interval {dt!r} must be > 0"])
+    import math
+
+    if not (math.isfinite(stop) and stop > 0):
+        raise config_mod.ConfigError([f"--stop-time {stop!r}: must be a finite time > 0 s"])
+    if not (math.isfinite(dt) and 0 < dt <= stop and stop / dt <= 1e7):
+        raise config_mod.ConfigError([f"--output-interval {dt!r}: must be > 0, at most --stop-time, and give at most "
+                                      "1e7 rows"])
     sim = Simulation(cfg)
     result = sim.run(stop, dt, progress=None if not args.quiet else False)
     out = Path(args.output)
@@ -217,7 +222,7 @@ def main(argv: list[str] | None = None) -> int:
     except config_mod.ConfigError as exc:
         sys.stderr.write(f"cmsr {args.command}: {exc}\n")
         return EXIT_USAGE
-    except InputError as exc:
+    except (InputError, ValueError) as exc:
         sys.stderr.write(f"cmsr {args.command}: bad input: {exc}\n")
         return EXIT_USAGE
     except (NewtonDivergence, EquilibriumError) as exc:

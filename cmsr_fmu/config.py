@@ -59,6 +59,12 @@ def at_least(n: int) -> Callable[[int], str | None]:
     return lambda v: None if v >= n else f"must be >= {n}"
 
 
+def bounded_count(lo: int, hi: int) -> Callable[[int], str | None]:
+    """An element or mode count: at least ``lo``, at most ``hi`` (beyond that the model would not
+    fit in memory or take days per step; not a physical limit)."""
+    return lambda v: None if lo <= v <= hi else f"must be between {lo} and {hi}"
+
+
 def in_range(lo: int, hi: int) -> Callable[[int], str | None]:
     return lambda v: None if lo <= v <= hi else f"must be between {lo} and {hi}"
 
@@ -100,9 +106,9 @@ class ArrayConfig:
     E: float = _param(2.075e9, "Pa", "Young's modulus of the plate", positive)
     nu: float = _param(0.3, "", "Poisson ratio of the plate", poisson_ratio)
     damping_ratio: float = _param(0.005, "", "modal damping ratio of every array mode", non_negative)
-    n_modes: int = _param(4, "", "number of clamped-plate modes kept per array", at_least(1))
-    elements_span: int = _param(10, "", "plate elements along the span", at_least(1))
-    elements_chord: int = _param(4, "", "plate elements along the chord", at_least(1))
+    n_modes: int = _param(4, "", "number of clamped-plate modes kept per array", bounded_count(1, 200))
+    elements_span: int = _param(10, "", "plate elements along the span", bounded_count(1, 200))
+    elements_chord: int = _param(4, "", "plate elements along the chord", bounded_count(1, 200))
     root_offset: float = _param(1.0, "m", "distance of the root edge from the base centroid along y", non_negative)
 
 
@@ -148,17 +154,18 @@ def _tip() -> BodyConfig:
 class ArmConfig:
     """Cable-driven continuum manipulators (model.md §6-9); arm roots on the base +x face."""
 
-    count: int = _param(2, "", "number of arms (0: a bare spacecraft)", at_least(0))
-    modules: int = _param(2, "", "modules per arm", at_least(1))
+    count: int = _param(2, "", "number of arms (0: a bare spacecraft)", bounded_count(0, 64))
+    modules: int = _param(2, "", "modules per arm", bounded_count(1, 1000))
     module_length: float = _param(1.0, "m", "backbone length of one module", positive)
     disks_per_module: int = _param(4, "", "disks inside a module (equally spaced; connector at its end)",
-                                   at_least(0))
-    elements_per_interval: int = _param(1, "", "backbone elements between two neighbouring disks", at_least(1))
+                                   bounded_count(0, 10000))
+    elements_per_interval: int = _param(1, "", "backbone elements between two neighbouring disks",
+                                        bounded_count(1, 10000))
     root_x: float = _param(1.0, "m", "x of the arm roots in the base frame (arms point along +x)")
     root_spacing: float = _param(1.0, "m", "distance between neighbouring arm roots along y", non_negative)
     routing_radius: float = _param(0.024, "m", "distance of the cable routing holes from the backbone axis",
                                    positive)
-    cables_per_module: int = _param(4, "", "cables ending on the last disk of each module", at_least(0))
+    cables_per_module: int = _param(4, "", "cables ending on the last disk of each module", bounded_count(0, 64))
     initial_tip_velocity: Vec3 = _param((0.0, 0.0, 0.0), "m/s",
                                         "initial tip velocity relative to the base, base frame (Fig. 7)")
     initial_velocity_pattern: str = _param("same", "", "arm k gets +v ('same', case a) or (-1)^k v "
@@ -178,7 +185,7 @@ class SolverConfig:
     step: float = _param(0.005, "s", "largest internal time step", positive)
     rho_inf: float = _param(0.9, "", "spectral radius at infinity (1: no numerical damping)", unit_interval)
     tolerance: float = _param(1e-8, "", "Newton tolerance on the position correction (m or 1)", positive)
-    max_iterations: int = _param(25, "", "Newton iteration cap per step", at_least(1))
+    max_iterations: int = _param(25, "", "Newton iteration cap per step", bounded_count(1, 1000))
 
 
 @dataclass(frozen=True)
@@ -255,9 +262,13 @@ def _coerce(value: Any, hint: Any, key: str, errors: list[str]) -> Any:
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             bad("a number")
             return value
-        if not math.isfinite(value):
-            errors.append(f"{key} = {value!r}: must be a finite number")
-        return float(value)
+        try:
+            number = float(value)
+        except OverflowError:
+            number = math.inf
+        if not math.isfinite(number):
+            errors.append(f"{key} = {str(value)[:40]}: must be a finite number")
+        return number
     if hint is str:
         if not isinstance(value, str):
             bad("a string")
@@ -356,6 +367,10 @@ def validate(cfg: ModelConfig) -> list[str]:
         if body.inertia_axial > 2.0 * body.inertia_transverse + 1e-15:
             errors.append(f"arm.{name}.inertia_axial = {body.inertia_axial!r}: violates the triangle inequality "
                           f"of an axisymmetric body (axial <= 2 x transverse = {2 * body.inertia_transverse:g})")
+    n_elements = arm.count * arm.modules * (arm.disks_per_module + 1) * arm.elements_per_interval
+    if n_elements > 100_000:
+        errors.append(f"arm.elements_per_interval = {arm.elements_per_interval}: the arms would have {n_elements} "
+                      "elements in all, more than 100000 (memory)")
     if cfg.simulation.output_interval > cfg.simulation.stop_time:
         errors.append(f"simulation.output_interval = {cfg.simulation.output_interval!r}: "
                       f"must not exceed simulation.stop_time = {cfg.simulation.stop_time!r}")

@@ -127,7 +127,12 @@ class GeneralizedAlpha:
         zero = np.zeros_like(q0)
         M, _, _ = sys_.iteration_matrices(q0, zero, zero, np.zeros(sys_.n_c), u)
         Pq = sys_.constraint_jacobian(q0)
-        kkt = spla.splu(sp.bmat([[M, Pq.T], [Pq, None]], format="csc"))
+        try:
+            kkt = spla.splu(sp.bmat([[M, Pq.T], [Pq, None]], format="csc"))
+        except RuntimeError as exc:
+            raise NewtonDivergence(float(t0), 0, float(np.nan),
+                                   f"singular mass/constraint matrix at the initial state ({exc}): a node or "
+                                   "body without mass or inertia, or a degenerate section") from None
         v = kkt.solve(np.concatenate([M @ v0, np.zeros(sys_.n_c)]))[: sys_.n_q]
         # M dv + Φ_qᵀ λ = -r(q, v, 0);  Φ_q dv = -(Φ_q v)_q v
         rhs = np.concatenate([-sys_.residual(q0, v, zero, u), -(sys_.constraint_velocity_jacobian(q0, v) @ v)])
@@ -153,7 +158,11 @@ class GeneralizedAlpha:
         S = sp.bmat([[top, Pq.T, -damping_mass @ Pq.T],
                      [Pq, None, None],
                      [Pq + Z / gamma_p, None, -(Pq @ Pq.T)]], format="csc")
-        self._lu = spla.splu(S)
+        try:
+            self._lu = spla.splu(S)
+        except RuntimeError as exc:  # scipy: "Factor is exactly singular"
+            self._lu = None
+            raise NewtonDivergence(float(np.nan), 0, float(np.nan), f"singular iteration matrix ({exc})") from None
         self._damping_mass = damping_mass
         self.jacobian_point = (q.copy(), v.copy(), dv.copy(), lam.copy(), float(h), u)
 
@@ -176,7 +185,13 @@ class GeneralizedAlpha:
         except NewtonDivergence:
             # a stale matrix may be to blame: retry once with a freshly formed one
             self._lu = None
+        try:
             return self._step(state, h, u, t1)
+        except NewtonDivergence as exc:
+            self._lu = None
+            if np.isnan(exc.time):  # raised while factorizing: stamp the step's time
+                raise NewtonDivergence(t1, exc.iteration, exc.residual, exc.reason) from None
+            raise
 
     def _step(self, state: GAState, h: float, u: Any, t1: float) -> GAState:
         p, sys_ = self.par, self.system

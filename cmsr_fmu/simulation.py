@@ -24,6 +24,8 @@ from .system import CMSRSystem, Inputs
 __all__ = ["Simulation", "SimulationResult", "NewtonDivergence", "InputError", "output_names"]
 
 XYZ = ("x", "y", "z")
+MAX_STEPS_PER_CALL = 10**7  # one advance() beyond this is a user error (hours of wall time), not a job
+MAX_OUTPUT_ROWS = 10**7
 QUAT = ("a0", "a1", "a2", "a3")
 
 
@@ -136,12 +138,17 @@ class Simulation:
     def advance(self, t_end: float, *, max_step: float | None = None) -> None:
         """Integrate to ``t_end`` with the current inputs."""
         h_max = self.cfg.solver.step if max_step is None else max_step
+        if not (math.isfinite(h_max) and h_max > 0):
+            raise ValueError(f"max_step = {h_max!r}: must be a finite step > 0 s")
         t_start = self.state.t
         span = t_end - t_start
-        if span < 0 or not math.isfinite(span):
+        if not (math.isfinite(span) and span >= 0):
             raise ValueError(f"cannot advance from t = {t_start!r} to t = {t_end!r}")
         if span <= 1e-12 * max(1.0, abs(t_end)):
             return
+        if span / h_max > MAX_STEPS_PER_CALL:
+            raise ValueError(f"advancing by {span!r} s needs {span / h_max:.3g} steps of {h_max!r} s, more than "
+                             f"{MAX_STEPS_PER_CALL:.0e} in one call: split it")
         n = max(1, math.ceil(span / h_max - 1e-9))
         h = span / n
         saved = (self.state, self.integrator.jacobian_point, copy.copy(self.integrator.last_info),
@@ -203,6 +210,12 @@ class Simulation:
         (optional) returns keyword arguments of :meth:`set_inputs`, evaluated at the start of
         each interval and held over it."""
         t0 = self.state.t
+        if not (math.isfinite(stop_time) and stop_time > t0):
+            raise ValueError(f"stop time {stop_time!r} must be finite and after the current time {t0!r}")
+        if not (math.isfinite(output_interval) and output_interval > 0):
+            raise ValueError(f"output interval {output_interval!r} must be finite and > 0")
+        if (stop_time - t0) / output_interval > MAX_OUTPUT_ROWS:
+            raise ValueError(f"output interval {output_interval!r} gives more than {MAX_OUTPUT_ROWS:.0e} rows")
         n = max(1, round((stop_time - t0) / output_interval))
         times = t0 + (stop_time - t0) * np.arange(n + 1) / n
         show = sys.stderr.isatty() if progress is None else progress

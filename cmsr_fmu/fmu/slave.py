@@ -62,6 +62,7 @@ from ..simulation import InputError, NewtonDivergence, Simulation
 from . import model_description
 
 MODEL_FILE = "model.toml"
+MAX_INTERNAL_STEPS = 10**6  # one doStep beyond this would run for hours: refused, not attempted
 STATE_FORMAT = "cmsr-fmu-state/1"
 LOGGER = logging.getLogger("cmsr_fmu.fmu")
 _PY_LEVEL = {Fmi2Status.ok: logging.INFO, Fmi2Status.warning: logging.WARNING, Fmi2Status.discard: logging.WARNING,
@@ -259,12 +260,22 @@ class CMSRSlave(Fmi2Slave):
 
     # ----- FMI: initialization -----------------------------------------------------------------
     def setup_experiment(self, start_time: float, stop_time: float | None = None, tolerance: float | None = None):
-        self._start_time = float(start_time)
+        start = float(start_time)
+        if not math.isfinite(start) or abs(start) > 1e15:
+            exc = ParameterError([f"fmi2SetupExperiment: startTime = {start!r} must be a finite time"])
+            self._report(exc.messages[0], Fmi2Status.error)
+            self._raise_fatal(exc)
+        self._start_time = start
 
     def enter_initialization_mode(self):
-        pass
+        if self._initialized:
+            self._report("fmi2EnterInitializationMode after initialization is ignored: the simulation continues "
+                         "(use fmi2Reset to start over)", Fmi2Status.warning)
 
     def exit_initialization_mode(self):
+        if self._initialized:
+            self._report("fmi2ExitInitializationMode: already initialized, ignored", Fmi2Status.warning)
+            return
         try:
             self._build()
         except ParameterError as exc:
@@ -283,6 +294,13 @@ class CMSRSlave(Fmi2Slave):
     def get_real(self, vrs: list[int]) -> list[float]:
         try:
             index = np.asarray(vrs, dtype=int)
+            unknown = index[(index < 0) | (index >= len(self._table))]
+            if unknown.size:
+                self._report(f"fmi2GetReal: unknown value reference {int(unknown[0])} (this FMU has 0.."
+                             f"{len(self._table) - 1}); NaN returned", Fmi2Status.error)
+                index = np.where((index < 0) | (index >= len(self._table)), 0, index)
+                values = self.get_real(index.tolist())
+                return [math.nan if (v < 0 or v >= len(self._table)) else x for v, x in zip(vrs, values, strict=True)]
             if not self._outputs_valid and self._is_output[index].any():
                 self._refresh_outputs()
             return self._values[index].tolist()
@@ -334,8 +352,14 @@ class CMSRSlave(Fmi2Slave):
                 self._report("fmi2DoStep called before fmi2ExitInitializationMode", Fmi2Status.error)
                 return False
             t, h = float(current_time), float(step_size)
-            if not (math.isfinite(h) and h >= 0.0):
-                self._report(f"fmi2DoStep: communication step {h!r} must be finite and >= 0", Fmi2Status.error)
+            if not (math.isfinite(h) and h > 0.0):
+                self._report(f"fmi2DoStep: communication step {h!r} must be finite and > 0", Fmi2Status.error)
+                return False
+            internal = h / sim.cfg.solver.step
+            if internal > MAX_INTERNAL_STEPS:
+                self._report(f"fmi2DoStep: communication step {h!r} would take {internal:.3g} internal steps of "
+                             f"solver.step = {sim.cfg.solver.step!r} s (more than {MAX_INTERNAL_STEPS:.0e}); use "
+                             "shorter communication steps", Fmi2Status.error)
                 return False
             if not math.isclose(t, sim.time, rel_tol=1e-9, abs_tol=1e-12):
                 self._report(f"fmi2DoStep: communication point t = {t!r} but the FMU is at t = {sim.time!r} "
