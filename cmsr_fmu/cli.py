@@ -202,9 +202,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(execute=cmd_design)
 
     from . import cli_studies, statespace
+    from .studies import paper
 
     statespace.register_cli(sub)
     cli_studies.register(sub)
+    paper.register_cli(sub)
     p = sub.add_parser("build-fmu", help="build CMSR.fmu (FMI 2.0 co-simulation) from a model file",
                        description="Build the FMU with pythonfmu; the model file fixes the structure.",
                        epilog="example:\n  cmsr build-fmu --config models/cantilever_arm.toml --output out/CMSR.fmu",

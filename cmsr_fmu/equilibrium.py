@@ -2,7 +2,7 @@
 
 Solves ``r(q, 0, 0, u) + Φ_qᵀ λ = 0``, ``Φ(q) = 0`` by Newton with the exact tangent
 ``K_t`` (which includes the multiplier-weighted constraint Hessian), stepping the load from
-zero in ``load_steps`` increments so that large bends converge.  The base is held (the
+zero in ``load_steps`` increments, halved where Newton fails, so that large bends converge.  The base is held (the
 configuration is solved with ``base.fixed = true``); for internal loads such as cable
 tensions its reaction, read from the multipliers of the fixed-pose rows, must come out zero.
 """
@@ -48,32 +48,31 @@ def held_base_system(system: CMSRSystem) -> CMSRSystem:
 
 
 def solve_equilibrium(system: CMSRSystem, u: Inputs, *, q0: np.ndarray | None = None, load_steps: int = 1,
-                      tolerance: float = 1e-11, max_iterations: int = 30) -> Equilibrium:
-    """Static equilibrium of ``system`` under inputs ``u`` (and its dead loads), base held."""
+                      tolerance: float = 1e-11, max_iterations: int = 30, max_bisections: int = 8) -> Equilibrium:
+    """Static equilibrium of ``system`` under inputs ``u`` (and its dead loads), base held.
+
+    The load factor goes from 0 to 1 in ``load_steps`` equal increments; an increment whose
+    Newton iteration fails is halved (restarting from the last converged state), at most
+    ``max_bisections`` times in a row, so large bends converge without the caller tuning
+    ``load_steps``."""
     held = held_base_system(system)
     q = held.initial_positions() if q0 is None else np.array(q0, dtype=float)
     lam = np.zeros(held.n_c)
-    zero = np.zeros(held.n_q)
     total = 0
-    for step in range(1, load_steps + 1):
-        s = step / load_steps
+    done, increment, halvings = 0.0, 1.0 / load_steps, 0
+    while done < 1.0:
+        s = min(1.0, done + increment)
         us = Inputs(u.tensions * s, u.base_force * s, u.base_torque * s, u.load_scale * s)
-        for _ in range(max_iterations):
-            Pq = held.constraint_jacobian(q)
-            res = np.concatenate([held.residual(q, zero, zero, us) + Pq.T @ lam, held.constraint(q)])
-            _, _, K = held.iteration_matrices(q, zero, zero, lam, us)
-            sol = spla.splu(sp.bmat([[K, Pq.T], [Pq, None]], format="csc")).solve(-res)
-            total += 1
-            if not np.all(np.isfinite(sol)):
-                raise EquilibriumError(f"non-finite Newton correction at load step {step}/{load_steps}")
-            dq = sol[:held.n_q]
-            q = q + dq
-            lam = lam + sol[held.n_q:]
-            if np.max(np.abs(dq)) < tolerance:
-                break
-        else:
-            raise EquilibriumError(f"no static convergence at load step {step}/{load_steps} (last correction "
-                                   f"{np.max(np.abs(dq)):.2e}); try more load steps")
+        converged, q_new, lam_new, iterations, last = _newton(held, q, lam, us, tolerance, max_iterations)
+        total += iterations
+        if converged:
+            q, lam, done, halvings = q_new, lam_new, s, 0
+            continue
+        halvings += 1
+        if halvings > max_bisections:
+            raise EquilibriumError(f"no static convergence at load factor {s:.4g} (last correction {last:.2e}) "
+                                   f"after halving the load increment {max_bisections} times")
+        increment *= 0.5
     fixed = next(g for g in held.constraint_groups if g.name == "base fixed")
     lam_base = lam[fixed.rows[0]]
     # Φ = [r0, a0] - ref: the holder's generalized force on the base is -Φ_qᵀ λ = -λ; a
@@ -81,3 +80,27 @@ def solve_equilibrium(system: CMSRSystem, u: Inputs, *, q0: np.ndarray | None = 
     return Equilibrium(q=q, lam=lam, base_reaction_force=-lam_base[:3],
                        base_reaction_torque=-0.5 * G_matrix(q[3:7]) @ lam_base[3:7], iterations=total,
                        held_system=held)
+
+
+def _newton(held: CMSRSystem, q: np.ndarray, lam: np.ndarray, u: Inputs, tolerance: float, max_iterations: int
+            ) -> tuple[bool, np.ndarray, np.ndarray, int, float]:
+    """Newton on ``r(q, 0, 0, u) + Φ_qᵀ λ = 0, Φ(q) = 0`` from ``(q, λ)``: (converged, q, λ,
+    iterations, last max |Δq|)."""
+    zero = np.zeros(held.n_q)
+    last = np.inf
+    for k in range(1, max_iterations + 1):
+        Pq = held.constraint_jacobian(q)
+        res = np.concatenate([held.residual(q, zero, zero, u) + Pq.T @ lam, held.constraint(q)])
+        _, _, K = held.iteration_matrices(q, zero, zero, lam, u)
+        try:
+            sol = spla.splu(sp.bmat([[K, Pq.T], [Pq, None]], format="csc")).solve(-res)
+        except RuntimeError:  # exactly singular tangent
+            return False, q, lam, k, last
+        if not np.all(np.isfinite(sol)):
+            return False, q, lam, k, last
+        dq = sol[:held.n_q]
+        q, lam = q + dq, lam + sol[held.n_q:]
+        last = float(np.max(np.abs(dq)))
+        if last < tolerance:
+            return True, q, lam, k, last
+    return False, q, lam, max_iterations, last

@@ -103,8 +103,9 @@ class GeneralizedAlpha:
     """Generalized-α with modified Newton: the factorized iteration matrix is kept across
     iterations and steps and re-formed (at the current iterate) when the step size changes,
     when an iteration contracts by less than ``contraction_limit``, or after a step that needed
-    more than ``refresh_after`` iterations.  The matrix is always a deterministic function of
-    the recorded point ``jacobian_point``, so a restored state continues bitwise identically."""
+    more than ``refresh_after`` iterations; a step that fails is retried once with full Newton.
+    The matrix is always a deterministic function of the recorded point ``jacobian_point``, so a
+    restored state continues bitwise identically."""
 
     contraction_limit = 0.25
     refresh_after = 4
@@ -183,17 +184,18 @@ class GeneralizedAlpha:
         try:
             return self._step(state, h, u, t1)
         except NewtonDivergence:
-            # a stale matrix may be to blame: retry once with a freshly formed one
+            # the modified iteration may stall where Newton converges: retry once with full
+            # Newton (the matrix re-formed at every iteration)
             self._lu = None
         try:
-            return self._step(state, h, u, t1)
+            return self._step(state, h, u, t1, full_newton=True)
         except NewtonDivergence as exc:
             self._lu = None
             if np.isnan(exc.time):  # raised while factorizing: stamp the step's time
                 raise NewtonDivergence(t1, exc.iteration, exc.residual, exc.reason) from None
             raise
 
-    def _step(self, state: GAState, h: float, u: Any, t1: float) -> GAState:
+    def _step(self, state: GAState, h: float, u: Any, t1: float, full_newton: bool = False) -> GAState:
         p, sys_ = self.par, self.system
         n_q, n_c = sys_.n_q, sys_.n_c
         bh2 = p.beta * h * h
@@ -242,7 +244,7 @@ class GeneralizedAlpha:
                 break
             if norm > 1e3 * previous and it > 2:
                 raise NewtonDivergence(t1, it, norm, "correction growing")
-            stale = it > 1 and theta > self.contraction_limit
+            stale = full_newton or (it > 1 and theta > self.contraction_limit)
             previous = norm
         else:
             raise NewtonDivergence(t1, self.max_iterations, info.correction,

@@ -229,7 +229,14 @@ class ModalAnalysis:
             eta = slice(s.eta_offset, s.node_offset)
             return [m for m in modes_ if m.symmetry == "symmetric"
                     and np.sum(m.shape[eta][bending] ** 2) > np.sum(m.shape[eta][~bending] ** 2)]
-        return [m for m in modes_ if m.symmetry == "symmetric" and m.tip_direction == "z"]
+        return [m for m in modes_ if m.symmetry == "symmetric" and self._bends_in_xz_plane(m)]
+
+    def _bends_in_xz_plane(self, mode: Mode) -> bool:
+        """Arm tips moving in the arms' x-z plane with a z share: along z for straight arms, and
+        still in that plane when cable tension has bent the arms (the 50 N case of Fig. 19)."""
+        s = self.point.system
+        tip = np.abs(np.concatenate([mode.shape[s.tip_dofs(a)[:3]] for a in range(s.n_arms)]).reshape(-1, 3)).sum(0)
+        return bool(tip.sum() > 0 and tip[1] < 0.5 * tip.sum() and tip[2] > 0.1 * tip.sum())
 
     def as_dict(self) -> dict:
         arms = self.symmetric_bending("arms")

@@ -84,3 +84,31 @@ def test_modes_and_beating_without_arrays():
     p = run_cli("beating", str(MODELS / "cantilever_arm.toml"), "--json")
     assert p.returncode == 0, p.stderr
     assert json.loads(p.stdout)["pairs"] == []
+
+
+SUBCOMMANDS = ("simulate", "modes", "beating", "design", "linearize", "sweep", "plot", "snapshot", "paper",
+               "build-fmu")
+
+
+def test_every_subcommand_has_help_with_examples_and_a_docs_page(capsys):
+    import pytest
+
+    docs = MODELS.parent / "docs" / "cli"
+    index = (docs / "README.md").read_text()
+    for name in SUBCOMMANDS:
+        with pytest.raises(SystemExit) as exc:
+            main([name, "--help"])
+        assert exc.value.code == 0
+        out = capsys.readouterr().out
+        assert f"usage: cmsr {name}" in out and "example" in out, name
+        page = docs / f"{name}.md"
+        assert page.is_file() and f"cmsr {name}" in page.read_text(), name
+        assert f"({name}.md)" in index, name
+
+
+def test_paper_rejects_a_bad_sweep_and_writes_the_figures(tmp_path, capsys):
+    assert main(["paper", str(tmp_path), "--sweep", "45e6,abc", "--quick"]) == 2
+    assert "--sweep" in capsys.readouterr().err
+    assert main(["paper", str(tmp_path), "--quick", "--quiet", "--sweep", "45e6,120e6"]) == 0
+    written = {p.name for p in tmp_path.iterdir()}
+    assert {"fig14_edge_vibration.png", "fig19_tension_50N.csv", "table4.md", "summary.json"} <= written

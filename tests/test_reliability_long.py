@@ -18,8 +18,7 @@ import numpy as np
 import pytest
 
 from cmsr_fmu import config
-from cmsr_fmu.equilibrium import EquilibriumError
-from cmsr_fmu.simulation import NewtonDivergence, Simulation
+from cmsr_fmu.simulation import Simulation
 
 from .test_fmu_support import CANTILEVER, Driver
 from .test_reliability_fuzz import time_limit, tiny_fmu
@@ -114,10 +113,6 @@ def test_base_tumbling_several_turns_through_the_fmu():
     assert E.max() <= E[0] * (1 + 1e-6) and E[-1] > 0.999 * E[0]
 
 
-@pytest.mark.xfail(strict=True, raises=NewtonDivergence,
-                   reason="modified Newton stalls on a fast spin (4 rad/s, rho_inf = 1, h = 10 ms): 'no convergence "
-                          "in 25 iterations' at t = 0.14 s although full Newton (re-forming the matrix every "
-                          "iteration) converges; the retry in GeneralizedAlpha.step re-forms the matrix once only")
 def test_fast_spin_does_not_stall_the_newton_iteration():
     from .test_reliability_fuzz import tiny_model
 
@@ -164,15 +159,15 @@ def test_arm_bent_past_90_degrees_by_a_dynamic_pull():
     assert_smooth_attitudes(result.names, result.values, max_angle_per_sample=0.3)
 
 
-@pytest.mark.xfail(strict=True, raises=EquilibriumError,
-                   reason="initial_equilibrium uses a fixed 4 load steps (Simulation.__init__); 12 N (a 205 degree "
-                          "bend) fails 'at load step 3/4 ... try more load steps', which no setting allows; "
-                          "8 load steps converge")
 def test_large_bend_static_equilibrium_converges():
+    """12 N bends the arm past 180 degrees; 4 equal load steps fail at step 3/4 and the
+    equilibrium solver halves the increment there (it used to stop with an error)."""
     cfg = config.load(CANTILEVER, {**BENDABLE, "simulation.initial_equilibrium": True,
                                    "inputs.tensions": [[12.0, 0.0, 0.0, 0.0]]})
     sim = Simulation(cfg)
-    assert tip_angles(sim.output_vector()[None, :], sim.output_names)[0] > 180.0
+    # a single sample cannot be unwrapped: the tangent's angle is known modulo 360 degrees
+    bend = tip_angles(sim.output_vector()[None, :], sim.output_names)[0] % 360.0
+    assert 180.0 < bend < 270.0, bend
 
 
 # ----- soak ---------------------------------------------------------------------------------------------

@@ -233,12 +233,8 @@ def test_input_momentum_projection(paper):
 
 
 def centre_of_mass(system, q) -> np.ndarray:
-    """Centre of mass of the whole CMSR.  ``CMSRSystem.centers_of_mass`` leaves out the arrays'
-    elastic first moment ``A(a0) P η`` (``P = n_k ∫ φᵀ dm``, the term the floating-frame kinetic
-    energy couples to ``dr0``); it is added here."""
-    from cmsr_fmu.rotations import rotate
-    m, c = system.centers_of_mass(q)["total"]
-    return c + rotate(q[3:7], system.floating.P @ q[system.eta_offset:system.node_offset]) / m
+    """Centre of mass of the whole CMSR (with the arrays' elastic first moment ``A(a0) P η``)."""
+    return system.centers_of_mass(q)["total"][1]
 
 
 def test_base_force_moves_centre_of_mass_uniformly(paper):

@@ -1,0 +1,519 @@
+"""Reproduction of the paper's Sec. 5 (Yang, Peng, Zhang, Wu, Chin. J. Aeronaut. 35(9), 2022):
+Figs. 9-10 and 12-19 and Table 4, from ``models/paper_case.toml``.
+
+``reproduce(out_dir)`` writes one PNG and one CSV per figure (the CSV holds exactly the curves
+the figure shows, in the figure's units) plus ``table4.csv``/``table4.md`` and
+``summary.json`` (the numbers quoted in docs/paper_reproduction.md).  ``quick=True`` runs
+short simulations and a three-point sweep (a smoke test, not a reproduction).
+
+What is chosen here, not printed in the paper (see docs/paper_reproduction.md):
+
+* the 50 N case (Fig. 19): the +z cable of module 1 of each arm carries 50 N
+  (:data:`TENSION_50N_CABLE`, mirror-symmetric; both arms bend toward +z), with the routing
+  radius of the model file (45 mm);
+* the amplitude window: max |array[1].edge.middle| over 0-100 s (:data:`WINDOW`);
+* the case (a)/(b) initial velocity: ``arm.initial_tip_velocity`` of the model file.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import sys
+import time
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import scipy.linalg as sla
+
+from .. import config as config_mod
+from .. import linear
+from ..config import ModelConfig
+from ..simulation import Simulation, SimulationResult
+from ..system import CMSRSystem
+
+# ----- what the paper prints (Sec. 5) ----------------------------------------------------------
+PAPER = {
+    "arrays_clamped_hz": (0.49, 3.07),
+    "arms_hz_45MPa": (0.10, 0.49),
+    "arms_hz_120MPa": (0.17, 0.80),
+    "arms_hz_45MPa_50N": (0.11, 0.47),
+    "edge_amplitude_mm_45MPa": 50.0,
+    "edge_amplitude_mm_120MPa": 8.8,
+}
+
+# ----- our choices ---------------------------------------------------------------------------
+TENSION_50N = 50.0  # N, the paper's constant cable tension (Fig. 19)
+TENSION_50N_CABLE = 0  # cable index within an arm: module 1 (j // 4 = 0), hole c = 0 at +z
+WINDOW = 100.0  # s, time span of Figs. 14-17 and 19 over which the amplitude is taken
+OUTPUT_INTERVAL = 0.025  # s (80 samples per array period: the sampled peak is within 0.1 %)
+SWEEP_E = (30e6, 36e6, 40e6, 45e6, 48e6, 52e6, 56e6, 65e6, 80e6, 100e6, 120e6, 150e6)  # Pa, Figs. 17-18
+QUICK_STOP = 1.0  # s, simulated time per run with quick=True
+QUICK_SWEEP_E = (45e6, 60e6, 120e6)
+E_MAIN, E_STIFF = 45e6, 120e6
+
+#: every file ``reproduce`` writes (stem -> what it shows); each figure has ``stem.png`` and ``stem.csv``
+FIGURES = {
+    "fig09_case_a_base": "case (a): base centroid displacement and base quaternion",
+    "fig10_case_a_tips": "case (a): coordinates of the two arm tips",
+    "fig12_case_b_base": "case (b): base centroid displacement and base quaternion",
+    "fig13_case_b_tips": "case (b): coordinates of the two arm tips",
+    "fig14_edge_vibration": "array edge vibration at 45 and 120 MPa (nonlinear, with the linear prediction)",
+    "fig15_energy": "energy of base, arrays, arms and total at 45 and 120 MPa",
+    "fig16_array_energy_share": "share of the arrays in the total energy at 45 and 120 MPa",
+    "fig17_edge_vs_frequency": "array edge vibration for the E sweep (arm second symmetric frequency)",
+    "fig18_amplitude_vs_frequency": "array edge amplitude versus the arms' second symmetric frequency",
+    "fig19_tension_50N": "array edge vibration with 0 N and 50 N constant cable tension",
+}
+TABLES = ("table4",)
+
+
+def model_path() -> Path:
+    from ..cli import default_model
+
+    return default_model("paper_case.toml")
+
+
+def load(overrides: Mapping | None = None) -> ModelConfig:
+    return config_mod.load(model_path(), dict(overrides or {}))
+
+
+def tension_table(cfg: ModelConfig, tension: float = TENSION_50N) -> np.ndarray:
+    """The 50 N case: cable :data:`TENSION_50N_CABLE` of every arm at ``tension``, others slack."""
+    T = np.zeros((cfg.arm.count, cfg.cables_per_arm))
+    T[:, TENSION_50N_CABLE] = tension
+    return T
+
+
+# ----- linear analysis -------------------------------------------------------------------------
+def modal(cfg: ModelConfig, tensions=None) -> linear.ModalAnalysis:
+    system = CMSRSystem(cfg)
+    u = system.make_inputs(tensions=tensions)
+    return linear.modal_analysis(system, u, point=linear.operating_point(system, u))
+
+
+def array_bending_clamped(analysis: linear.ModalAnalysis) -> np.ndarray:
+    """The arrays' symmetric (chordwise) bending frequencies as clamped plates (torsion dropped)."""
+    s = analysis.point.system
+    return analysis.arrays_clamped_hz[linear.chord_symmetry(s) > 0]
+
+
+def frequencies(cfg: ModelConfig, tensions=None, *, analysis: linear.ModalAnalysis | None = None) -> dict:
+    """The frequencies the paper quotes (Hz), first two of each."""
+    a = modal(cfg, tensions) if analysis is None else analysis
+    return {
+        "arms": [m.frequency for m in a.symmetric_bending("arms")[:2]],
+        "arrays_clamped": array_bending_clamped(a)[:2].tolist(),
+        "arrays_free_base": [m.frequency for m in a.symmetric_bending("arrays")[:2]],
+        "coupled_symmetric": [m.frequency for m in a.coupled if m.symmetry == "symmetric"
+                              and m.tip_direction != "y"][:4],
+    }
+
+
+def linear_edge_response(cfg: ModelConfig, times: np.ndarray, tensions=None) -> np.ndarray:
+    """Array 1 edge-middle deflection (m) of the full linear model (all modes of the free-floating
+    system at the equilibrium, modal damping of the arrays) started from the same consistent
+    initial velocity as the nonlinear simulation."""
+    sim = prepared_simulation(cfg, tensions)
+    s, u, point = sim.system, sim.inputs, sim.operating_point
+    zero = np.zeros(s.n_q)
+    M, C, _ = (x.toarray() for x in s.iteration_matrices(point.q, zero, zero, np.zeros(s.n_c), u))
+    red = linear.reduce(s, point.q, point.lam, u)
+    N = red.N
+    Kr, Mr = red.K, red.M
+    if np.abs(Kr - Kr.T).max() <= 1e-9 * np.abs(Kr).max():
+        w2, R = sla.eigh(0.5 * (Kr + Kr.T), 0.5 * (Mr + Mr.T))
+        L = R
+    else:  # follower cable loads: non-symmetric K*, use left and right eigenvectors
+        w2, L, R = sla.eig(Kr, Mr, left=True, right=True)
+        w2, L, R = np.real(w2), np.real(L), np.real(R)
+    z0 = N.T @ sim.state.v
+    Cr = N.T @ C @ N
+    out = np.zeros_like(np.asarray(times, float))
+    for i in range(len(w2)):
+        if w2[i] <= (2 * np.pi * linear.RIGID_TOL_HZ) ** 2:
+            continue
+        li, ri = L[:, i], R[:, i]
+        m_i = li @ Mr @ ri
+        w = np.sqrt(w2[i])
+        zeta = (li @ Cr @ ri) / m_i / (2 * w)
+        wd = w * np.sqrt(max(1.0 - zeta**2, 0.0))
+        amp = (li @ Mr @ z0) / m_i / wd
+        out += s.edge_deflections(N @ ri)[0, 0] * amp * np.exp(-zeta * w * times) * np.sin(wd * times)
+    return out
+
+
+# ----- nonlinear simulation ----------------------------------------------------------------------
+def prepared_simulation(cfg: ModelConfig, tensions=None) -> Simulation:
+    """A simulation at t = 0 with the case's initial velocity; with ``tensions`` it starts from
+    the equilibrium configuration under them (the paper's Fig. 19 set-up)."""
+    sim = Simulation(cfg)
+    if tensions is not None and np.any(tensions):
+        sim.set_inputs(tensions=tensions)
+        point = linear.operating_point(sim.system, sim.inputs)
+        sim.state = sim.integrator.initial_state(0.0, point.q, sim.system.initial_velocities(point.q), sim.inputs)
+    else:
+        point = linear.OperatingPoint(sim.system, sim.inputs, sim.state.q.copy(), np.zeros(sim.system.n_c))
+    sim.operating_point = point  # the equilibrium the run starts from
+    return sim
+
+
+def simulate(cfg: ModelConfig, stop_time: float, *, tensions=None, output_interval: float = OUTPUT_INTERVAL,
+             progress: bool = False) -> SimulationResult:
+    return prepared_simulation(cfg, tensions).run(stop_time, output_interval, progress=progress)
+
+
+def edge_amplitude(result: SimulationResult, window: float = WINDOW) -> float:
+    """max |array[1].edge.middle| (m) over ``0 <= t <= window``."""
+    e = result["array[1].edge.middle"]
+    return float(np.abs(e[result.time <= window + 1e-9]).max())
+
+
+# ----- output helpers ----------------------------------------------------------------------------
+def _write_csv(path: Path, columns: Mapping[str, np.ndarray]) -> None:
+    names = list(columns)
+    data = np.column_stack([np.asarray(columns[n], float) for n in names])
+    np.savetxt(path, data, delimiter=",", header=",".join(names), comments="", fmt="%.10g")
+
+
+def read_csv(path: str | Path) -> dict[str, np.ndarray]:
+    """A CSV written by :func:`reproduce` as ``{column: values}``."""
+    path = Path(path)
+    names = path.read_text().splitlines()[0].split(",")
+    data = np.loadtxt(path, delimiter=",", skiprows=1, ndmin=2)
+    return {n: data[:, k] for k, n in enumerate(names)}
+
+
+def _mpa(E: float) -> str:
+    return f"{E / 1e6:g}MPa"
+
+
+@dataclass
+class _Run:
+    label: str
+    result: SimulationResult
+    wall: float
+
+
+class _Runner:
+    """Runs each labelled simulation once; with ``cache_dir`` the results are also kept as CSV
+    files named by a hash of (configuration, tensions, stop time), so an interrupted
+    ``reproduce`` resumes without re-running finished simulations."""
+
+    def __init__(self, stop: float, progress: bool, cache_dir: str | Path | None = None):
+        self.stop, self.progress, self.runs = stop, progress, {}
+        self.cache = Path(cache_dir) if cache_dir is not None else None
+
+    def _cache_file(self, cfg: ModelConfig, tensions) -> Path | None:
+        if self.cache is None:
+            return None
+        key = json.dumps([config_mod.to_dict(cfg), None if tensions is None else np.asarray(tensions).tolist(),
+                          self.stop, OUTPUT_INTERVAL], sort_keys=True, default=str)
+        return self.cache / f"run_{hashlib.sha1(key.encode()).hexdigest()[:16]}.csv"
+
+    def __call__(self, label: str, cfg: ModelConfig, tensions=None) -> SimulationResult:
+        if label not in self.runs:
+            t0 = time.perf_counter()
+            cached = self._cache_file(cfg, tensions)
+            if cached is not None and cached.is_file():
+                data = read_csv(cached)
+                names = [n for n in data if n != "time"]
+                res = SimulationResult(names, data["time"], np.column_stack([data[n] for n in names]))
+                wall = float(json.loads(cached.with_suffix(".json").read_text())["wall_s"])
+                self.runs[label] = _Run(label, res, wall)
+                return res
+            if self.progress:
+                sys.stderr.write(f"[paper] {label}: simulating 0-{self.stop:g} s ...\n")
+                sys.stderr.flush()
+            res = simulate(cfg, self.stop, tensions=tensions)
+            self.runs[label] = _Run(label, res, time.perf_counter() - t0)
+            if cached is not None:
+                cached.parent.mkdir(parents=True, exist_ok=True)
+                res.to_csv(cached)
+                cached.with_suffix(".json").write_text(json.dumps({"label": label, "wall_s": self.runs[label].wall}))
+            if self.progress:
+                sys.stderr.write(f"[paper] {label}: done in {self.runs[label].wall:.0f} s wall, "
+                                 f"edge amplitude {1e3 * edge_amplitude(res, self.stop):.2f} mm\n")
+                sys.stderr.flush()
+        return self.runs[label].result
+
+    def linear(self, label: str, cfg: ModelConfig, times: np.ndarray, tensions=None) -> np.ndarray:
+        """:func:`linear_edge_response` (m), cached by label."""
+        key = ("linear", label)
+        if key not in self.runs:
+            self.runs[key] = linear_edge_response(cfg, times, tensions)
+        return self.runs[key]
+
+
+# ----- figures -------------------------------------------------------------------------------------
+def _pyplot():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def _base_figure(plt, res: SimulationResult, title: str):
+    fig, ax = plt.subplots(1, 2, figsize=(11, 4))
+    cols = {"time": res.time}
+    for c in "xyz":
+        n = f"base.position.{c}"
+        cols[n] = res[n]
+        ax[0].plot(res.time, res[n], label=c)
+    for c in ("a0", "a1", "a2", "a3"):
+        n = f"base.quaternion.{c}"
+        cols[n] = res[n]
+        ax[1].plot(res.time, res[n], label=c)
+    ax[0].set(xlabel="t (s)", ylabel="base centroid (m)", title=f"{title} (a) displacement")
+    ax[1].set(xlabel="t (s)", ylabel="quaternion", title=f"{title} (b) quaternion")
+    for a in ax:
+        a.legend()
+        a.grid(alpha=0.3)
+    return fig, cols
+
+
+def _tips_figure(plt, res: SimulationResult, title: str, n_arms: int):
+    fig, ax = plt.subplots(1, 3, figsize=(14, 4))
+    cols = {"time": res.time}
+    for k, c in enumerate("xyz"):
+        for i in range(1, n_arms + 1):
+            n = f"arm[{i}].tip.position.{c}"
+            cols[n] = res[n]
+            ax[k].plot(res.time, res[n], ls="-" if i == 1 else "--", label=f"arm {i}")
+        ax[k].set(xlabel="t (s)", ylabel=f"tip {c} (m)", title=f"{title} ({'abc'[k]}) {c}")
+        ax[k].legend()
+        ax[k].grid(alpha=0.3)
+    return fig, cols
+
+
+def _save(fig, plt, out: Path, stem: str, cols: Mapping[str, np.ndarray]) -> None:
+    fig.tight_layout()
+    fig.savefig(out / f"{stem}.png", dpi=110)
+    plt.close(fig)
+    _write_csv(out / f"{stem}.csv", cols)
+
+
+def reproduce(out_dir: str | Path, *, quick: bool = False, progress: bool = True,
+              sweep_E: Sequence[float] | None = None, cache_dir: str | Path | None = None) -> dict:
+    """Regenerate every figure/table file (see :data:`FIGURES`, :data:`TABLES`) in ``out_dir``;
+    returns (and writes as ``summary.json``) the numbers quoted in docs/paper_reproduction.md."""
+    plt = _pyplot()
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    t_start = time.perf_counter()
+    stop = QUICK_STOP if quick else WINDOW
+    sweep = tuple(sweep_E) if sweep_E is not None else (QUICK_SWEEP_E if quick else SWEEP_E)
+    sweep = tuple(sorted(set(sweep) | {E_MAIN, E_STIFF}))
+    run = _Runner(stop, progress, cache_dir)
+    base_cfg = load()
+    cfg = {E: config_mod.with_overrides(base_cfg, {"arm.backbone.E": float(E)}) for E in sweep}
+    summary: dict = {"quick": quick, "window_s": stop, "model": str(model_path()),
+                     "initial_tip_velocity": list(base_cfg.arm.initial_tip_velocity),
+                     "routing_radius_m": base_cfg.arm.routing_radius,
+                     "tension_50N": {"cable_index": TENSION_50N_CABLE, "tension_N": TENSION_50N}}
+
+    # --- frequencies (Table 4 and the printed ones)
+    freqs = {E: frequencies(cfg[E]) for E in sweep}
+    T50 = tension_table(cfg[E_MAIN])
+    a50 = modal(cfg[E_MAIN], T50)
+    f50 = frequencies(cfg[E_MAIN], analysis=a50)
+    summary["frequencies_hz"] = {_mpa(E): freqs[E] for E in sweep}
+    summary["frequencies_hz_45MPa_50N"] = f50
+    rows = [(E / 1e6, *freqs[E]["arms"][:2], *freqs[E]["arrays_clamped"][:2]) for E in sweep]
+    _write_csv(out / "table4.csv", {
+        "E_MPa": [r[0] for r in rows], "arm_f1_hz": [r[1] for r in rows], "arm_f2_hz": [r[2] for r in rows],
+        "array_clamped_f1_hz": [r[3] for r in rows], "array_clamped_f2_hz": [r[4] for r in rows]})
+    md = ["| E (MPa) | arm f1 (Hz) | arm f2 (Hz) | array f1 (Hz) | array f2 (Hz) |", "|---|---|---|---|---|"]
+    md += [f"| {r[0]:g} | {r[1]:.4f} | {r[2]:.4f} | {r[3]:.4f} | {r[4]:.4f} |" for r in rows]
+    (out / "table4.md").write_text(
+        "Natural frequencies of the first two symmetric bending modes of the arms (free-floating base, "
+        "arrays held rigid) and of the arrays (clamped plates) versus the backbone modulus E.\n\n"
+        + "\n".join(md) + "\n")
+
+    # --- case (a) and (b) at 45 MPa
+    ra = run(f"case a, {_mpa(E_MAIN)}", cfg[E_MAIN])
+    for stem, title, maker in (("fig09_case_a_base", "Fig. 9", _base_figure),):
+        fig, cols = maker(plt, ra, title)
+        _save(fig, plt, out, stem, cols)
+    fig, cols = _tips_figure(plt, ra, "Fig. 10", base_cfg.arm.count)
+    _save(fig, plt, out, "fig10_case_a_tips", cols)
+    cfg_b = config_mod.with_overrides(cfg[E_MAIN], {"arm.initial_velocity_pattern": "opposite"})
+    rb = run(f"case b, {_mpa(E_MAIN)}", cfg_b)
+    fig, cols = _base_figure(plt, rb, "Fig. 12")
+    _save(fig, plt, out, "fig12_case_b_base", cols)
+    fig, cols = _tips_figure(plt, rb, "Fig. 13", base_cfg.arm.count)
+    _save(fig, plt, out, "fig13_case_b_tips", cols)
+
+    # --- Fig. 14: edge vibration at 45 / 120 MPa, nonlinear and linear
+    rs = run(f"case a, {_mpa(E_STIFF)}", cfg[E_STIFF])
+    fig, ax = plt.subplots(2, 1, figsize=(10, 6.5), sharex=True)
+    cols = {"time": ra.time}
+    amps = {}
+    for k, (E, res) in enumerate(((E_MAIN, ra), (E_STIFF, rs))):
+        e = 1e3 * res["array[1].edge.middle"]
+        lin = 1e3 * run.linear(_mpa(E), cfg[E], res.time)
+        cols[f"edge_mm@{_mpa(E)}"] = e
+        cols[f"edge_linear_mm@{_mpa(E)}"] = lin
+        amps[E] = (float(np.abs(e).max()), float(np.abs(lin).max()))
+        ax[k].plot(res.time, e, lw=0.8, label="nonlinear")
+        ax[k].plot(res.time, lin, lw=0.6, alpha=0.7, label="linear (all modes)")
+        ax[k].set(ylabel="edge deflection (mm)",
+                  title=f"Fig. 14({'ab'[k]}) E = {E / 1e6:g} MPa: amplitude {amps[E][0]:.1f} mm "
+                        f"(paper {PAPER['edge_amplitude_mm_45MPa' if E == E_MAIN else 'edge_amplitude_mm_120MPa']} mm)")
+        ax[k].legend(loc="upper right")
+        ax[k].grid(alpha=0.3)
+    ax[1].set_xlabel("t (s)")
+    _save(fig, plt, out, "fig14_edge_vibration", cols)
+    summary["edge_amplitude_mm"] = {_mpa(E): {"nonlinear": a[0], "linear": a[1]} for E, a in amps.items()}
+
+    # --- Fig. 15 / 16: energies and the arrays' share
+    fig, ax = plt.subplots(2, 1, figsize=(10, 6.5), sharex=True)
+    fig2, ax2 = plt.subplots(1, 1, figsize=(10, 4))
+    cols, cols2 = {"time": ra.time}, {"time": ra.time}
+    share_max = {}
+    for k, (E, res) in enumerate(((E_MAIN, ra), (E_STIFF, rs))):
+        parts = {"B (base)": res["energy.base"],
+                 "S (arrays)": res["energy.arrays.kinetic"] + res["energy.arrays.elastic"],
+                 "M (arms)": res["energy.arms.kinetic"] + res["energy.arms.strain"],
+                 "C (total)": res["energy.total"]}
+        for name, val in parts.items():
+            cols[f"{name.split()[0]}_J@{_mpa(E)}"] = val
+            ax[k].plot(res.time, val, label=name)
+        ax[k].set(ylabel="energy (J)", title=f"Fig. 15({'ab'[k]}) E = {E / 1e6:g} MPa")
+        ax[k].legend(loc="center right")
+        ax[k].grid(alpha=0.3)
+        share = 100.0 * parts["S (arrays)"] / res["energy.total"]
+        cols2[f"array_share_percent@{_mpa(E)}"] = share
+        share_max[E] = float(share.max())
+        ax2.plot(res.time, share, label=f"E = {E / 1e6:g} MPa")
+        e_tot = res["energy.total"]
+        summary.setdefault("energy", {})[_mpa(E)] = {
+            "total_initial_J": float(e_tot[0]), "total_final_J": float(e_tot[-1]),
+            "array_share_max_percent": share_max[E],
+            "base_max_J": float(parts["B (base)"].max()), "arms_max_J": float(parts["M (arms)"].max())}
+    ax[1].set_xlabel("t (s)")
+    _save(fig, plt, out, "fig15_energy", cols)
+    ax2.set(xlabel="t (s)", ylabel="arrays / total energy (%)", title="Fig. 16 share of the arrays in the energy")
+    ax2.legend()
+    ax2.grid(alpha=0.3)
+    _save(fig2, plt, out, "fig16_array_energy_share", cols2)
+
+    # --- Fig. 17 / 18: the E sweep
+    results = {E: run(f"case a, {_mpa(E)}", cfg[E]) for E in sweep}
+    n = len(sweep)
+    ncol = 3 if n > 4 else n
+    nrow = -(-n // ncol)
+    fig, ax = plt.subplots(nrow, ncol, figsize=(4.2 * ncol, 1.0 + 2.6 * nrow), sharex=True, sharey=True, squeeze=False)
+    cols = {"time": results[sweep[0]].time}
+    amp_nl, amp_lin = [], []
+    for k, E in enumerate(sweep):
+        res = results[E]
+        e = 1e3 * res["array[1].edge.middle"]
+        f2 = freqs[E]["arms"][1]
+        cols[f"edge_mm@{_mpa(E)}"] = e
+        amp_nl.append(float(np.abs(e).max()))
+        amp_lin.append(float(np.abs(1e3 * run.linear(_mpa(E), cfg[E], res.time)).max()))
+        a = ax.flat[k]
+        a.plot(res.time, e, lw=0.6)
+        a.set_title(f"E = {E / 1e6:g} MPa, f2 = {f2:.3f} Hz", fontsize=9)
+        a.grid(alpha=0.3)
+    for a in ax.flat[n:]:
+        a.axis("off")
+    fig.supxlabel("t (s)")
+    fig.supylabel("edge deflection (mm)")
+    fig.suptitle("Fig. 17 array edge vibration versus the arms' second symmetric frequency")
+    _save(fig, plt, out, "fig17_edge_vs_frequency", cols)
+    f2s = [freqs[E]["arms"][1] for E in sweep]
+    fig, ax = plt.subplots(1, 1, figsize=(7, 4.5))
+    ax.plot(f2s, amp_nl, "o-", label="nonlinear simulation")
+    ax.plot(f2s, amp_lin, "s--", label="linear model (all modes)")
+    f_arr = freqs[E_MAIN]["arrays_clamped"][0]
+    ax.axvline(f_arr, color="gray", ls=":", label=f"array clamped f1 = {f_arr:.3f} Hz")
+    ax.set(xlabel="arms' second symmetric bending frequency (Hz)", ylabel="edge amplitude (mm)",
+           title="Fig. 18 amplitude of the arrays")
+    ax.legend()
+    ax.grid(alpha=0.3)
+    _save(fig, plt, out, "fig18_amplitude_vs_frequency", {
+        "E_MPa": [E / 1e6 for E in sweep], "arm_f2_hz": f2s, "amplitude_mm": amp_nl, "amplitude_linear_mm": amp_lin})
+    summary["sweep"] = [{"E_MPa": E / 1e6, "arm_f2_hz": f, "amplitude_mm": a, "amplitude_linear_mm": b}
+                        for E, f, a, b in zip(sweep, f2s, amp_nl, amp_lin, strict=True)]
+
+    # --- Fig. 19: 50 N constant cable tension (equilibrium start), against 0 N
+    r50 = run(f"case a, {_mpa(E_MAIN)}, 50 N", cfg[E_MAIN], T50)
+    fig, ax = plt.subplots(2, 1, figsize=(10, 6.5), sharex=True)
+    cols = {"time": ra.time}
+    for k, (lab, res, T) in enumerate((("0 N", ra, None), ("50 N", r50, T50))):
+        e = 1e3 * res["array[1].edge.middle"]
+        lin = 1e3 * run.linear(_mpa(E_MAIN) if T is None else f"{_mpa(E_MAIN)}, {lab}", cfg[E_MAIN], res.time, T)
+        cols[f"edge_mm@{lab.replace(' ', '')}"] = e
+        cols[f"edge_linear_mm@{lab.replace(' ', '')}"] = lin
+        ax[k].plot(res.time, e, lw=0.8, label="nonlinear")
+        ax[k].plot(res.time, lin, lw=0.6, alpha=0.7, label="linear (all modes)")
+        ax[k].set(ylabel="edge deflection (mm)",
+                  title=f"Fig. {'14(a)' if T is None else '19'}: cable tension {lab}, "
+                        f"amplitude {np.abs(e).max():.1f} mm")
+        ax[k].legend(loc="upper right")
+        ax[k].grid(alpha=0.3)
+        summary.setdefault("tension_case", {})[lab] = {"amplitude_mm": float(np.abs(e).max()),
+                                                       "amplitude_linear_mm": float(np.abs(lin).max())}
+    ax[1].set_xlabel("t (s)")
+    _save(fig, plt, out, "fig19_tension_50N", cols)
+    summary["tension_case"]["equilibrium_tip_position_m"] = a50.point.q[a50.point.system.tip_dofs(0)[:3]].tolist()
+
+    summary["timings_s"] = {r.label: r.wall for r in run.runs.values() if isinstance(r, _Run)}
+    summary["total_wall_s"] = time.perf_counter() - t_start
+    (out / "summary.json").write_text(json.dumps(summary, indent=2, default=float) + "\n")
+    return summary
+
+
+def cmd_paper(args) -> int:
+    sweep = None
+    if args.sweep is not None:
+        try:
+            sweep = [float(x) for x in args.sweep.split(",")]
+        except ValueError:
+            sweep = []
+        if not sweep or any(not (np.isfinite(x) and x > 0) for x in sweep):
+            raise ValueError(f"--sweep {args.sweep!r}: give positive finite moduli in Pa, comma-separated")
+    summary = reproduce(args.out_dir, quick=args.quick, progress=not args.quiet, sweep_E=sweep,
+                        cache_dir=args.cache)
+    print(json.dumps({"edge_amplitude_mm": summary["edge_amplitude_mm"], "total_wall_s": summary["total_wall_s"],
+                      "out_dir": str(args.out_dir)}, indent=2, default=float))
+    return 0
+
+
+def register_cli(subparsers) -> None:
+    """Add ``paper`` to the ``cmsr`` subcommands (``cli.build_parser``)."""
+    import argparse
+
+    p = subparsers.add_parser(
+        "paper", help="reproduce the paper's Figs. 9-19 and Table 4 (PNG + CSV per figure, summary.json)",
+        description="Re-run the paper's Sec. 5 studies on the embedded models/paper_case.toml: cases (a) and "
+                    "(b), the array edge vibration and energies at 45 and 120 MPa, the backbone-modulus sweep "
+                    "(Figs. 17-18) and the 50 N cable-tension case (Fig. 19). About 20 simulations of 100 s.",
+        epilog="examples:\n  cmsr paper docs/figures --cache results/paper_cache\n"
+               "  cmsr paper results/paper --quick\n  cmsr paper results/paper --sweep 40e6,50e6,60e6",
+        formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("out_dir", nargs="?", default="results/paper", help="folder to write (default: %(default)s)")
+    p.add_argument("--quick", action="store_true", help=f"{QUICK_STOP:g} s runs and three sweep points "
+                                                        "(a smoke test, not a reproduction)")
+    p.add_argument("--sweep", default=None, metavar="E1,E2,...",
+                   help="backbone moduli of the Fig. 17/18 sweep in Pa (default: 12 values from 30 to 150 MPa)")
+    p.add_argument("--cache", default=None, metavar="DIR",
+                   help="keep each simulation's result in DIR and reuse it (an interrupted run resumes)")
+    p.add_argument("--quiet", action="store_true", help="no progress messages")
+    p.set_defaults(execute=cmd_paper)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    from ..cli import main as cli_main
+
+    return cli_main(["paper", *(sys.argv[1:] if argv is None else argv)])
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,124 @@
+"""The paper reproduction (cmsr_fmu.studies.paper): the printed frequencies to the printed
+digits, and the quick run of ``reproduce`` writing every figure and data file."""
+
+import numpy as np
+import pytest
+
+from cmsr_fmu import config
+from cmsr_fmu.studies import paper
+
+from .conftest import MODELS
+
+
+def printed(x: float, digits: int = 2) -> float:
+    return round(x + 1e-12, digits)
+
+
+@pytest.fixture(scope="module")
+def cfg():
+    return config.load(MODELS / "paper_case.toml")
+
+
+@pytest.mark.parametrize(("E", "expected"), [(45e6, (0.10, 0.49)), (120e6, (0.17, 0.80))])
+def test_arm_frequencies_zero_tension(cfg, E, expected):
+    f = paper.frequencies(config.with_overrides(cfg, {"arm.backbone.E": E}))
+    assert [printed(x) for x in f["arms"]] == list(expected)
+    assert [printed(x) for x in f["arrays_clamped"]] == [0.49, 3.07]
+
+
+def test_routing_radius_does_not_change_zero_tension_frequencies(cfg):
+    ref = paper.frequencies(cfg)["arms"]
+    other = paper.frequencies(config.with_overrides(cfg, {"arm.routing_radius": 0.024}))["arms"]
+    assert np.allclose(ref, other, rtol=1e-9)
+
+
+def test_arm_frequencies_50N(cfg):
+    """The paper prints 0.11 / 0.47 Hz; we reproduce f2 = 0.47 Hz but f1 stays at 0.10 Hz (the
+    tension lowers it slightly in our model; see docs/paper_reproduction.md)."""
+    T = paper.tension_table(cfg)
+    assert T.shape == (2, 8) and T[:, paper.TENSION_50N_CABLE].tolist() == [50.0, 50.0] and T.sum() == 100.0
+    a = paper.modal(cfg, T)
+    assert a.n_rigid == 6  # the base-norm multiplier fix: no spurious negative rigid modes
+    f = [m.frequency for m in a.symmetric_bending("arms")[:2]]
+    assert printed(f[1]) == 0.47
+    assert printed(f[0]) == 0.10  # paper: 0.11 (not reproduced)
+    # the arms bend toward +z, mirror-symmetrically
+    s = a.point.system
+    tips = np.array([a.point.q[s.tip_dofs(k)[:3]] for k in range(2)])
+    assert tips[0, 2] > 0.5 and np.allclose(tips[0, [0, 2]], tips[1, [0, 2]]) and np.isclose(tips[0, 1], -tips[1, 1])
+
+
+EXPECTED_COLUMNS = {
+    "fig09_case_a_base": ["time"] + [f"base.position.{c}" for c in "xyz"]
+    + [f"base.quaternion.a{k}" for k in range(4)],
+    "fig10_case_a_tips": ["time"] + [f"arm[{i}].tip.position.{c}" for c in "xyz" for i in (1, 2)],
+    "fig14_edge_vibration": ["time", "edge_mm@45MPa", "edge_linear_mm@45MPa", "edge_mm@120MPa",
+                             "edge_linear_mm@120MPa"],
+    "fig15_energy": ["time"] + [f"{p}_J@{E}" for E in ("45MPa", "120MPa") for p in "BSMC"],
+    "fig16_array_energy_share": ["time", "array_share_percent@45MPa", "array_share_percent@120MPa"],
+    "fig17_edge_vs_frequency": ["time"] + [f"edge_mm@{E / 1e6:g}MPa" for E in paper.QUICK_SWEEP_E],
+    "fig18_amplitude_vs_frequency": ["E_MPa", "arm_f2_hz", "amplitude_mm", "amplitude_linear_mm"],
+    "fig19_tension_50N": ["time", "edge_mm@0N", "edge_linear_mm@0N", "edge_mm@50N", "edge_linear_mm@50N"],
+    "table4": ["E_MPa", "arm_f1_hz", "arm_f2_hz", "array_clamped_f1_hz", "array_clamped_f2_hz"],
+}
+EXPECTED_COLUMNS["fig12_case_b_base"] = EXPECTED_COLUMNS["fig09_case_a_base"]
+EXPECTED_COLUMNS["fig13_case_b_tips"] = EXPECTED_COLUMNS["fig10_case_a_tips"]
+
+
+@pytest.fixture(scope="module")
+def quick_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("paper")
+    summary = paper.reproduce(out, quick=True, progress=False)
+    return out, summary
+
+
+def test_reproduce_quick_writes_every_file(quick_run):
+    out, summary = quick_run
+    assert set(EXPECTED_COLUMNS) == set(paper.FIGURES) | set(paper.TABLES)
+    for stem in paper.FIGURES:
+        assert (out / f"{stem}.png").is_file(), stem
+    assert (out / "table4.md").read_text().count("\n|") >= 3
+    assert (out / "summary.json").is_file()
+    assert summary["window_s"] == paper.QUICK_STOP
+
+
+@pytest.mark.parametrize("stem", sorted(paper.FIGURES))
+def test_figures_are_not_blank(quick_run, stem):
+    import matplotlib.image as mpimg
+
+    img = mpimg.imread(quick_run[0] / f"{stem}.png")[..., :3]
+    ink = np.mean(np.any(img < 0.9, axis=-1))  # share of non-white pixels
+    colour = np.mean(np.ptp(img, axis=-1) > 0.2)  # share of coloured (plotted curve) pixels
+    assert img.shape[0] > 300 and img.shape[1] > 500
+    assert 0.02 < ink < 0.6, ink
+    assert colour > 0.002, colour
+
+
+@pytest.mark.parametrize("stem", sorted(EXPECTED_COLUMNS))
+def test_csv_columns_are_what_the_figure_shows(quick_run, stem):
+    data = paper.read_csv(quick_run[0] / f"{stem}.csv")
+    assert list(data) == EXPECTED_COLUMNS[stem]
+    n = {len(v) for v in data.values()}
+    assert len(n) == 1
+    assert all(np.all(np.isfinite(v)) for v in data.values())
+    if "time" in data:
+        t = data["time"]
+        assert t[0] == 0.0 and np.isclose(t[-1], paper.QUICK_STOP) and len(t) > 10
+
+
+def test_quick_values_are_physical(quick_run):
+    out, summary = quick_run
+    e = paper.read_csv(out / "fig15_energy.csv")
+    # free floating, no loads: the total energy only decays (array damping), and slowly
+    assert np.all(np.abs(e["C_J@45MPa"] / e["C_J@45MPa"][0] - 1.0) < 1e-2)
+    parts = e["B_J@45MPa"] + e["S_J@45MPa"] + e["M_J@45MPa"]
+    assert np.allclose(parts, e["C_J@45MPa"], rtol=1e-9)
+    b = paper.read_csv(out / "fig09_case_a_base.csv")
+    q = np.column_stack([b[f"base.quaternion.a{k}"] for k in range(4)])
+    assert np.allclose(np.linalg.norm(q, axis=1), 1.0, atol=1e-8)
+    assert b["base.position.z"][-1] > 0.0  # case (a): the base drifts along +z
+    t4 = paper.read_csv(out / "table4.csv")
+    assert np.all(np.diff(t4["arm_f2_hz"]) > 0)  # stiffer backbone, higher frequency
+    # the linear and nonlinear early responses agree roughly (same initial velocity)
+    f14 = paper.read_csv(out / "fig14_edge_vibration.csv")
+    assert np.corrcoef(f14["edge_mm@45MPa"], f14["edge_linear_mm@45MPa"])[0, 1] > 0.8
