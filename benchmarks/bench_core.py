@@ -1,7 +1,7 @@
 """Core benchmark: time per step, Newton iterations per step and real-time factor of the direct
 Python API for the cantilever and the paper case, and the scaling with the element count.
 
-    python benchmarks/bench_core.py [--stop-time T]
+    python benchmarks/bench_core.py [--stop-time T] [--scaling 1,2,4,8] [--json core.json]
 
 Prints a table; every figure is the median of repeated runs on one core.
 """
@@ -9,6 +9,7 @@ Prints a table; every figure is the median of repeated runs on one core.
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import platform
 import statistics
@@ -43,28 +44,38 @@ def measure(model: str, stop_time: float, repeats: int, overrides=None):
             "rtf": stop_time / wall, "n_q": sim.system.n_q, "n_el": len(sim.system.element_lengths)}
 
 
-def main():
-    ap = argparse.ArgumentParser(description=__doc__)
-    ap.add_argument("--stop-time", type=float, default=2.0)
-    ap.add_argument("--repeats", type=int, default=3)
-    args = ap.parse_args()
-    print(f"# cmsr-fmu core benchmark  ({platform.processor() or platform.machine()}, "
-          f"{os.cpu_count()} cores, Python {platform.python_version()}, numpy {np.__version__})")
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--stop-time", type=float, default=2.0, help="simulated time per run in s (default: %(default)s)")
+    ap.add_argument("--repeats", type=int, default=3, help="runs per case, the median is reported")
+    ap.add_argument("--scaling", default="1,2,4,8", help="elements per disk interval of the scaling rows")
+    ap.add_argument("--json", type=Path, default=None, help="also write the figures as JSON")
+    args = ap.parse_args(argv)
+    machine = (f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
+               f"Python {platform.python_version()}, numpy {np.__version__}")
+    print(f"# cmsr-fmu core benchmark  ({machine})")
     print(f"# simulated {args.stop_time} s per run, median of {args.repeats}, h = 5 ms\n")
     print(f"{'case':<28}{'n_q':>6}{'elements':>10}{'ms/step':>10}{'Newton it/step':>16}{'real-time x':>13}")
-    rows = [("cantilever (16 el.)", "cantilever_arm.toml", None),
-            ("paper case (1x)", "paper_case.toml", None)]
-    for label, model, over in rows:
-        r = measure(model, args.stop_time, args.repeats, over)
+    figures = {"machine": machine, "date": time.strftime("%Y-%m-%d"), "stop_time_s": args.stop_time,
+               "repeats": args.repeats, "cases": {}, "scaling": []}
+    for label, model in (("cantilever (16 el.)", "cantilever_arm.toml"), ("paper case (1x)", "paper_case.toml")):
+        r = measure(model, args.stop_time, args.repeats)
+        figures["cases"][label] = r
         print(f"{label:<28}{r['n_q']:>6}{r['n_el']:>10}{r['per_step_ms']:>10.3f}{r['iterations']:>16.2f}{r['rtf']:>13.2f}")
     print("\n# scaling: paper case with k elements per disk interval")
-    print(f"{'k':<6}{'elements':>10}{'ms/step':>10}{'ratio':>8}")
+    print(f"{'k':<6}{'elements':>10}{'n_q':>8}{'ms/step':>10}{'Newton it/step':>16}{'ratio':>8}")
     base = None
-    for k in (1, 2, 4):
+    for k in (int(x) for x in args.scaling.split(",")):
         r = measure("paper_case.toml", args.stop_time / 2, max(1, args.repeats - 1), {"arm.elements_per_interval": k})
         base = base or r["per_step_ms"]
-        print(f"{k:<6}{r['n_el']:>10}{r['per_step_ms']:>10.3f}{r['per_step_ms'] / base:>8.2f}")
+        r.update(k=k, ratio=r["per_step_ms"] / base)
+        figures["scaling"].append(r)
+        print(f"{k:<6}{r['n_el']:>10}{r['n_q']:>8}{r['per_step_ms']:>10.3f}{r['iterations']:>16.2f}{r['ratio']:>8.2f}")
+    if args.json:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(json.dumps(figures, indent=2, default=float) + "\n")
+    return 0
 
 
 if __name__ == "__main__":
-    main()
+    raise SystemExit(main())
