@@ -71,7 +71,7 @@ def cmd_sweep(args) -> int:
     rows = sw.sweep(cfg, vary=vary, points=args.points, metrics=args.metric or None, stop_time=args.stop_time,
                     workers=args.workers, scheduler=args.scheduler, out=args.out,
                     progress=False if args.quiet else None, output_interval=args.output_interval,
-                    retry_failed=args.retry_failed, histories=args.save_histories)
+                    retry_failed=args.retry_failed, histories=args.save_histories, fmu=args.fmu)
     keys = sw.sweep_keys(rows)
     metrics = [m for m in (args.metric or sw.DEFAULT_METRICS)]
     print(_table(rows, keys, metrics))
@@ -329,6 +329,9 @@ def register(sub) -> None:
     p.add_argument("--out", default="results/sweep.csv", help="results CSV (default: %(default)s); "
                                                               "finished points in it are skipped")
     p.add_argument("--retry-failed", action="store_true", help="run the points that failed before again")
+    p.add_argument("--fmu", action="store_true",
+                   help="simulate each point through CMSR.fmu (FMPy) built from the model; the varied keys must be "
+                        "FMU parameters")
     p.add_argument("--save-histories", default=None, metavar="DIR",
                    help="also write each point's time history to DIR/point_NNNN.csv")
     p.add_argument("--quiet", action="store_true", help="no progress bar")

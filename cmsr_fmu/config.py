@@ -9,6 +9,7 @@ the rule, and raises :class:`ConfigError` with all of them.
 from __future__ import annotations
 
 import dataclasses
+import json
 import math
 import tomllib
 from collections.abc import Callable, Iterator, Mapping
@@ -434,6 +435,33 @@ def to_dict(cfg: Any) -> dict[str, Any]:
         else:
             out[f.name] = v
     return out
+
+
+def _toml_value(v: Any) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, float):
+        return repr(v) if math.isfinite(v) else ("nan" if v != v else ("inf" if v > 0 else "-inf"))
+    if isinstance(v, (int, str)):
+        return json.dumps(v)  # a TOML basic string is a JSON string
+    return "[" + ", ".join(_toml_value(x) for x in v) + "]"
+
+
+def to_toml(cfg: ModelConfig) -> str:
+    """The complete configuration as a TOML model file (``load`` gives ``cfg`` back exactly)."""
+    lines: list[str] = []
+
+    def section(data: Mapping[str, Any], name: str) -> None:
+        scalars = {k: v for k, v in data.items() if not isinstance(v, dict)}
+        if name:
+            lines.append(f"\n[{name}]")
+        lines.extend(f"{k} = {_toml_value(v)}" for k, v in scalars.items())
+        for k, v in data.items():
+            if isinstance(v, dict):
+                section(v, f"{name}.{k}" if name else k)
+
+    section(to_dict(cfg), "")
+    return "\n".join(lines).lstrip("\n") + "\n"
 
 
 def describe(key: str) -> tuple[str, str]:

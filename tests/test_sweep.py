@@ -198,3 +198,28 @@ def test_cli_sweep_help_has_examples(capsys):
         main(["sweep", "--help"])
     assert exc.value.code == 0
     assert "examples:" in capsys.readouterr().out
+
+
+# ----- the FMU backend ------------------------------------------------------------------------
+def test_fmu_backend_gives_the_api_results(tmp_path):
+    """``--fmu``: each point through CMSR.fmu (FMPy, the varied values as parameter start
+    values) gives the direct API's metrics (same internal steps, landing on the same points)."""
+    metrics = ["tip_displacement", "arm_f1"]
+    kw = dict(vary={"arm.backbone.E": [45e6, 90e6]}, metrics=metrics, stop_time=0.2, output_interval=0.02,
+              workers=1, progress=False, overrides=FAST)
+    api = sw.sweep(CANTILEVER, **kw)
+    fmu = sw.sweep(CANTILEVER, fmu=True, out=tmp_path / "fmu.csv", **kw)
+    assert [r["status"] for r in fmu] == ["ok", "ok"], [r["error"] for r in fmu]
+    for a, b in zip(api, fmu, strict=True):
+        assert b["tip_displacement"] == pytest.approx(a["tip_displacement"], rel=1e-9, abs=1e-12)
+        assert b["arm_f1"] == a["arm_f1"]
+    assert api[0]["tip_displacement"] != api[1]["tip_displacement"]  # the parameter reached the FMU
+    assert fmu[0]["config"].endswith("-fmu") and not api[0]["config"].endswith("-fmu")
+
+
+def test_fmu_backend_refuses_structural_keys():
+    with pytest.raises(sw.SweepError, match="arm.elements_per_interval is not an FMU parameter"):
+        sw.sweep(CANTILEVER, vary={"arm.elements_per_interval": [2, 4]}, metrics=["tip_displacement"],
+                 stop_time=0.1, fmu=True, progress=False)
+    assert main(["sweep", str(CANTILEVER), "--vary", "arm.elements_per_interval=2,4", "--fmu", "--stop-time",
+                 "0.1", "--quiet", "--out", "/dev/null"]) == 2

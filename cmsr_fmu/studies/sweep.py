@@ -18,8 +18,8 @@ Metrics (``METRICS``; name -> unit, meaning):
 
 The per-point work is :func:`run_point`, a plain top-level function of picklable arguments
 (the model as a nested dict, the point's overrides), so the same call runs in-process, in a
-process pool or on a Dask worker; the time integration goes through :func:`simulate`, the one
-place an FMU-driven backend would plug in.
+process pool or on a Dask worker; the time integration goes through :func:`simulate` (direct
+API) or, with ``fmu=True`` (``--fmu``), :func:`simulate_fmu` (CMSR.fmu under FMPy).
 """
 
 from __future__ import annotations
@@ -274,24 +274,70 @@ def time_metrics(names: Sequence[str], time_: np.ndarray, values: np.ndarray,
 
 
 def simulate(cfg: ModelConfig, stop_time: float, output_interval: float):
-    """The time integration of one point (direct API): ``SimulationResult(names, time, values)``.
-    A backend driving the FMU instead would return the same three fields."""
+    """The time integration of one point (direct API): ``SimulationResult(names, time, values)``."""
     from cmsr_fmu.simulation import Simulation
 
     return Simulation(cfg).run(stop_time, output_interval, progress=False)
 
 
+def fmu_start_values(cfg: ModelConfig, keys: Iterable[str]) -> dict[str, float]:
+    """The FMU parameters (name -> value in ``cfg``) behind the dotted ``keys``; a key that is
+    not an FMU parameter (a structural one such as an element count) raises SweepError."""
+    from cmsr_fmu import variables
+
+    keys = list(keys)
+    values = {v.name: float(v.start) for v in variables.table(cfg) if v.causality == "parameter" and v.source in keys}
+    covered = {v.source for v in variables.table(cfg) if v.causality == "parameter"}
+    missing = [k for k in keys if k not in covered]
+    if missing:
+        raise SweepError(f"--fmu: {', '.join(missing)} {'is not an FMU parameter' if len(missing) == 1 else 'are not FMU parameters'} "
+                         "(the model file fixes them when the FMU is built); sweep without --fmu")
+    return values
+
+
+def _fmu_of(model_toml: str) -> Path:
+    """CMSR.fmu built from this model file text, once per machine (a temp-folder cache keyed
+    by the text; concurrent builders each build privately and move the result in atomically)."""
+    import tempfile
+
+    from cmsr_fmu.fmu.build import build_fmu
+
+    folder = Path(tempfile.gettempdir()) / "cmsr-sweep-fmu" / hashlib.sha1(model_toml.encode()).hexdigest()[:16]
+    fmu = folder / "CMSR.fmu"
+    if not fmu.is_file():
+        folder.mkdir(parents=True, exist_ok=True)
+        private = Path(tempfile.mkdtemp(dir=folder))
+        (private / "model.toml").write_text(model_toml)
+        os.replace(build_fmu(private / "model.toml", private / "CMSR.fmu"), fmu)
+    return fmu
+
+
+def simulate_fmu(model_toml: str, start_values: Mapping[str, float], stop_time: float, output_interval: float):
+    """The time integration of one point through CMSR.fmu (``fmpy.simulate_fmu``, communication
+    step = ``output_interval``), as the same ``SimulationResult`` as :func:`simulate`."""
+    import fmpy
+
+    from cmsr_fmu.simulation import SimulationResult
+
+    res = fmpy.simulate_fmu(str(_fmu_of(model_toml)), start_values=dict(start_values), stop_time=stop_time,
+                            step_size=output_interval, output_interval=output_interval)
+    names = [n for n in res.dtype.names if n != "time"]
+    return SimulationResult(names, np.asarray(res["time"]), np.column_stack([res[n] for n in names]))
+
+
 def evaluate(cfg: ModelConfig, metrics: Sequence[str], stop_time: float, output_interval: float,
-             out: dict[str, float] | None = None, history: str | Path | None = None) -> dict[str, float]:
+             out: dict[str, float] | None = None, history: str | Path | None = None, simulator=None
+             ) -> dict[str, float]:
     """Compute ``metrics`` for one configuration into ``out`` (filled as far as it gets: the
     linear metrics come first and survive a failing simulation); ``history``: also write the
-    time history to this CSV."""
+    time history to this CSV; ``simulator(cfg, stop_time, output_interval)`` replaces
+    :func:`simulate` (the FMU backend)."""
     out = {} if out is None else out
     linear_wanted = [m for m in metrics if METRICS[m].kind == "linear"]
     if linear_wanted:
         out.update(_linear_metrics(cfg, linear_wanted))
     if any(METRICS[m].kind == "sim" for m in metrics):
-        res = simulate(cfg, stop_time, output_interval)
+        res = (simulator or simulate)(cfg, stop_time, output_interval)
         if history is not None:
             Path(history).parent.mkdir(parents=True, exist_ok=True)
             res.to_csv(history)
@@ -324,9 +370,11 @@ def _one_line(exc: BaseException) -> str:
 
 
 def run_point(model: Mapping[str, Any], point: Mapping[str, Any], metrics: Sequence[str], stop_time: float,
-              output_interval: float, history: str | None = None) -> dict[str, Any]:
+              output_interval: float, history: str | None = None, fmu_model: str | None = None) -> dict[str, Any]:
     """One sweep point: the model (nested dict, :func:`cmsr_fmu.config.to_dict`) with the point's
-    dotted overrides (``history``: a CSV path for its time history, on the machine that runs it).
+    dotted overrides (``history``: a CSV path for its time history, on the machine that runs it;
+    ``fmu_model``: simulate through CMSR.fmu built from this model file text, the point's values
+    as the FMU's parameter start values).
     Never raises for a bad point: returns ``{metric: value, "status": "ok" | "failed", "error":
     text, "wall_s": seconds}`` (metrics not reached are NaN)."""
     t0 = time.perf_counter()
@@ -334,7 +382,11 @@ def run_point(model: Mapping[str, Any], point: Mapping[str, Any], metrics: Seque
     status, error = "ok", ""
     try:
         cfg = config_mod.from_dict(model, dict(point))
-        evaluate(cfg, metrics, stop_time, output_interval, values, history)
+        simulator = None
+        if fmu_model is not None:
+            start = fmu_start_values(cfg, point)
+            simulator = lambda _cfg, stop, dt: simulate_fmu(fmu_model, start, stop, dt)  # noqa: E731
+        evaluate(cfg, metrics, stop_time, output_interval, values, history, simulator)
     except Exception as exc:  # noqa: BLE001 - a failing point (divergence, bad value, ...) is data
         status, error = "failed", _one_line(exc)
     row: dict[str, Any] = {m: float(values.get(m, math.nan)) for m in metrics}
@@ -572,7 +624,7 @@ def sweep(config: str | Path | ModelConfig | Mapping | None = None, vary: Mappin
           stop_time: float | None = None, workers: int | None = 1, scheduler: Any = None,
           out: str | Path | None = None, progress: bool | None = None, *, overrides=None,
           output_interval: float | None = None, retry_failed: bool = False,
-          histories: str | Path | None = None) -> list[dict[str, Any]]:
+          histories: str | Path | None = None, fmu: bool = False) -> list[dict[str, Any]]:
     """Run a parameter sweep; returns one dict per point, in point order.
 
     config : model file, ``ModelConfig`` or nested dict (default: the embedded paper case);
@@ -592,6 +644,10 @@ def sweep(config: str | Path | ModelConfig | Mapping | None = None, vary: Mappin
     progress : progress bar on stderr (default: only when stderr is a terminal).
     histories : a folder; each simulated point also writes its time history there as
         ``point_NNNN.csv`` (NNNN = the point's index; on a cluster, on the worker's file system).
+    fmu : simulate each point through CMSR.fmu (FMPy) instead of the direct API: the FMU is
+        built from the swept model (once per machine) and the point's values are its parameter
+        start values, so every varied key must be an FMU parameter.  The linear metrics still
+        come from the Python model.
 
     Each dict holds the point's values, ``stop_time``, ``output_interval``, ``config`` (model
     fingerprint), ``status`` ("ok"; "failed": the point failed; "lost": its worker died, re-run
@@ -621,7 +677,11 @@ def sweep(config: str | Path | ModelConfig | Mapping | None = None, vary: Mappin
         if workers < 1:
             raise SweepError(f"--workers {workers}: must be >= 1")
 
-    fingerprint = config_hash(cfg)
+    fmu_model = None
+    if fmu:
+        fmu_start_values(cfg, keys)  # every varied key must be an FMU parameter
+        fmu_model = config_mod.to_toml(cfg)
+    fingerprint = config_hash(cfg) + ("-fmu" if fmu else "")
     ident = {"stop_time": stop, "output_interval": dt, "config": fingerprint}
     columns = ["point", *keys, *ID_COLUMNS, *STATUS_COLUMNS, *metrics, "wall_s"]
     rows: dict[int, dict[str, Any]] = {}
@@ -638,7 +698,7 @@ def sweep(config: str | Path | ModelConfig | Mapping | None = None, vary: Mappin
                 rows[i] = {**r, **p, "point": i}
     model = config_mod.to_dict(cfg)
     hist = (lambda i: str(Path(histories) / f"point_{i:04d}.csv")) if histories is not None else (lambda i: None)
-    tasks = [(i, (model, p, metrics, stop, dt, hist(i))) for i, p in enumerate(pts) if i not in rows]
+    tasks = [(i, (model, p, metrics, stop, dt, hist(i), fmu_model)) for i, p in enumerate(pts) if i not in rows]
     bar = _Progress(len(pts), len(rows), sys.stderr.isatty() if progress is None else bool(progress))
     try:
         stream = _run_dask(tasks, scheduler) if scheduler is not None else _run_local(tasks, workers)
