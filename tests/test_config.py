@@ -97,3 +97,12 @@ def test_unknown_section_and_bad_toml(tmp_path):
 def test_override_syntax_error():
     with pytest.raises(ConfigError, match="KEY=VALUE"):
         config.parse_override("arm.backbone.E")
+
+
+def test_to_toml_writes_a_model_file_that_loads_back_exactly(tmp_path):
+    for name in ("paper_case.toml", "cantilever_arm.toml"):
+        cfg = config.load(MODELS / name, {"inputs.tensions": [[1.5] * 8, [0.0] * 8]} if name == "paper_case.toml"
+                          else {"arm.backbone.E": 1.0e8 / 3})
+        path = tmp_path / name
+        path.write_text(config.to_toml(cfg))
+        assert config.load(path) == cfg
