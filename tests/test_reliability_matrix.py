@@ -46,7 +46,8 @@ REPO = Path(__file__).resolve().parent.parent
 STATUS = {0: "OK", 1: "Warning", 2: "Discard", 3: "Error", 4: "Fatal"}
 FORBIDDEN = ("Traceback", "a bug in cmsr-fmu")
 STILL = {"arm.initial_tip_velocity.z": 0.0}  # the cantilever starts with a tip velocity of 0.2 m/s
-ABSURD = 150.0  # N on the 10 mm cantilever rod: Newton cannot follow it in 5 ms, it can in 0.5 ms
+ABSURD = 400.0  # N on the 10 mm cantilever rod: Newton (even the full-Newton retry) cannot follow it in 5 ms,
+RETRY_STEP = 0.00025  # s: it can in 0.25 ms steps
 
 
 @dataclass(frozen=True)
@@ -186,8 +187,8 @@ def fmu_divergence():
         before = d.output_vector()
         status, message = fmu_status(d, lambda: d.slave.doStep(0.0, 0.005))
         assert np.array_equal(d.output_vector(), before), "state not kept after the Discard"
-        for k in range(10):  # the master's retry: the same interval in ten steps of 0.5 ms
-            d.slave.doStep(k * 0.0005, 0.0005)
+        for k in range(round(0.005 / RETRY_STEP)):  # the master's retry: the same interval in shorter steps
+            d.slave.doStep(k * RETRY_STEP, RETRY_STEP)
         assert d.get("arm[1].tip.position.z") > 0 and np.all(np.isfinite(d.output_vector()))
         return status, message
 
@@ -233,7 +234,7 @@ def cli(*args: str, model: Path | None = CANTILEVER) -> Callable[[], tuple[str, 
 
 
 def cli_divergence():
-    cap = ("--stop-time", "0.01", "--set", "solver.max_iterations=3")  # a Newton cap 5 ms steps cannot meet
+    cap = ("--stop-time", "0.01", "--set", "solver.max_iterations=2")  # a Newton cap 5 ms steps cannot meet
     status, message = cli(*cap)()
     retry = cli(*cap, "--step", "0.0005")()
     assert retry[0] == "exit 0", retry
@@ -276,7 +277,7 @@ def api_divergence():
     q = sim.state.q.copy()
     status, message = api(lambda: sim.advance(0.005))()
     assert sim.time == 0.0 and np.array_equal(sim.state.q, q), "state not restored"
-    sim.advance(0.005, max_step=0.0005)
+    sim.advance(0.005, max_step=RETRY_STEP)
     assert sim.time == 0.005
     return status, message
 
@@ -395,7 +396,8 @@ STEPPING = [
          ("communication point t = 0.5 but the FMU is at t = 0.01",), run=fmu_step(0.5, 0.01)),
     Case("fmu-dostep-time-nan", "FMU", "fmi2DoStep(t = NaN)", "Discard", ("communication point t = nan",),
          run=fmu_step(math.nan, 0.01)),
-    Case("fmu-divergence", "FMU", f"absurd tension {ABSURD:g} N, doStep of 5 ms; retry in 0.5 ms steps", "Discard",
+    Case("fmu-divergence", "FMU",
+         f"absurd tension {ABSURD:g} N, doStep of 5 ms; retry in {1e3 * RETRY_STEP:g} ms steps", "Discard",
          ("Newton failed", "state restored to t = 0.0", "retry with a smaller communication step"),
          run=fmu_divergence, note="outputs unchanged after the Discard; the retry succeeds"),
     Case("fmu-absurd-tension-1e6", "FMU", "tension 1e6 N (singular Newton matrix)", "Discard", ("Newton",),
@@ -450,7 +452,7 @@ CLI = [
          run=cli("--set", "foo")),
     Case("cli-unknown-option", "CLI", "--no-such-flag", "exit 2", ("unrecognized arguments: --no-such-flag",),
          run=cli("--no-such-flag")),
-    Case("cli-divergence", "CLI", "--set solver.max_iterations=3 (5 ms steps diverge), then with --step 0.0005",
+    Case("cli-divergence", "CLI", "--set solver.max_iterations=2 (5 ms steps diverge), then with --step 0.0005",
          "exit 1",
          ("simulation failed", "Newton failed"), run=cli_divergence, note="the retry with --step 0.0005 exits 0"),
     Case("cli-singular", "CLI", "--set arm.backbone.diameter=1e-300 (valid by the rules)", "exit 1|exit 2",
@@ -498,7 +500,8 @@ API = [
     Case("api-config-override", "API", "config.load(..., {'solver.rho_inf': 2})", "ConfigError",
          ("solver.rho_inf = 2.0: must lie in [0, 1]",),
          run=api(lambda: config.load(CANTILEVER, {"solver.rho_inf": 2}))),
-    Case("api-divergence", "API", f"tension {ABSURD:g} N, advance 5 ms; retry with max_step=0.0005", "NewtonDivergence",
+    Case("api-divergence", "API", f"tension {ABSURD:g} N, advance 5 ms; retry with max_step={RETRY_STEP:g}",
+         "NewtonDivergence",
          ("Newton failed in the step to t = 0.005 s",), run=api_divergence,
          note="state restored exactly; the retry succeeds"),
     Case("api-absurd-tension-1e6", "API", "tension 1e6 N (singular Newton matrix)", "NewtonDivergence", ("Newton",),

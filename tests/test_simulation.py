@@ -49,12 +49,12 @@ def test_changing_step_sizes_agree_to_solver_accuracy():
 
 
 def test_divergence_restores_state_and_retry_with_smaller_step_succeeds():
-    cfg = config.load(MODELS / "cantilever_arm.toml", {"solver.max_iterations": 6})
+    cfg = config.load(MODELS / "cantilever_arm.toml", {"solver.max_iterations": 4})
     sim = Simulation(cfg)
     sim.advance(0.05)
     before = sim.get_state()
     q, v = sim.state.q.copy(), sim.state.v.copy()
-    sim.set_inputs(tensions=[[2.0, 0, 0, 0]])  # a sudden pull the Newton cap cannot follow in 5 ms
+    sim.set_inputs(tensions=[[5.0, 0, 0, 0]])  # a sudden pull the Newton cap cannot follow in 5 ms
     with pytest.raises(NewtonDivergence) as exc:
         sim.advance(0.1)
     assert "Newton failed" in str(exc.value) and "iteration" in str(exc.value)

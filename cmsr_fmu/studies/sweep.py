@@ -290,7 +290,8 @@ def fmu_start_values(cfg: ModelConfig, keys: Iterable[str]) -> dict[str, float]:
     covered = {v.source for v in variables.table(cfg) if v.causality == "parameter"}
     missing = [k for k in keys if k not in covered]
     if missing:
-        raise SweepError(f"--fmu: {', '.join(missing)} {'is not an FMU parameter' if len(missing) == 1 else 'are not FMU parameters'} "
+        what = "is not an FMU parameter" if len(missing) == 1 else "are not FMU parameters"
+        raise SweepError(f"--fmu: {', '.join(missing)} {what} "
                          "(the model file fixes them when the FMU is built); sweep without --fmu")
     return values
 
