@@ -61,24 +61,30 @@ def rotation_matrix(a: np.ndarray) -> np.ndarray:
     )
 
 
+def rotation_matrix_rate(a: np.ndarray, c: np.ndarray) -> np.ndarray:
+    """``∂A(a)/∂a · c``, the rate of ``A(a)`` when ``a`` moves along ``c`` (A is quadratic in a):
+    ``2 [(a0 c0 - v·c_v) I + v c_vᵀ + c_v vᵀ + skew(a0 c_v + c0 v)]``; ``(..., 3, 3)``."""
+    a0, v = a[..., 0], a[..., 1:]
+    c0, cv = c[..., 0], c[..., 1:]
+    outer = v[..., :, None] * cv[..., None, :]
+    return 2.0 * ((a0 * c0 - dot(v, cv))[..., None, None] * np.eye(3) + outer + np.swapaxes(outer, -1, -2)
+                  + skew(a0[..., None] * cv + c0[..., None] * v))
+
+
+# G(a) and E(a) are signed permutations of the entries of a: one gather and one product
+_G_INDEX = np.array([[1, 0, 3, 2], [2, 3, 0, 1], [3, 2, 1, 0]])
+_G_SIGN = np.array([[-1.0, 1.0, 1.0, -1.0], [-1.0, -1.0, 1.0, 1.0], [-1.0, 1.0, -1.0, 1.0]])
+_E_SIGN = np.array([[-1.0, 1.0, -1.0, 1.0], [-1.0, 1.0, 1.0, -1.0], [-1.0, -1.0, 1.0, 1.0]])
+
+
 def G_matrix(a: np.ndarray) -> np.ndarray:
     """``G(a) = [-v, a0 I - skew(v)]`` (3x4); body angular velocity ``w' = 2 G(a) da``."""
-    a0, a1, a2, a3 = a[..., 0], a[..., 1], a[..., 2], a[..., 3]
-    out = _empty(a.shape[:-1] + (3, 4), a)
-    out[..., 0, :] = np.stack([-a1, a0, a3, -a2], axis=-1)
-    out[..., 1, :] = np.stack([-a2, -a3, a0, a1], axis=-1)
-    out[..., 2, :] = np.stack([-a3, a2, -a1, a0], axis=-1)
-    return out
+    return a[..., _G_INDEX] * _G_SIGN
 
 
 def E_matrix(a: np.ndarray) -> np.ndarray:
     """``E(a) = [-v, a0 I + skew(v)]`` (3x4); inertial angular velocity ``w = 2 E(a) da``."""
-    a0, a1, a2, a3 = a[..., 0], a[..., 1], a[..., 2], a[..., 3]
-    out = _empty(a.shape[:-1] + (3, 4), a)
-    out[..., 0, :] = np.stack([-a1, a0, -a3, a2], axis=-1)
-    out[..., 1, :] = np.stack([-a2, a3, a0, -a1], axis=-1)
-    out[..., 2, :] = np.stack([-a3, -a2, a1, a0], axis=-1)
-    return out
+    return a[..., _G_INDEX] * _E_SIGN
 
 
 def G_times(a: np.ndarray, b: np.ndarray) -> np.ndarray:

@@ -108,14 +108,17 @@ def _local_jacobians(f: Callable, x: np.ndarray) -> np.ndarray:
     return np.swapaxes(out.imag, -1, -2) / STEP
 
 
-def _partial(kernel: Callable, local: list[np.ndarray], which: int, params: list) -> Callable:
-    """The kernel as a function of one of its local arguments (q, v or dv), the others held
-    fixed and broadcast to the perturbed shape."""
-    def f(x):
-        args = [np.broadcast_to(a[:, None, :], x.shape) for a in local]
-        args[which] = x
-        return kernel(*args, *params)
-    return f
+def _kernel_jacobians(kernel: Callable, local: list[np.ndarray], params: list, which: list[int]) -> list[np.ndarray]:
+    """``∂kernel/∂(local[k])`` for every ``k`` in ``which`` (0: q, 1: v, 2: dv), each ``(N, n_out, n)``,
+    by complex step in *one* kernel call: the perturbations of all differentiated arguments
+    are stacked along the perturbation axis (the others held fixed)."""
+    n = local[0].shape[-1]
+    m = len(which)
+    args = [np.repeat(a[:, None, :], m * n, axis=1).astype(complex) for a in local]
+    for j, k in enumerate(which):
+        args[k][:, j * n:(j + 1) * n, :] += (1j * STEP) * np.eye(n)
+    out = kernel(*args, *params).imag / STEP  # (N, m n, n_out)
+    return [np.swapaxes(out[:, j * n:(j + 1) * n, :], -1, -2) for j in range(m)]
 
 
 def _constraint_product(c: ConstraintGroup, weights: np.ndarray, subscripts: str) -> Callable:
@@ -196,11 +199,11 @@ class CMSRSystem:
                                 for k in range(self.n_arms)])
         self.mount_quats = np.tile(IDENTITY_QUAT, (self.n_arms, 1))
         self.node_bodies = self._node_body_group()
-        self.backbone = self._backbone_group()
+        self.backbone, self.backbone_elastic = self._backbone_groups()
         self.cables = self._cable_group()
         self.groups = [self._base_group()]
         if self.n_arms:
-            self.groups += [self.node_bodies, self.backbone]
+            self.groups += [self.node_bodies, self.backbone, self.backbone_elastic]
         if self.cables is not None:
             self.groups.append(self.cables)
         self.dead_loads: list[ForceGroup] = []
@@ -279,20 +282,23 @@ class CMSRSystem:
                           lambda q, v, dv, mm, jj: bodies.rigid_body_inertia_force(q, v, dv, mm, jj),
                           lambda u: (m, J))
 
-    def _backbone_group(self) -> ForceGroup:
+    def _backbone_groups(self) -> tuple[ForceGroup, ForceGroup]:
+        """The rod elements (model.md §6): inertia (depends on q, v, dv) and elastic force (on q
+        only), kept apart so that the damping and mass matrices differentiate the inertia alone."""
         lay = self.layout
         first = np.array([self.node(a, k) for a in range(self.n_arms) for k in range(lay.n_nodes - 1)], dtype=int)
         self.element_nodes = np.stack([first, first + 1], axis=1)
         dofs = self.node_dofs[self.element_nodes].reshape(-1, 16)
         self.element_lengths = np.full(len(first), lay.element_length)
         sec = self.section
-
-        def kernel(q, v, dv, length):
-            return (bb.element_inertia_force(q, v, dv, length, sec)
-                    - bb.element_elastic_force(q, length, sec))
-
         lengths = self.element_lengths
-        return ForceGroup("backbone", dofs, kernel, lambda u: (lengths,))
+        inertia = ForceGroup("backbone inertia", dofs,
+                             lambda q, v, dv, length: bb.element_inertia_force(q, v, dv, length, sec),
+                             lambda u: (lengths,))
+        elastic = ForceGroup("backbone elastic", dofs,
+                             lambda q, v, dv, length: -bb.element_elastic_force(q, length, sec),
+                             lambda u: (lengths,), uses_v=False, uses_dv=False)
+        return inertia, elastic
 
     def _cable_group(self) -> ForceGroup | None:
         """One segment per pair of consecutive holes of every cable (model.md §9)."""
@@ -407,11 +413,10 @@ class CMSRSystem:
         Mb, Cb, Kb = [], [], []
         for g in self.groups:
             local = [q[g.dofs], v[g.dofs], dv[g.dofs]]
-            par = _spread(g.params(u))
-            for which, out in ((0, Kb), (1, Cb if g.uses_v else None), (2, Mb if g.uses_dv else None)):
-                if out is not None:
-                    out.append((g.dofs, g.dofs, _local_jacobians(_partial(g.kernel, local, which, par),
-                                                                 local[which])))
+            targets = [(0, Kb)] + [(1, Cb)] * g.uses_v + [(2, Mb)] * g.uses_dv
+            jacobians = _kernel_jacobians(g.kernel, local, _spread(g.params(u)), [k for k, _ in targets])
+            for (_, out), jac in zip(targets, jacobians, strict=True):
+                out.append((g.dofs, g.dofs, jac))
         for c in self.constraint_groups:  # multiplier-weighted constraint Hessian (geometric stiffness)
             Kb.append((c.dofs, c.dofs, _local_jacobians(
                 _constraint_product(c, lam[c.rows], "...mi,...m->...i"), q[c.dofs])))

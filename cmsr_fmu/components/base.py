@@ -24,7 +24,17 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..rotations import G_times, G_transpose_times, cross, quat_conj, rotate, rotate_directional, rotate_gradient, skew
+from ..rotations import (
+    G_matrix,
+    G_times,
+    cross,
+    quat_conj,
+    rotate,
+    rotate_gradient,
+    rotation_matrix,
+    rotation_matrix_rate,
+    skew,
+)
 
 
 @dataclass(frozen=True, eq=False)
@@ -74,25 +84,40 @@ def floating_body_residual(q, v, dv, body: FloatingBody, Mb, force, torque):
 
     Applied: modal stiffness and damping of the arrays (model.md §5.4) and the base force
     ``f`` / torque ``τ`` in the body frame, ``Q_r0 = A0 f``, ``Q_a0 = 2 G(a0)ᵀ τ`` (§9).
+    Written with the matrices ``A0``, ``Ȧ0``, ``G(a0)``, ``G(ȧ0)`` (a handful of batched
+    products: this kernel runs at every Newton iteration for a single body).
     """
     a, da = q[..., 3:7], v[..., 3:7]
-    ac = quat_conj(a)
     dr = v[..., :3]
-    # d/dt (A0ᵀ ṙ0) = (∂(A0ᵀ ṙ0)/∂a0) ȧ0 + A0ᵀ r̈0, and ∂(A0ᵀ x)/∂a0 ȧ0 = rotate_derivative(a0*, x) ȧ0*
-    du = rotate_directional(ac, dr, quat_conj(da))
-    nu = np.concatenate([rotate(ac, dr), 2.0 * G_times(a, da), v[..., 7:]], axis=-1)
-    dnu = np.concatenate([du + rotate(ac, dv[..., :3]),
-                          2.0 * G_times(a, dv[..., 3:7]), dv[..., 7:]], axis=-1)
+    A = rotation_matrix(a)
+    dA = rotation_matrix_rate(a, da)
+    G = G_matrix(np.stack([a, da], axis=-2))  # (..., 2, 3, 4): G(a0), G(ȧ0)
+    At = np.swapaxes(A, -1, -2)
+    # ν = [A0ᵀ ṙ0, 2 G(a0) ȧ0, η̇];  ν̇ = [Ȧ0ᵀ ṙ0 + A0ᵀ r̈0, 2 G(a0) ä0, η̈]  (G(ȧ0) ȧ0 = 0)
+    u = _mv(At, dr)
+    du = _mv(np.swapaxes(dA, -1, -2), dr) + _mv(At, dv[..., :3])
+    nu = np.concatenate([u, 2.0 * _mv(G[..., 0, :, :], da), v[..., 7:]], axis=-1)
+    dnu = np.concatenate([du, 2.0 * _mv(G[..., 0, :, :], dv[..., 3:7]), dv[..., 7:]], axis=-1)
     p = nu @ Mb.T
     dp = dnu @ Mb.T
     p_u, p_w = p[..., :3], p[..., 3:6]
-    # F_r0 = A0 ṗ_u + Ȧ0 p_u ;  Ȧ0 x = rotate_derivative(a0, x) ȧ0
-    f_r = rotate(a, dp[..., :3]) + rotate_directional(a, p_u, da)
-    # (∂(A0ᵀ ṙ0)/∂a0)ᵀ p_u = conj of the gradient of p_u · A(a0*) ṙ0 with respect to a0*
-    f_a = (2.0 * G_transpose_times(a, dp[..., 3:6] - torque) + 4.0 * G_transpose_times(da, p_w)
-           - quat_conj(rotate_gradient(ac, dr, p_u)))
+    # F_r0 = A0 ṗ_u + Ȧ0 p_u - A0 f
+    f_r = _mv(A, dp[..., :3] - force) + _mv(dA, p_u)
+    # F_a0 = 2 G(a0)ᵀ (ṗ_w - τ) + 4 G(ȧ0)ᵀ p_w - ∂(ṙ0 · A(a0) p_u)/∂a0
+    f_a = (2.0 * _mtv(G[..., 0, :, :], dp[..., 3:6] - torque) + 4.0 * _mtv(G[..., 1, :, :], p_w)
+           - rotate_gradient(a, p_u, dr))
     f_eta = dp[..., 6:] + body.modal_damping * v[..., 7:] + body.modal_stiffness * q[..., 7:]
-    return np.concatenate([f_r - rotate(a, force), f_a, f_eta], axis=-1)
+    return np.concatenate([f_r, f_a, f_eta], axis=-1)
+
+
+def _mv(M, x):
+    """Batched ``M x``."""
+    return np.einsum("...ij,...j->...i", M, x)
+
+
+def _mtv(M, x):
+    """Batched ``Mᵀ x``."""
+    return np.einsum("...ji,...j->...i", M, x)
 
 
 def floating_body_energies(q, v, body: FloatingBody, Mb):
