@@ -220,11 +220,12 @@ class GeneralizedAlpha:
                 info.refactorizations += 1
                 stale = False
             r3, Pq = sys_.constraint_terms(q)
-            r1 = q - Pq.T @ mu - q_hat - bh2 * a1  # GGL position relation
-            r2 = sys_.residual(q, v, dv, u) + Pq.T @ lam
-            r4 = Pq @ v
+            Pq_mu, Pq_lam = (Pq.T @ np.column_stack([mu, lam])).T
+            r1 = q - Pq_mu - q_hat - bh2 * a1  # GGL position relation
+            r2 = sys_.residual(q, v, dv, u) + Pq_lam
+            r4, Pq_r1 = (Pq @ np.column_stack([v, r1])).T
             c_mat = self._damping_mass  # γ' C + β' M, scaled by β h²
-            rhs = -np.concatenate([bh2 * r2 + c_mat @ r1, r3, (r4 + gamma_p * (Pq @ r1)) / gamma_p])
+            rhs = -np.concatenate([bh2 * r2 + c_mat @ r1, r3, (r4 + gamma_p * Pq_r1) / gamma_p])
             sol = self._lu.solve(rhs)
             dq, dmu = sol[:n_q], sol[n_q + n_c:]
             norm = float(np.max(np.abs(dq))) if n_q else 0.0

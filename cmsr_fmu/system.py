@@ -78,15 +78,17 @@ class BlockOperator:
         return BlockOperator(self.blocks, self.shape[::-1], self._assemble, not self._transposed)
 
     def __matmul__(self, x: np.ndarray) -> np.ndarray:
-        out = np.zeros(self.shape[0])
+        """Product with a vector ``(n,)`` or with the columns of ``(n, k)`` in one pass."""
+        k = x.shape[1] if x.ndim == 2 else 1
+        out = np.zeros(self.shape[0] * k)
         for rows, cols, data in self.blocks:
             if self._transposed:
-                loc = np.einsum("nij,ni->nj", data, x[rows])
-                out += np.bincount(cols.ravel(), weights=loc.ravel(), minlength=self.shape[0])
+                loc, target = np.einsum("nij,ni...->nj...", data, x[rows]), cols
             else:
-                loc = np.einsum("nij,nj->ni", data, x[cols])
-                out += np.bincount(rows.ravel(), weights=loc.ravel(), minlength=self.shape[0])
-        return out
+                loc, target = np.einsum("nij,nj...->ni...", data, x[cols]), rows
+            index = (target.reshape(-1, 1) * k + np.arange(k)).ravel()
+            out += np.bincount(index, weights=loc.ravel(), minlength=out.size)
+        return out.reshape(self.shape[0], k) if x.ndim == 2 else out
 
     def tocsr(self) -> sp.csr_matrix:
         m = self._assemble(self.blocks, self.shape[::-1] if self._transposed else self.shape)
