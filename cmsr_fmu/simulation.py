@@ -89,10 +89,16 @@ class Simulation:
         table = cfg.tension_table()
         self.inputs = self.system.make_inputs(table, cfg.inputs.base_force, cfg.inputs.base_torque)
         q0 = self.system.initial_positions()
+        start_inputs = self.system.make_inputs()
         if cfg.simulation.initial_equilibrium:
             q0 = solve_equilibrium(self.system, self.inputs, load_steps=4).q
+            start_inputs = self.inputs  # the equilibrium holds only under them
         v0 = self.system.initial_velocities(q0)
-        self.state: GAState = self.integrator.initial_state(t0, q0, v0, self.inputs)
+        # Inputs given at the start act as a step from t0 on: the integrator starts from the
+        # accelerations without them, exactly as if they were set right after initialization
+        # (their consistent accelerations can be huge on light node rotations, which the
+        # predictor of the first step cannot follow).  From an equilibrium they are included.
+        self.state: GAState = self.integrator.initial_state(t0, q0, v0, start_inputs)
         self.steps_taken = 0
 
     @classmethod

@@ -495,18 +495,21 @@ def test_random_overrides_raise_only_config_error(overrides):
 
 
 # ----- a defect found on the way -----------------------------------------------------------------------
-@pytest.mark.xfail(strict=True, reason="a cable tension present at initialization (model file [inputs] or an FMU "
-                   "input set in initialization mode) makes the first step diverge on models with near-massless "
-                   "rotations: the consistent initial acceleration (|dv0| ~ 3e5 for 1 N) enters the predictor")
 def test_tension_given_at_initialization_does_not_break_the_first_step():
+    """An input present at the start (model file [inputs], FMU input set in initialization mode)
+    acts as a step from t0 on, exactly like the same input set right after initialization (the
+    consistent initial accelerations under it, ~3e5 on light node rotations for 1 N, made the
+    first 5 ms step diverge)."""
     import fmpy
 
     cantilever = Path(__file__).resolve().parent.parent / "models" / "cantilever_arm.toml"
     after = Simulation(config.load(cantilever))
     after.set_inputs(tensions=[[1.0, 0, 0, 0]])
-    after.advance(0.05)  # the same tension set after initialization: fine
+    after.advance(0.05)
     at_init = Simulation(config.load(cantilever, {"inputs.tensions": [[1.0, 0, 0, 0]]}))
-    at_init.advance(0.05)  # NewtonDivergence in the first 5 ms step
+    at_init.advance(0.05)
+    assert np.array_equal(at_init.state.q, after.state.q)
     result = fmpy.simulate_fmu(str(built_fmu(cantilever)), stop_time=0.05, output_interval=0.01,
                                start_values={"arm[1].cable[1].tension": 1.0})
-    assert result["time"][-1] == pytest.approx(0.05)  # simulate_fmu ends silently at t = 0
+    assert result["time"][-1] == pytest.approx(0.05)  # it used to end silently at t = 0
+    assert result["arm[1].tip.position.z"][-1] == pytest.approx(after.outputs()["arm[1].tip.position.z"], abs=1e-12)

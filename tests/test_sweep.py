@@ -223,3 +223,13 @@ def test_fmu_backend_refuses_structural_keys():
                  stop_time=0.1, fmu=True, progress=False)
     assert main(["sweep", str(CANTILEVER), "--vary", "arm.elements_per_interval=2,4", "--fmu", "--stop-time",
                  "0.1", "--quiet", "--out", "/dev/null"]) == 2
+
+
+def test_fmu_backend_records_a_discarded_step_as_a_failed_point():
+    # FMPy ends a co-simulation quietly when doStep returns fmi2Discard; the sweep must not take
+    # the truncated record for a result
+    rows = sw.sweep(CANTILEVER, vary={"solver.tolerance": [1e-30]}, metrics=["tip_displacement"], stop_time=0.1,
+                    output_interval=0.02, fmu=True, progress=False, overrides=["solver.max_iterations=2"])
+    assert rows[0]["status"] == "failed"
+    assert "stopped at t = 0.0 s" in rows[0]["error"] and "Newton failed" in rows[0]["error"]
+    assert math.isnan(rows[0]["tip_displacement"])

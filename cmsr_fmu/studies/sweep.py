@@ -320,8 +320,19 @@ def simulate_fmu(model_toml: str, start_values: Mapping[str, float], stop_time: 
 
     from cmsr_fmu.simulation import SimulationResult
 
+    messages = []
+
+    def logger(*args):  # (component, instance, status, category, message)
+        messages.append(args[-1].decode() if isinstance(args[-1], bytes) else str(args[-1]))
+
     res = fmpy.simulate_fmu(str(_fmu_of(model_toml)), start_values=dict(start_values), stop_time=stop_time,
-                            step_size=output_interval, output_interval=output_interval)
+                            step_size=output_interval, output_interval=output_interval, logger=logger,
+                            debug_logging=True)
+    if not len(res) or res["time"][-1] < stop_time - 1e-9 * max(1.0, stop_time):
+        # FMPy ends a co-simulation quietly when doStep returns fmi2Discard
+        reached = float(res["time"][-1]) if len(res) else float("nan")
+        raise RuntimeError(f"CMSR.fmu stopped at t = {reached!r} s before {stop_time!r} s: "
+                           + (messages[-1] if messages else "doStep was discarded"))
     names = [n for n in res.dtype.names if n != "time"]
     return SimulationResult(names, np.asarray(res["time"]), np.column_stack([res[n] for n in names]))
 
