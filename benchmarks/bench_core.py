@@ -44,6 +44,35 @@ def measure(model: str, stop_time: float, repeats: int, overrides=None):
             "rtf": stop_time / wall, "n_q": sim.system.n_q, "n_el": len(sim.system.element_lengths)}
 
 
+PROFILED = {  # where a step's time goes: function name -> label
+    "residual": "residual M dv - Q (force kernels)",
+    "_factorize": "Newton matrix: complex-step tangents + sparse LU",
+    "constraint_terms": "constraints and their Jacobian",
+    "<method 'solve' of 'SuperLU' objects>": "triangular solves",
+}
+
+
+def profile(model: str, stop_time: float) -> dict:
+    """Share of the stepping time spent in the main parts of a Newton iteration (cProfile)."""
+    import cProfile
+    import pstats
+
+    sim = Simulation(config.load(MODELS / model))
+    sim.advance(0.05)
+    prof = cProfile.Profile()
+    prof.enable()
+    sim.advance(sim.time + stop_time)
+    prof.disable()
+    stats = pstats.Stats(prof).stats
+    total = max(ct for (_, _, name), (_, _, _, ct, _) in stats.items() if name == "advance")
+    shares = {}
+    for (_, _, name), (_, _, _, ct, _) in stats.items():
+        if name in PROFILED:
+            shares[PROFILED[name]] = shares.get(PROFILED[name], 0.0) + ct / total
+    shares["Python/numpy overhead of the iteration (the rest)"] = max(0.0, 1.0 - sum(shares.values()))
+    return shares
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--stop-time", type=float, default=2.0, help="simulated time per run in s (default: %(default)s)")
@@ -71,6 +100,10 @@ def main(argv=None) -> int:
         r.update(k=k, ratio=r["per_step_ms"] / base)
         figures["scaling"].append(r)
         print(f"{k:<6}{r['n_el']:>10}{r['n_q']:>8}{r['per_step_ms']:>10.3f}{r['iterations']:>16.2f}{r['ratio']:>8.2f}")
+    print("\n# where the time of a paper-case step goes (cProfile, shares of the stepping time)")
+    figures["profile"] = profile("paper_case.toml", min(1.0, args.stop_time))
+    for label, share in figures["profile"].items():
+        print(f"{100 * share:6.1f} %  {label}")
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps(figures, indent=2, default=float) + "\n")
