@@ -10,7 +10,8 @@ process on one BLAS thread:
   hand through FMPy's ``FMU2Slave`` with the doStep loop (doStep + reading every output) timed
   on its own: wall time, real-time factor, peak RSS (``ru_maxrss``), the end outputs;
 - the same run through the plain Python API (``Simulation.advance`` to every communication
-  point): wall time, internal steps, Newton iterations per step.
+  point and every output evaluated there, as the FMU does for the master): wall time, internal
+  steps, Newton iterations per step.
 
 The FMU's overhead per ``doStep`` is the wall-time difference of the two runs divided by the
 number of communication steps (the arithmetic is identical: the end states agree to round-off,
@@ -94,6 +95,7 @@ def run_api(stop_time: float, comm_step: float) -> dict:
     t = time.perf_counter()
     for k in range(1, n_comm + 1):
         sim.advance(k * comm_step)
+        sim.output_vector()  # what the FMU computes for the master's fmi2GetReal of every output
     wall = time.perf_counter() - t
     iterations = sum(iterations)
     out = dict(zip(sim.output_names, sim.output_vector(), strict=True))

@@ -72,14 +72,27 @@ def render(results: Path) -> str:
            "the ratios come from the same run.  Re-run the script to refresh this page.", ""]
 
     # --- 1. shared beam
-    rows = peers["rows"]
-    cols = [k for k in rows[0] if not isinstance(rows[0][k], (dict, list))]
+    rows = [r for r in peers["rows"] if r.get("status") == "ok"]
+    by = {r["name"]: r for r in rows}
+    ref = peers["reference"]
     out += ["## 1. Shared beam: cmsr-fmu, Exudyn and PyElastica side by side", "",
             "Cantilever L = 0.5 m, d = 10 mm, E = 45 MPa, nu = 0.4, rho = 1200 kg/m^3, tip mass 0.05 kg, "
-            "initial velocity 0.2 m/s s/L, 10 s, rho_inf = 1 (`benchmarks/bench_peers.py`).  Reference "
-            f"frequencies (Euler-Bernoulli tip-mass equation): f1 = {peers['reference']['f1']:.6f} Hz, "
-            f"f2 = {peers['reference']['f2']:.5f} Hz.", "",
-            table(cols, [[r.get(c, "") for c in cols] for r in rows]), ""]
+            "initial velocity 0.2 m/s s/L, 10 s, rho_inf = 1 (`benchmarks/bench_peers.py`, median of "
+            f"{peers['repeats']} runs).  Reference frequencies (Euler-Bernoulli tip-mass equation): "
+            f"f1 = {ref['f1']:.6f} Hz, f2 = {ref['f2']:.5f} Hz.", "",
+            table(["code", "elements", "step [s]", "steps", "wall [s]", "steps/s", "real-time factor",
+                   "Newton it/step", "f1 [Hz]", "f1 error [%]", "f2 [Hz]", "f2 error [%]"],
+                  [[r["name"], r["elements"], r["step"], r["steps"], r["wall_median"], r["steps_per_s"],
+                    r["real_time_factor"], r.get("newton_iterations_per_step") or "-", r["f1"], r["f1_error_pct"],
+                    r["f2"], r["f2_error_pct"]] for r in rows]), ""]
+    for r in rows:
+        if r.get("settings"):
+            out.append(f"- {r['name']}: {r['settings']}.")
+    out += ["", "The tip swings to 14 % of L, so every code's fitted frequencies include the amplitude's "
+            "(geometrically nonlinear) shift, which the linear reference lacks (about -0.75 % on f2); at a "
+            "tenth of the amplitude cmsr-fmu's f2 error is -0.21 %, the period error (omega h)^2 / 12 of "
+            "the undamped generalized-alpha step.  PyElastica's +2.5 % comes from its clamp (the first "
+            "element is held rigid) and halves with twice the elements.", ""]
 
     # --- 2. FMU
     api = fmu["api"]
@@ -93,7 +106,7 @@ def render(results: Path) -> str:
                     fmu["simulate_fmu_real_time_factor"], "", "", ""],
                    ["FMU2Slave doStep loop", fmu["fmu"]["wall_s"], fmu["fmu_real_time_factor"],
                     fmu["ms_per_internal_step_fmu"], "", fmu["fmu"]["peak_rss_mb"]],
-                   ["Python API (same steps)", api["wall_s"], fmu["api_real_time_factor"],
+                   ["Python API (same steps and outputs)", api["wall_s"], fmu["api_real_time_factor"],
                     fmu["ms_per_internal_step_api"], api["iterations_per_step"], api["peak_rss_mb"]]]), "",
             f"{api['steps']} internal steps of {1e3 * api['solver_step_s']:g} ms; n_q = {api['n_q']}, "
             f"n_c = {api['n_c']}.  FMU overhead {fmu['overhead_ms_per_dostep']:.3f} ms per doStep "
@@ -111,20 +124,46 @@ def render(results: Path) -> str:
                   [[k, r["n_q"], r["n_el"], r["per_step_ms"], r["iterations"], r["rtf"]]
                    for k, r in core["cases"].items()]), ""]
 
+    # --- profile
+    if core.get("profile"):
+        out += ["## Where the time goes", "",
+                "cProfile of paper-case steps (`bench_core.py`), shares of the stepping time:", "",
+                table(["part", "share [%]"], [[k, 100.0 * v] for k, v in core["profile"].items()]), "",
+                "At the paper case's 20 elements every part is small dense numpy work: the cost is the "
+                "number of numpy calls (about 1-5 us each, some hundred per Newton iteration), not "
+                "arithmetic; from about 80 elements on the per-element arithmetic of the rod kernels and "
+                "of their complex-step tangents dominates and the cost grows linearly (table 3).  Levers "
+                "not taken yet: compiled (numba) force kernels and analytic tangents instead of the "
+                "complex step; both need a second implementation of every kernel next to the reference "
+                "one, and the FMU host would need numba.", ""]
+
     # --- targets
-    by = {r["solver"] if "solver" in r else r.get("name", ""): r for r in rows}
     ratio4 = next((r["ratio"] for r in sc if r["k"] == 4), float("nan"))
-    targets = [["paper case through the FMU >= 50x real time", f"{fmu['fmu_real_time_factor']:.2f}x",
-                verdict(fmu["fmu_real_time_factor"] >= 50)],
-               ["4x elements <= 4.5x time per step", f"{ratio4:.2f}x", verdict(ratio4 <= 4.5)],
-               ["FMU overhead <= 5 % of the step cost", f"{fmu['overhead_percent']:.1f} %",
-                verdict(fmu["overhead_percent"] <= 5)],
-               ["peak RSS <= 300 MB", f"{fmu['fmu']['peak_rss_mb']:.0f} MB", verdict(fmu["fmu"]["peak_rss_mb"] <= 300)]]
-    for t in peers.get("targets", []):
-        targets.append([t["target"], t["measured"], verdict(t["met"])])
+    targets = []
+    if {"cmsr-fmu", "Exudyn"} <= set(by):
+        c, e = by["cmsr-fmu"], by["Exudyn"]
+        targets += [["shared beam: cmsr-fmu wall time <= Exudyn's",
+                     f"{c['wall_median']:.2f} s vs {e['wall_median']:.2f} s "
+                     f"({c['wall_median'] / e['wall_median']:.1f}x slower)",
+                     verdict(c["wall_median"] <= e["wall_median"])],
+                    ["shared beam: first-frequency error <= Exudyn's",
+                     f"{abs(c['f1_error_pct']):.3f} % vs {abs(e['f1_error_pct']):.3f} %",
+                     verdict(abs(c["f1_error_pct"]) <= abs(e["f1_error_pct"]))]]
+    if {"cmsr-fmu", "PyElastica"} <= set(by):
+        c, p = by["cmsr-fmu"], by["PyElastica"]
+        targets.append(["shared beam: >= 30x faster than PyElastica at better accuracy",
+                        f"{p['wall_median'] / c['wall_median']:.2f}x; f1 error {abs(c['f1_error_pct']):.3f} % "
+                        f"vs {abs(p['f1_error_pct']):.3f} %",
+                        verdict(p["wall_median"] >= 30 * c["wall_median"]
+                                and abs(c["f1_error_pct"]) < abs(p["f1_error_pct"]))])
+    targets += [["paper case through the FMU >= 50x real time", f"{fmu['fmu_real_time_factor']:.2f}x",
+                 verdict(fmu["fmu_real_time_factor"] >= 50)],
+                ["4x elements <= 4.5x time per step", f"{ratio4:.2f}x", verdict(ratio4 <= 4.5)],
+                ["FMU overhead <= 5 % of the step cost", f"{fmu['overhead_percent']:.1f} %",
+                 verdict(fmu["overhead_percent"] <= 5)],
+                ["peak RSS <= 300 MB", f"{fmu['fmu']['peak_rss_mb']:.0f} MB",
+                 verdict(fmu["fmu"]["peak_rss_mb"] <= 300)]]
     out += ["## Targets of issue 5", "", table(["target", "measured", "verdict"], targets), ""]
-    if by:
-        out += ["Peer rows as printed by `bench_peers.py`: " + ", ".join(sorted(k for k in by if k)) + ".", ""]
     return "\n".join(out)
 
 

@@ -225,6 +225,7 @@ class CMSRSystem:
         inertia = []
         if ac.count:
             self.plate_modes = _clamped_modes(ac)
+            self.edge_modes = self.plate_modes.deflection(self.plate_modes.edge_points())  # (3, n_modes)
             for k in range(ac.count):
                 side = 1.0 if k == 0 else -1.0  # array 0 spans +y, array 1 spans -y (model.md §5)
                 inertia.append(plate.array_inertia(
@@ -529,9 +530,8 @@ class CMSRSystem:
         free corners (model.md §5.5)."""
         if not self.n_arrays:
             return np.zeros((0, 3))
-        phi = self.plate_modes.deflection(self.plate_modes.edge_points())  # (3, n_modes)
         eta = q[self.eta_offset:self.node_offset].reshape(self.n_arrays, self.n_modes)
-        return eta @ phi.T
+        return eta @ self.edge_modes.T
 
     def cable_lengths(self, q) -> np.ndarray:
         """``(n_arms, cables_per_arm)`` path lengths through the holes (m)."""
