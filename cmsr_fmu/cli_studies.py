@@ -15,9 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from . import config as config_mod
-from .cli import EXIT_FAILED, EXIT_OK, EXIT_USAGE, _add_config_args, _load, _Parser
-from .simulation import InputError, NewtonDivergence
+from .cli import EXIT_FAILED, EXIT_OK, EXIT_USAGE, _add_config_args, _load
 
 _RAW = argparse.RawDescriptionHelpFormatter
 
@@ -375,30 +373,3 @@ def register(sub) -> None:
     p.add_argument("--columns", type=int, default=None, help="panels per row (default: 2)")
     p.add_argument("--quiet", action="store_true", help="no progress messages")
     p.set_defaults(execute=cmd_snapshot, config=None)
-
-
-def build_parser() -> argparse.ArgumentParser:
-    """A ``cmsr``-like parser with only these subcommands (for tests and ``python -m``)."""
-    parser = _Parser(prog="cmsr", description="cmsr studies: sweep, plot, snapshot")
-    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
-    register(sub)
-    return parser
-
-
-def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
-    try:
-        return args.execute(args)
-    except config_mod.ConfigError as exc:
-        sys.stderr.write(f"cmsr {args.command}: {exc}\n")
-        return EXIT_USAGE
-    except InputError as exc:
-        sys.stderr.write(f"cmsr {args.command}: bad input: {exc}\n")
-        return EXIT_USAGE
-    except NewtonDivergence as exc:
-        sys.stderr.write(f"cmsr {args.command}: simulation failed: {exc}\n")
-        return EXIT_FAILED
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())

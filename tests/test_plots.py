@@ -4,7 +4,8 @@ import numpy as np
 import pytest
 
 from cmsr_fmu import config
-from cmsr_fmu.cli_studies import main, parse_times
+from cmsr_fmu.cli import main
+from cmsr_fmu.cli_studies import parse_times
 from cmsr_fmu.studies import sweep as sw
 
 from .conftest import MODELS

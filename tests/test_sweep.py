@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from cmsr_fmu.cli_studies import main
+from cmsr_fmu.cli import main
 from cmsr_fmu.rotations import rotation_matrix
 from cmsr_fmu.studies import sweep as sw
 
