@@ -109,6 +109,6 @@ def test_every_subcommand_has_help_with_examples_and_a_docs_page(capsys):
 def test_paper_rejects_a_bad_sweep_and_writes_the_figures(tmp_path, capsys):
     assert main(["paper", str(tmp_path), "--sweep", "45e6,abc", "--quick"]) == 2
     assert "--sweep" in capsys.readouterr().err
-    assert main(["paper", str(tmp_path), "--quick", "--quiet", "--sweep", "45e6,120e6"]) == 0
+    assert main(["paper", "--out", str(tmp_path), "--quick", "--quiet", "--sweep", "45e6,120e6"]) == 0
     written = {p.name for p in tmp_path.iterdir()}
     assert {"fig14_edge_vibration.png", "fig19_tension_50N.csv", "table4.md", "summary.json"} <= written

@@ -202,8 +202,8 @@ class _Runner:
     files named by a hash of (configuration, tensions, stop time), so an interrupted
     ``reproduce`` resumes without re-running finished simulations."""
 
-    def __init__(self, stop: float, progress: bool, cache_dir: str | Path | None = None):
-        self.stop, self.progress, self.runs = stop, progress, {}
+    def __init__(self, stop: float, progress: bool, cache_dir: str | Path | None = None, total: int = 0):
+        self.stop, self.progress, self.runs, self.total = stop, progress, {}, total
         self.cache = Path(cache_dir) if cache_dir is not None else None
 
     def _cache_file(self, cfg: ModelConfig, tensions) -> Path | None:
@@ -225,7 +225,8 @@ class _Runner:
                 self.runs[label] = _Run(label, res, wall)
                 return res
             if self.progress:
-                sys.stderr.write(f"[paper] {label}: simulating 0-{self.stop:g} s ...\n")
+                done = sum(isinstance(r, _Run) for r in self.runs.values())
+                sys.stderr.write(f"[paper {done + 1}/{self.total}] {label}: simulating 0-{self.stop:g} s ...\n")
                 sys.stderr.flush()
             res = simulate(cfg, self.stop, tensions=tensions)
             self.runs[label] = _Run(label, res, time.perf_counter() - t0)
@@ -308,7 +309,7 @@ def reproduce(out_dir: str | Path, *, quick: bool = False, progress: bool = True
     stop = QUICK_STOP if quick else WINDOW
     sweep = tuple(sweep_E) if sweep_E is not None else (QUICK_SWEEP_E if quick else SWEEP_E)
     sweep = tuple(sorted(set(sweep) | {E_MAIN, E_STIFF}))
-    run = _Runner(stop, progress, cache_dir)
+    run = _Runner(stop, progress, cache_dir, total=len(sweep) + 2)  # the sweep (with 45/120 MPa), case b, 50 N
     base_cfg = load()
     cfg = {E: config_mod.with_overrides(base_cfg, {"arm.backbone.E": float(E)}) for E in sweep}
     summary: dict = {"quick": quick, "window_s": stop, "model": str(model_path()),
@@ -479,6 +480,8 @@ def cmd_paper(args) -> int:
             sweep = []
         if not sweep or any(not (np.isfinite(x) and x > 0) for x in sweep):
             raise ValueError(f"--sweep {args.sweep!r}: give positive finite moduli in Pa, comma-separated")
+    if args.out_flag is not None:
+        args.out_dir = args.out_flag
     summary = reproduce(args.out_dir, quick=args.quick, progress=not args.quiet, sweep_E=sweep,
                         cache_dir=args.cache)
     print(json.dumps({"edge_amplitude_mm": summary["edge_amplitude_mm"], "total_wall_s": summary["total_wall_s"],
@@ -499,6 +502,7 @@ def register_cli(subparsers) -> None:
                "  cmsr paper results/paper --quick\n  cmsr paper results/paper --sweep 40e6,50e6,60e6",
         formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("out_dir", nargs="?", default="results/paper", help="folder to write (default: %(default)s)")
+    p.add_argument("--out", dest="out_flag", default=None, metavar="DIR", help="the same as OUT_DIR")
     p.add_argument("--quick", action="store_true", help=f"{QUICK_STOP:g} s runs and three sweep points "
                                                         "(a smoke test, not a reproduction)")
     p.add_argument("--sweep", default=None, metavar="E1,E2,...",
