@@ -109,6 +109,9 @@ class GeneralizedAlpha:
 
     contraction_limit = 0.25
     refresh_after = 4
+    # the constraints (unit quaternion norms, clamps in m) must also hold to this at the last
+    # iterate: the position tolerance alone left norm errors of a few 1e-10 under modified Newton
+    constraint_tolerance = 1e-10
 
     def __init__(self, system: Any, *, rho_inf: float, tolerance: float, max_iterations: int):
         self.system = system
@@ -241,7 +244,7 @@ class GeneralizedAlpha:
             # rate, θ/(1-θ)|Δq|, saves an iteration but lets stiff axial components, small in q
             # yet large in energy, go unconverged: energy drifted 1e3x more in the paper case.)
             theta = norm / previous if it > 1 else np.inf
-            if norm <= self.tolerance:
+            if norm <= self.tolerance and (not n_c or np.max(np.abs(r3)) <= self.constraint_tolerance):
                 break
             if norm > 1e3 * previous and it > 2:
                 raise NewtonDivergence(t1, it, norm, "correction growing")

@@ -234,9 +234,9 @@ def cli(*args: str, model: Path | None = CANTILEVER) -> Callable[[], tuple[str, 
 
 
 def cli_divergence():
-    cap = ("--stop-time", "0.01", "--set", "solver.max_iterations=2")  # a Newton cap 5 ms steps cannot meet
-    status, message = cli(*cap)()
-    retry = cli(*cap, "--step", "0.0005")()
+    pull = ("--stop-time", "0.005", "--output-interval", "0.005", "--set", f"inputs.tensions=[[{ABSURD:g},0,0,0]]")
+    status, message = cli(*pull)()
+    retry = cli(*pull, "--step", str(RETRY_STEP))()
     assert retry[0] == "exit 0", retry
     return status, message
 
@@ -452,9 +452,10 @@ CLI = [
          run=cli("--set", "foo")),
     Case("cli-unknown-option", "CLI", "--no-such-flag", "exit 2", ("unrecognized arguments: --no-such-flag",),
          run=cli("--no-such-flag")),
-    Case("cli-divergence", "CLI", "--set solver.max_iterations=2 (5 ms steps diverge), then with --step 0.0005",
-         "exit 1",
-         ("simulation failed", "Newton failed"), run=cli_divergence, note="the retry with --step 0.0005 exits 0"),
+    Case("cli-divergence", "CLI",
+         f"--set inputs.tensions=[[{ABSURD:g},0,0,0]] (5 ms steps diverge), then with --step {RETRY_STEP:g}", "exit 1",
+         ("simulation failed", "Newton failed"), run=cli_divergence,
+         note=f"the retry with --step {RETRY_STEP:g} exits 0"),
     Case("cli-singular", "CLI", "--set arm.backbone.diameter=1e-300 (valid by the rules)", "exit 1|exit 2",
          (), run=cli("--set", "arm.backbone.diameter=1e-300"),
          fixed="RuntimeError 'Factor is exactly singular' (scipy splu) escapes as a traceback"),
