@@ -203,7 +203,11 @@ def test_cli_sweep_help_has_examples(capsys):
 # ----- the FMU backend ------------------------------------------------------------------------
 def test_fmu_backend_gives_the_api_results(tmp_path):
     """``--fmu``: each point through CMSR.fmu (FMPy, the varied values as parameter start
-    values) gives the direct API's metrics (same internal steps, landing on the same points)."""
+    values) gives the direct API's metrics.  Not bitwise: FMPy asks for doStep(t_n, t_{n+1} - t_n),
+    whose end point can differ from the API's t_{n+1} by an ulp, and a round-off difference can
+    flip a modified-Newton decision (refactor, one more iteration), so the two agree to the
+    Newton tolerance (1e-8 m on the positions), not to round-off; 1e-9 m is asked (observed
+    up to 4e-11 m)."""
     metrics = ["tip_displacement", "arm_f1"]
     kw = dict(vary={"arm.backbone.E": [45e6, 90e6]}, metrics=metrics, stop_time=0.2, output_interval=0.02,
               workers=1, progress=False, overrides=FAST)
@@ -211,7 +215,7 @@ def test_fmu_backend_gives_the_api_results(tmp_path):
     fmu = sw.sweep(CANTILEVER, fmu=True, out=tmp_path / "fmu.csv", **kw)
     assert [r["status"] for r in fmu] == ["ok", "ok"], [r["error"] for r in fmu]
     for a, b in zip(api, fmu, strict=True):
-        assert b["tip_displacement"] == pytest.approx(a["tip_displacement"], rel=1e-9, abs=1e-12)
+        assert b["tip_displacement"] == pytest.approx(a["tip_displacement"], rel=0, abs=1e-9)
         assert b["arm_f1"] == a["arm_f1"]
     assert api[0]["tip_displacement"] != api[1]["tip_displacement"]  # the parameter reached the FMU
     assert fmu[0]["config"].endswith("-fmu") and not api[0]["config"].endswith("-fmu")
