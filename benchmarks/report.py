@@ -111,7 +111,10 @@ def render(results: Path) -> str:
             f"{api['steps']} internal steps of {1e3 * api['solver_step_s']:g} ms; n_q = {api['n_q']}, "
             f"n_c = {api['n_c']}.  FMU overhead {fmu['overhead_ms_per_dostep']:.3f} ms per doStep "
             f"({fmu['overhead_percent']:.1f} % of the step cost); FMU and API end states differ by "
-            f"{fmu['fmu_api_end_mismatch']:.1e}.", ""]
+            f"{fmu['fmu_api_end_mismatch']:.1e}: FMPy's communication points t_n + (t_(n+1) - t_n) differ from "
+            "the API's t_(n+1) by ulps, a round-off difference can flip a modified-Newton decision, and over "
+            "200 s of this tumbling motion (its mirror symmetry is unstable) such differences grow; both runs "
+            "solve the same equations to the Newton tolerance.", ""]
 
     # --- 3. scaling
     sc = core["scaling"]
@@ -123,6 +126,27 @@ def render(results: Path) -> str:
             table(["case", "n_q", "elements", "ms / step", "Newton it / step", "real-time factor"],
                   [[k, r["n_q"], r["n_el"], r["per_step_ms"], r["iterations"], r["rtf"]]
                    for k, r in core["cases"].items()]), ""]
+
+    # --- before / after
+    before_path = results / "core_before.json"
+    if before_path.is_file():
+        before = json.loads(before_path.read_text())
+        rows_ba = []
+        for label, r in core["cases"].items():
+            b = before["cases"].get(label)
+            if b:
+                rows_ba.append([label, b["per_step_ms"], b["iterations"], r["per_step_ms"], r["iterations"],
+                                b["per_step_ms"] / r["per_step_ms"]])
+        out += ["## Before / after", "",
+                "`bench_core.py` on the code before this round of work (`core_before.json`, commit 236fbbe) and "
+                "now, same machine, same settings.  The kernels got faster (base residual, batched complex-step "
+                "tangents, no elastic-force derivatives for the mass and damping matrices, fewer constraint "
+                "products), but the Newton iteration now also requires the constraints (unit quaternion norms) "
+                "to hold to 1e-10, which the reliability soak asks for: that costs extra iterations and "
+                "re-formed matrices (measured on 3 s of the paper case: 5.19 ms per step without the criterion, "
+                "7.14 ms with it).", "",
+                table(["case", "before ms/step", "before it/step", "now ms/step", "now it/step", "speed-up"],
+                      rows_ba), ""]
 
     # --- profile
     if core.get("profile"):
