@@ -291,6 +291,15 @@ def _tips_figure(plt, res: SimulationResult, title: str, n_arms: int):
     return fig, cols
 
 
+def _edge_panel(ax, time: np.ndarray, edge_mm: np.ndarray, linear_mm: np.ndarray, title: str) -> None:
+    """One panel of array edge deflection: the nonlinear run and the linear (all modes) response."""
+    ax.plot(time, edge_mm, lw=0.8, label="nonlinear")
+    ax.plot(time, linear_mm, lw=0.6, alpha=0.7, label="linear (all modes)")
+    ax.set(ylabel="edge deflection (mm)", title=title)
+    ax.legend(loc="upper right")
+    ax.grid(alpha=0.3)
+
+
 def _save(fig, plt, out: Path, stem: str, cols: Mapping[str, np.ndarray]) -> None:
     fig.tight_layout()
     fig.savefig(out / f"{stem}.png", dpi=110)
@@ -360,13 +369,9 @@ def reproduce(out_dir: str | Path, *, quick: bool = False, progress: bool = True
         cols[f"edge_mm@{_mpa(E)}"] = e
         cols[f"edge_linear_mm@{_mpa(E)}"] = lin
         amps[E] = (float(np.abs(e).max()), float(np.abs(lin).max()))
-        ax[k].plot(res.time, e, lw=0.8, label="nonlinear")
-        ax[k].plot(res.time, lin, lw=0.6, alpha=0.7, label="linear (all modes)")
-        ax[k].set(ylabel="edge deflection (mm)",
-                  title=f"Fig. 14({'ab'[k]}) E = {E / 1e6:g} MPa: amplitude {amps[E][0]:.1f} mm "
-                        f"(paper {PAPER['edge_amplitude_mm_45MPa' if E == E_MAIN else 'edge_amplitude_mm_120MPa']} mm)")
-        ax[k].legend(loc="upper right")
-        ax[k].grid(alpha=0.3)
+        _edge_panel(ax[k], res.time, e, lin,
+                    f"Fig. 14({'ab'[k]}) E = {E / 1e6:g} MPa: amplitude {amps[E][0]:.1f} mm "
+                    f"(paper {PAPER['edge_amplitude_mm_45MPa' if E == E_MAIN else 'edge_amplitude_mm_120MPa']} mm)")
     ax[1].set_xlabel("t (s)")
     _save(fig, plt, out, "fig14_edge_vibration", cols)
     summary["edge_amplitude_mm"] = {_mpa(E): {"nonlinear": a[0], "linear": a[1]} for E, a in amps.items()}
@@ -452,13 +457,8 @@ def reproduce(out_dir: str | Path, *, quick: bool = False, progress: bool = True
         lin = 1e3 * run.linear(_mpa(E_MAIN) if T is None else f"{_mpa(E_MAIN)}, {lab}", cfg[E_MAIN], res.time, T)
         cols[f"edge_mm@{lab.replace(' ', '')}"] = e
         cols[f"edge_linear_mm@{lab.replace(' ', '')}"] = lin
-        ax[k].plot(res.time, e, lw=0.8, label="nonlinear")
-        ax[k].plot(res.time, lin, lw=0.6, alpha=0.7, label="linear (all modes)")
-        ax[k].set(ylabel="edge deflection (mm)",
-                  title=f"Fig. {'14(a)' if T is None else '19'}: cable tension {lab}, "
-                        f"amplitude {np.abs(e).max():.1f} mm")
-        ax[k].legend(loc="upper right")
-        ax[k].grid(alpha=0.3)
+        _edge_panel(ax[k], res.time, e, lin,
+                    f"Fig. {'14(a)' if T is None else '19'}: cable tension {lab}, amplitude {np.abs(e).max():.1f} mm")
         summary.setdefault("tension_case", {})[lab] = {"amplitude_mm": float(np.abs(e).max()),
                                                        "amplitude_linear_mm": float(np.abs(lin).max())}
     ax[1].set_xlabel("t (s)")
