@@ -244,8 +244,12 @@ class GeneralizedAlpha:
             # rate, θ/(1-θ)|Δq|, saves an iteration but lets stiff axial components, small in q
             # yet large in energy, go unconverged: energy drifted 1e3x more in the paper case.)
             theta = norm / previous if it > 1 else np.inf
-            if norm <= self.tolerance and (not n_c or np.max(np.abs(r3)) <= self.constraint_tolerance):
-                break
+            if norm <= self.tolerance:
+                # the constraints are checked at the new iterate (cheap) rather than by one more
+                # iteration: with a stale matrix they are off by (Φ_q - Φ_q,stale) Δq
+                constraint_residual = float(np.max(np.abs(sys_.constraint(q)))) if n_c else 0.0
+                if constraint_residual <= self.constraint_tolerance:
+                    break
             if norm > 1e3 * previous and it > 2:
                 raise NewtonDivergence(t1, it, norm, "correction growing")
             stale = full_newton or (it > 1 and theta > self.contraction_limit)
@@ -255,6 +259,6 @@ class GeneralizedAlpha:
                                    f"no convergence to {self.tolerance:g} in {self.max_iterations} iterations")
         a1 = (v - v_hat) / (h * p.gamma)
         dv = ((1.0 - p.alpha_m) * a1 + p.alpha_m * state.a - p.alpha_f * state.dv) / (1.0 - p.alpha_f)
-        info.constraint_residual = float(np.max(np.abs(sys_.constraint(q)))) if n_c else 0.0
+        info.constraint_residual = constraint_residual
         self.last_info = info
         return GAState(t=t1, q=q, v=v, dv=dv, a=a1, lam=lam)
