@@ -82,6 +82,20 @@ def test_constraint_satisfied_to_tolerance():
     assert abs(st.q @ st.q - LEN**2) < 1e-12
 
 
+
+def test_constraints_hold_at_the_returned_iterate_under_a_loose_position_tolerance():
+    # With a position tolerance of 1e-6 the stale-matrix iteration would stop with the rod
+    # length off by ~5e-7; the step must go on until the constraint holds to
+    # ``constraint_tolerance`` at the iterate it returns, and report that residual.
+    ga = GeneralizedAlpha(Pendulum(), rho_inf=0.9, tolerance=1e-6, max_iterations=30)
+    st = ga.initial_state(0.0, LEN * np.array([np.sin(1.0), -np.cos(1.0)]), np.zeros(2), 0.0)
+    for k in range(1, 401):
+        st = ga.step(st, 0.01, 0.0, t_new=k * 0.01)
+        phi = abs(st.q @ st.q - LEN**2)
+        assert phi <= GeneralizedAlpha.constraint_tolerance
+        assert ga.last_info.constraint_residual == phi
+
+
 def test_energy_bounded_without_numerical_damping():
     # ρ∞ = 1 is energy-conserving to O(h²) without drift: check the oscillation stays small.
     ga = GeneralizedAlpha(Pendulum(), rho_inf=1.0, tolerance=1e-13, max_iterations=30)
