@@ -14,8 +14,10 @@ process on one BLAS thread:
   steps, Newton iterations per step.
 
 The FMU's overhead per ``doStep`` is the wall-time difference of the two runs divided by the
-number of communication steps (the arithmetic is identical: the end states agree to round-off,
-which the script checks).
+number of communication steps.  The API run advances to the doStep loop's communication points
+``t_k + h`` float for float, so both runs do the same arithmetic (the script prints the end-state
+difference, 0 when they do); ``fmpy.simulate_fmu`` computes its points differently (ulps apart),
+which over 200 s of this tumbling motion grows into a visible difference.
 """
 
 from __future__ import annotations
@@ -93,8 +95,8 @@ def run_api(stop_time: float, comm_step: float) -> dict:
 
     sim.integrator.step = counted_step
     t = time.perf_counter()
-    for k in range(1, n_comm + 1):
-        sim.advance(k * comm_step)
+    for k in range(n_comm):  # the FMU2Slave loop's communication points, t_k + h, float for float
+        sim.advance(k * comm_step + comm_step)
         sim.output_vector()  # what the FMU computes for the master's fmi2GetReal of every output
     wall = time.perf_counter() - t
     iterations = sum(iterations)
@@ -130,8 +132,8 @@ def main(argv=None) -> int:
     api = in_subprocess("run_api", args.stop_time, args.comm_step)
     n_comm = round(args.stop_time / args.comm_step)
     overhead = (fmu_run["wall_s"] - api["wall_s"]) / n_comm
-    mismatch = max(max(abs(fmu_run["end"][n] - api["end"][n]), abs(fmu_run["simulate_fmu_end"][n] - api["end"][n]))
-                   for n in COMPARED)
+    mismatch = max(abs(fmu_run["end"][n] - api["end"][n]) for n in COMPARED)
+    simulate_mismatch = max(abs(fmu_run["simulate_fmu_end"][n] - api["end"][n]) for n in COMPARED)
     figures = {
         "machine": f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
                    f"Python {platform.python_version()}",
@@ -145,6 +147,7 @@ def main(argv=None) -> int:
         "overhead_ms_per_dostep": 1e3 * overhead,
         "overhead_percent": 100.0 * (fmu_run["wall_s"] - api["wall_s"]) / api["wall_s"],
         "fmu_api_end_mismatch": mismatch,
+        "simulate_fmu_api_end_mismatch": simulate_mismatch,
     }
     print(f"# paper case through CMSR.fmu (fmpy.simulate_fmu), {args.stop_time:g} s, "
           f"communication step {args.comm_step:g} s; {figures['machine']}")
@@ -159,7 +162,8 @@ def main(argv=None) -> int:
     print(f"{'API':<10}{api['wall_s']:>10.2f}{figures['api_real_time_factor']:>13.2f}"
           f"{figures['ms_per_internal_step_api']:>10.3f}{api['iterations_per_step']:>16.2f}{api['peak_rss_mb']:>15.1f}")
     print(f"FMU overhead: {figures['overhead_ms_per_dostep']:.3f} ms per doStep "
-          f"({figures['overhead_percent']:.1f} % of the API run); end states FMU vs API differ by {mismatch:.1e}")
+          f"({figures['overhead_percent']:.1f} % of the API run); end states: doStep loop vs API differ by "
+          f"{mismatch:.1e} (same communication points), fmpy.simulate_fmu vs API by {simulate_mismatch:.1e}")
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps(figures, indent=2) + "\n")

@@ -110,11 +110,12 @@ def render(results: Path) -> str:
                     fmu["ms_per_internal_step_api"], api["iterations_per_step"], api["peak_rss_mb"]]]), "",
             f"{api['steps']} internal steps of {1e3 * api['solver_step_s']:g} ms; n_q = {api['n_q']}, "
             f"n_c = {api['n_c']}.  FMU overhead {fmu['overhead_ms_per_dostep']:.3f} ms per doStep "
-            f"({fmu['overhead_percent']:.1f} % of the step cost); FMU and API end states differ by "
-            f"{fmu['fmu_api_end_mismatch']:.1e}: FMPy's communication points t_n + (t_(n+1) - t_n) differ from "
-            "the API's t_(n+1) by ulps, a round-off difference can flip a modified-Newton decision, and over "
-            "200 s of this tumbling motion (its mirror symmetry is unstable) such differences grow; both runs "
-            "solve the same equations to the Newton tolerance.", ""]
+            f"({fmu['overhead_percent']:.1f} % of the step cost).  The API run steps to the doStep loop's "
+            f"communication points float for float: their end states differ by {fmu['fmu_api_end_mismatch']:.1e}.  "
+            f"fmpy.simulate_fmu's end state differs from them by {fmu['simulate_fmu_api_end_mismatch']:.1e}: "
+            "its communication points differ by ulps, a round-off difference can flip a modified-Newton decision, "
+            "and over 200 s of this tumbling motion (its mirror symmetry is unstable) such differences grow; "
+            "both solve the same equations to the Newton tolerance.", ""]
 
     # --- 3. scaling
     sc = core["scaling"]
