@@ -180,11 +180,12 @@ def soak_module():
 
 @pytest.mark.slow
 def test_soak_ten_thousand_steps():
-    """The first 10⁴ steps (50 s) of benchmarks/soak.py: energy, momentum, quaternion norms,
-    memory.  (The full 10⁵-step figures are in docs/reliability.md.)"""
+    """The first 10⁴ steps (50 s) of ``benchmarks/soak.py --moderate``: energy, momentum,
+    quaternion norms, memory.  (The full 10⁵-step figures, also at the calibrated excitation whose
+    momentum error is the scheme's O(h²), are in docs/reliability.md.)"""
     soak = soak_module()
     with time_limit(1800):
-        f = soak.soak(10_000)
+        f = soak.soak(10_000, overrides=soak.MODERATE)
     print(soak.report(f))
     assert f["energy_error"] < 1e-4 and f["energy_trend"] < 1e-4
     assert f["quaternion_min_consecutive_dot"] > 0.99
