@@ -142,10 +142,13 @@ def render(results: Path) -> str:
                 "`bench_core.py` on the code before this round of work (`core_before.json`, commit 236fbbe) and "
                 "now, same machine, same settings.  The kernels got faster (base residual, batched complex-step "
                 "tangents, no elastic-force derivatives for the mass and damping matrices, fewer constraint "
-                "products), but the Newton iteration now also requires the constraints (unit quaternion norms) "
-                "to hold to 1e-10, which the reliability soak asks for: that costs extra iterations and "
-                "re-formed matrices (measured on 3 s of the paper case: 5.19 ms per step without the criterion, "
-                "7.14 ms with it).", "",
+                "products, edge modes cached), and the Newton iteration checks that the constraints (unit "
+                "quaternion norms, clamps) hold to 1e-10 at the iterate it returns, one cheap constraint "
+                "evaluation, instead of by one more iteration (which had cost 1.4x per step: the extra "
+                "iteration's contraction at round-off level triggered re-formed matrices).  The same "
+                "modified-Newton rules as before otherwise (re-form when an iteration contracts by less than "
+                "0.25 or after a step of more than 4 iterations; 4/0.25 measured best against 5, 6 and "
+                "0.5, 0.7).", "",
                 table(["case", "before ms/step", "before it/step", "now ms/step", "now it/step", "speed-up"],
                       rows_ba), ""]
 
@@ -189,6 +192,18 @@ def render(results: Path) -> str:
                 ["peak RSS <= 300 MB", f"{fmu['fmu']['peak_rss_mb']:.0f} MB",
                  verdict(fmu["fmu"]["peak_rss_mb"] <= 300)]]
     out += ["## Targets of issue 5", "", table(["target", "measured", "verdict"], targets), ""]
+    api = fmu["api"]
+    budget_ms = 1e3 * api["solver_step_s"] / 50.0
+    out += ["What limits the missed ones: 50x real time with the paper's 5 ms step leaves "
+            f"{budget_ms:.2f} ms per internal step; the Python API spends {fmu['ms_per_internal_step_api']:.2f} ms "
+            f"({api['iterations_per_step']:.2f} Newton iterations, each a residual evaluation of a few hundred "
+            "numpy calls, plus the occasional re-formed matrix), i.e. "
+            f"{fmu['ms_per_internal_step_api'] / budget_ms:.0f}x over budget, and Exudyn's compiled C++ beam "
+            "is as far ahead on the shared beam.  No tuning of the Python kernels closes a gap of that size; "
+            "it needs compiled kernels (numba or C) with analytic tangents, a second implementation of every "
+            "force kernel verified against the reference one.  The FMU overhead is pythonfmu's C++/Python "
+            "boundary and FMPy's ctypes calls per doStep and per getReal of every output; the cmsr-fmu "
+            "Python layer of doStep and getReal costs about 0.2 ms of it (cProfile).", ""]
     return "\n".join(out)
 
 
