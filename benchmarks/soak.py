@@ -38,6 +38,7 @@ for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
 import numpy as np  # noqa: E402
 
 from cmsr_fmu import config  # noqa: E402
+from cmsr_fmu.integrator import NewtonDivergence  # noqa: E402
 from cmsr_fmu.simulation import Simulation  # noqa: E402
 
 MODEL = Path(__file__).resolve().parent.parent / "models" / "paper_case.toml"
@@ -110,9 +111,15 @@ def soak(steps: int = 100_000, *, model: Path = MODEL, sample_every: int = 10, r
     start = time.perf_counter()
     wall_first = None
     k = 0
+    failure = None
     while k < steps:
         k += 1
-        sim.advance(k * h)  # one internal step; time kept as k h, never accumulated
+        try:
+            sim.advance(k * h)  # one internal step; time kept as k h, never accumulated
+        except NewtonDivergence as exc:  # a result of the run: figures up to the last good step
+            failure = str(exc)
+            sample()  # the state kept: the last good step
+            break
         iterations += sim.last_step.iterations
         if k % sample_every and k < steps:
             continue
@@ -138,7 +145,7 @@ def soak(steps: int = 100_000, *, model: Path = MODEL, sample_every: int = 10, r
     if series is not None:  # the sampled histories, for a closer look at a trend
         np.savez_compressed(series, time=t, energy=e, linear_momentum=lin[:count], angular_momentum=ang[:count])
     signed = (e - e[0]) / e[0]
-    slope = float(np.polyfit(t, signed, 1)[0])
+    slope = float(np.polyfit(t, signed, 1)[0]) if len(t) > 1 else 0.0
     half = len(t) // 2
     P, H = lin[:count], ang[:count]
     p_drift = float(np.abs(P - P[0]).max() / np.linalg.norm(P[0]))
@@ -170,6 +177,7 @@ def soak(steps: int = 100_000, *, model: Path = MODEL, sample_every: int = 10, r
         "wall_s": wall, "wall_per_step_ms": 1e3 * wall / max(1, sim.steps_taken),
         "newton_iterations_per_step": iterations / max(1, sim.steps_taken),
         "wall_first_steps_s": wall_first,
+        "newton_divergence": failure,
         "sample_every_steps": sample_every,
         "host": f"{platform.node()} {platform.processor() or platform.machine()} python {platform.python_version()}",
     }
@@ -181,6 +189,8 @@ def violations(figures: dict) -> list[str]:
         value = figures[key]
         if not abs(value) < limit:
             out.append(f"{key} = {value:.3g} (limit {limit:g})")
+    if figures.get("newton_divergence"):
+        out.append(f"the run stopped at t = {figures['simulated_time_s']:g} s: {figures['newton_divergence']}")
     if figures["quaternion_min_consecutive_dot"] <= 0:
         out.append("a quaternion output flipped sign between consecutive samples")
     return out
