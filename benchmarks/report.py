@@ -194,16 +194,18 @@ def render(results: Path) -> str:
     out += ["## Targets of issue 5", "", table(["target", "measured", "verdict"], targets), ""]
     api = fmu["api"]
     budget_ms = 1e3 * api["solver_step_s"] / 50.0
+    exudyn = (f"Exudyn's compiled C++ beam is {by['cmsr-fmu']['wall_median'] / by['Exudyn']['wall_median']:.0f}x "
+              "ahead on the shared beam" if {"cmsr-fmu", "Exudyn"} <= set(by) else "")
     out += ["What limits the missed ones: 50x real time with the paper's 5 ms step leaves "
             f"{budget_ms:.2f} ms per internal step; the Python API spends {fmu['ms_per_internal_step_api']:.2f} ms "
             f"({api['iterations_per_step']:.2f} Newton iterations, each a residual evaluation of a few hundred "
             "numpy calls, plus the occasional re-formed matrix), i.e. "
-            f"{fmu['ms_per_internal_step_api'] / budget_ms:.0f}x over budget, and Exudyn's compiled C++ beam "
-            "is as far ahead on the shared beam.  No tuning of the Python kernels closes a gap of that size; "
+            f"{fmu['ms_per_internal_step_api'] / budget_ms:.0f}x over budget; {exudyn}.  No tuning of the "
+            "Python kernels closes a gap of that size; "
             "it needs compiled kernels (numba or C) with analytic tangents, a second implementation of every "
-            "force kernel verified against the reference one.  The FMU overhead is pythonfmu's C++/Python "
-            "boundary and FMPy's ctypes calls per doStep and per getReal of every output; the cmsr-fmu "
-            "Python layer of doStep and getReal costs about 0.2 ms of it (cProfile).", ""]
+            "force kernel verified against the reference one.  Of the FMU overhead, the cmsr-fmu Python layer "
+            "of doStep and getReal is about 0.2 ms per doStep under cProfile (less without it); the rest is "
+            "pythonfmu's C++/Python boundary and FMPy's ctypes calls.", ""]
     return "\n".join(out)
 
 
