@@ -215,6 +215,7 @@ class GeneralizedAlpha:
         stale = (self._lu is None or not np.isclose(self.jacobian_point[4], h, rtol=1e-6, atol=0.0)
                  or self.last_info.iterations > self.refresh_after)
         previous = np.inf
+        r3, Pq = sys_.constraint_terms(q)  # at the current iterate, carried from the last iteration
         for it in range(1, self.max_iterations + 1):
             a1 = (v - v_hat) / (h * p.gamma)
             dv = ((1.0 - p.alpha_m) * a1 + p.alpha_m * state.a - p.alpha_f * state.dv) / (1.0 - p.alpha_f)
@@ -222,7 +223,6 @@ class GeneralizedAlpha:
                 self._factorize(q, v, dv, lam, h, u)
                 info.refactorizations += 1
                 stale = False
-            r3, Pq = sys_.constraint_terms(q)
             Pq_mu, Pq_lam = (Pq.T @ np.column_stack([mu, lam])).T
             r1 = q - Pq_mu - q_hat - bh2 * a1  # GGL position relation
             r2 = sys_.residual(q, v, dv, u) + Pq_lam
@@ -236,6 +236,7 @@ class GeneralizedAlpha:
                 raise NewtonDivergence(t1, it, norm, "non-finite correction")
             v = v + gamma_p * (dq - Pq.T @ dmu + r1)
             q = q + dq
+            r3, Pq = sys_.constraint_terms(q)
             lam = lam + sol[n_q:n_q + n_c] / bh2
             mu = mu + dmu
             info.iterations = it
@@ -244,12 +245,11 @@ class GeneralizedAlpha:
             # rate, θ/(1-θ)|Δq|, saves an iteration but lets stiff axial components, small in q
             # yet large in energy, go unconverged: energy drifted 1e3x more in the paper case.)
             theta = norm / previous if it > 1 else np.inf
-            if norm <= self.tolerance:
-                # the constraints are checked at the new iterate (cheap) rather than by one more
-                # iteration: with a stale matrix they are off by (Φ_q - Φ_q,stale) Δq
-                constraint_residual = float(np.max(np.abs(sys_.constraint(q)))) if n_c else 0.0
-                if constraint_residual <= self.constraint_tolerance:
-                    break
+            # the constraints are checked at the new iterate rather than by one more iteration:
+            # with a stale matrix they are off by (Φ_q - Φ_q,stale) Δq
+            constraint_residual = float(np.max(np.abs(r3))) if n_c else 0.0
+            if norm <= self.tolerance and constraint_residual <= self.constraint_tolerance:
+                break
             if norm > 1e3 * previous and it > 2:
                 raise NewtonDivergence(t1, it, norm, "correction growing")
             stale = full_newton or (it > 1 and theta > self.contraction_limit)

@@ -82,7 +82,6 @@ def test_constraint_satisfied_to_tolerance():
     assert abs(st.q @ st.q - LEN**2) < 1e-12
 
 
-
 def test_constraints_hold_at_the_returned_iterate_under_a_loose_position_tolerance():
     # With a position tolerance of 1e-6 the stale-matrix iteration would stop with the rod
     # length off by ~5e-7; the step must go on until the constraint holds to
