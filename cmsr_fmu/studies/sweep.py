@@ -296,28 +296,12 @@ def fmu_start_values(cfg: ModelConfig, keys: Iterable[str]) -> dict[str, float]:
     return values
 
 
-def _fmu_of(model_toml: str) -> Path:
-    """CMSR.fmu built from this model file text, once per machine (a temp-folder cache keyed
-    by the text; concurrent builders each build privately and move the result in atomically)."""
-    import tempfile
-
-    from cmsr_fmu.fmu.build import build_fmu
-
-    folder = Path(tempfile.gettempdir()) / "cmsr-sweep-fmu" / hashlib.sha1(model_toml.encode()).hexdigest()[:16]
-    fmu = folder / "CMSR.fmu"
-    if not fmu.is_file():
-        folder.mkdir(parents=True, exist_ok=True)
-        private = Path(tempfile.mkdtemp(dir=folder))
-        (private / "model.toml").write_text(model_toml)
-        os.replace(build_fmu(private / "model.toml", private / "CMSR.fmu"), fmu)
-    return fmu
-
-
 def simulate_fmu(model_toml: str, start_values: Mapping[str, float], stop_time: float, output_interval: float):
     """The time integration of one point through CMSR.fmu (``fmpy.simulate_fmu``, communication
     step = ``output_interval``), as the same ``SimulationResult`` as :func:`simulate`."""
     import fmpy
 
+    from cmsr_fmu.fmu.build import cached_fmu
     from cmsr_fmu.simulation import SimulationResult
 
     messages = []
@@ -325,7 +309,7 @@ def simulate_fmu(model_toml: str, start_values: Mapping[str, float], stop_time: 
     def logger(*args):  # (component, instance, status, category, message)
         messages.append(args[-1].decode() if isinstance(args[-1], bytes) else str(args[-1]))
 
-    res = fmpy.simulate_fmu(str(_fmu_of(model_toml)), start_values=dict(start_values), stop_time=stop_time,
+    res = fmpy.simulate_fmu(str(cached_fmu(model_toml)), start_values=dict(start_values), stop_time=stop_time,
                             step_size=output_interval, output_interval=output_interval, logger=logger,
                             debug_logging=True)
     if not len(res) or res["time"][-1] < stop_time - 1e-9 * max(1.0, stop_time):
@@ -657,7 +641,8 @@ def sweep(config: str | Path | ModelConfig | Mapping | None = None, vary: Mappin
     histories : a folder; each simulated point also writes its time history there as
         ``point_NNNN.csv`` (NNNN = the point's index; on a cluster, on the worker's file system).
     fmu : simulate each point through CMSR.fmu (FMPy) instead of the direct API: the FMU is
-        built from the swept model (once per machine) and the point's values are its parameter
+        built from the swept model once per build id (user cache, see ``cmsr_fmu.fmu.build.cached_fmu``)
+        and the point's values are its parameter
         start values, so every varied key must be an FMU parameter.  The linear metrics still
         come from the Python model.
 

@@ -1,0 +1,114 @@
+"""Building CMSR.fmu: builds that cannot be poisoned by what the process loaded before, and the
+user-cache of built FMUs (keyed by build id, verified before use, private to the user)."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import zipfile
+from pathlib import Path
+
+import pytest
+
+from cmsr_fmu import cache
+from cmsr_fmu.fmu import build
+
+from .test_fmu_support import CANTILEVER, built_fmu
+
+REPO = Path(__file__).resolve().parent.parent
+
+# A fresh process that first loads an FMU (which puts the FMU's resources/, with its bundled
+# pythonfmu copy, on sys.path), checks that `import pythonfmu` is then that copy, builds, and runs
+# the new FMU.  Before the fix the second FMU had no binaries/ ("cannot be simulated on the
+# current platform").
+_LOAD_THEN_BUILD = """
+import sys
+from pathlib import Path
+import fmpy
+from cmsr_fmu.fmu.build import build_fmu, check_fmu, build_id
+
+model, first, second = map(Path, sys.argv[1:4])
+fmpy.simulate_fmu(str(first), stop_time=0.01, step_size=0.005)
+import pythonfmu
+assert "resources" in pythonfmu.__file__, "the poisoning condition was not reproduced: " + pythonfmu.__file__
+out = build_fmu(model, second)
+assert check_fmu(out, build_id(model)) is None, check_fmu(out, build_id(model))
+res = fmpy.simulate_fmu(str(out), stop_time=0.01, step_size=0.005)
+print("ok", res["time"][-1])
+"""
+
+
+def test_build_after_loading_an_fmu_in_the_same_process(tmp_path):
+    first = built_fmu(CANTILEVER)
+    proc = subprocess.run([sys.executable, "-c", _LOAD_THEN_BUILD, str(CANTILEVER), str(first),
+                           str(tmp_path / "second" / "CMSR.fmu")], capture_output=True, text=True, cwd=REPO,
+                          timeout=600)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert proc.stdout.split()[:2] == ["ok", "0.01"]
+
+
+def _copy_without(src: Path, dest: Path, prefix: str) -> None:
+    with zipfile.ZipFile(src) as zin, zipfile.ZipFile(dest, "w") as zout:
+        for item in zin.infolist():
+            if not item.filename.startswith(prefix):
+                zout.writestr(item, zin.read(item.filename))
+
+
+def test_check_fmu_names_what_is_wrong(tmp_path):
+    good = built_fmu(CANTILEVER)
+    ident = build.build_id(CANTILEVER)
+    assert build.check_fmu(good, ident, CANTILEVER.read_bytes()) is None
+    no_binaries = tmp_path / "nobin.fmu"
+    _copy_without(good, no_binaries, "binaries/")
+    assert "binaries/linux64/CMSR.so is missing" in build.check_fmu(no_binaries, ident)
+    assert "it is not build 0123456789" in build.check_fmu(good, "0123456789")
+    assert "another model file" in build.check_fmu(good, ident, b"name = 'other'\n")
+    truncated = tmp_path / "truncated.fmu"
+    truncated.write_bytes(good.read_bytes()[:5000])
+    assert "not a readable FMU" in build.check_fmu(truncated, ident)
+
+
+def test_build_id_follows_code_model_and_pythonfmu(monkeypatch):
+    text = CANTILEVER.read_bytes()
+    ident = build.build_id_of(text)
+    assert build.build_id_of(text + b"\n# changed\n") != ident
+    monkeypatch.setattr(build, "_pythonfmu_version", lambda: "0.0.0")
+    assert build.build_id_of(text) != ident
+
+
+@pytest.fixture
+def private_cache(tmp_path, monkeypatch):
+    root = tmp_path / "cache"
+    monkeypatch.setenv(cache.ENV_VAR, str(root))
+    return root
+
+
+def test_cached_fmu_is_built_once_and_verified_before_use(private_cache, monkeypatch):
+    text = CANTILEVER.read_text()
+    first = build.cached_fmu(text)
+    assert first.parent == private_cache / "fmu"
+    assert first.name == f"CMSR-{build.build_id_of(text.encode())}-{cache.file_digest(first)}.fmu"
+    assert os.stat(private_cache).st_mode & 0o777 == 0o700
+    assert os.stat(first.parent).st_mode & 0o777 == 0o700
+    assert not list(first.parent.glob(".incoming-*"))  # the private build folder is gone
+
+    calls = []
+    real_build = build.build_fmu
+    monkeypatch.setattr(build, "build_fmu", lambda *a: calls.append(a) or real_build(*a))
+    assert build.cached_fmu(text) == first and calls == []  # a good entry is used as it is
+
+    # a damaged entry (same name, other bytes: its digest no longer matches) is rebuilt
+    _copy_without(first, first.with_suffix(".tmp"), "binaries/")
+    os.replace(first.with_suffix(".tmp"), first)
+    again = build.cached_fmu(text)
+    assert len(calls) == 1 and build.check_fmu(again, build.build_id_of(text.encode())) is None
+    assert [p.name for p in again.parent.glob("*.fmu")] == [again.name]
+
+
+@pytest.mark.skipif(os.name != "posix", reason="POSIX permissions")
+def test_cache_refuses_a_folder_others_can_write(private_cache):
+    private_cache.mkdir(mode=0o700)
+    private_cache.chmod(0o777)
+    with pytest.raises(cache.CacheError, match="writable by other users"):
+        cache.cache_dir("fmu")
