@@ -641,9 +641,9 @@ def sweep(config: str | Path | ModelConfig | Mapping | None = None, vary: Mappin
     histories : a folder; each simulated point also writes its time history there as
         ``point_NNNN.csv`` (NNNN = the point's index; on a cluster, on the worker's file system).
     fmu : simulate each point through CMSR.fmu (FMPy) instead of the direct API: the FMU is
-        built from the swept model once per build id (user cache, see ``cmsr_fmu.fmu.build.cached_fmu``)
-        and the point's values are its parameter
-        start values, so every varied key must be an FMU parameter.  The linear metrics still
+        built from the swept model once per build id (user cache, see
+        ``cmsr_fmu.fmu.build.cached_fmu``) and the point's values are its parameter start
+        values, so every varied key must be an FMU parameter.  The linear metrics still
         come from the Python model.
 
     Each dict holds the point's values, ``stop_time``, ``output_interval``, ``config`` (model
