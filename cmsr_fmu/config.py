@@ -185,7 +185,8 @@ class SolverConfig:
 
     step: float = _param(0.005, "s", "largest internal time step", positive)
     rho_inf: float = _param(0.9, "", "spectral radius at infinity (1: no numerical damping)", unit_interval)
-    tolerance: float = _param(1e-8, "", "Newton tolerance on the position correction (m or 1)", positive)
+    tolerance: float = _param(1e-13, "", "Newton tolerance: last correction of every coordinate group relative to "
+                              "max(1, its largest coordinate) (docs/solver.md)", positive)
     max_iterations: int = _param(25, "", "Newton iteration cap per step", bounded_count(1, 1000))
 
 

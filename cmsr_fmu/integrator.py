@@ -66,6 +66,9 @@ class GAState:
     dv: np.ndarray
     a: np.ndarray
     lam: np.ndarray
+    # (3, 6) momentum record [p, p_a, F] of the projection (None: no projection): the momentum
+    # the step must end with, its acceleration-like variable and the external rate at t
+    momentum: np.ndarray | None = None
 
 
 @dataclass
@@ -118,6 +121,9 @@ class GeneralizedAlpha:
         self.par = GAParameters(rho_inf)
         self.tolerance = tolerance
         self.max_iterations = max_iterations
+        # coordinate groups of the stop rule (positions, rotations, strains, modal coordinates...)
+        groups = getattr(system, "coordinate_groups", None)
+        self._groups = [np.arange(system.n_q)] if groups is None else [np.asarray(g) for g in groups.values() if len(g)]
         self._lu = None
         self.jacobian_point: tuple | None = None  # (q, v, dv, lam, h, u) of the current matrix
         self.last_info = StepInfo()
@@ -144,7 +150,37 @@ class GeneralizedAlpha:
         dv, lam = sol[: sys_.n_q], sol[sys_.n_q:]
         self._lu = None
         self.jacobian_point = None
-        return GAState(t=float(t0), q=q0.copy(), v=v, dv=dv, a=dv.copy(), lam=lam)
+        momentum = None
+        if self._conserves_momentum(q0):
+            rate = sys_.external_momentum_rate(q0, u)
+            momentum = np.array([sys_.momentum_vector(q0, v), rate, rate])
+        return GAState(t=float(t0), q=q0.copy(), v=v, dv=dv, a=dv.copy(), lam=lam, momentum=momentum)
+
+    # ----- momentum projection -----
+    def _conserves_momentum(self, q) -> bool:
+        return hasattr(self.system, "rigid_velocity_basis") and self.system.rigid_velocity_basis(q) is not None
+
+    def _project_momentum(self, state: GAState, q, v, u, h) -> tuple[np.ndarray, np.ndarray | None]:
+        """The velocity with exactly the momentum the external loads give (docs/solver.md).
+
+        Target: the momentum ``p`` integrated by the same generalized-α recurrences as the
+        coordinates, driven by the external rate ``F`` (base force and its moment, base torque):
+        ``(1-α_m) p_a+ + α_m p_a = (1-α_f) F+ + α_f F``, ``p+ = p + h (1-γ) p_a + h γ p_a+``
+        (no input: ``p+ = p``).  Correction: the smallest change of ``v`` in the mass metric
+        with that momentum and the velocity constraints kept.  Since ``momentum = Rᵀ M v`` for
+        the rigid-motion fields ``R``, which satisfy every velocity constraint, it is
+        ``Δv = R Λ⁻¹ (p+ - Rᵀ M v)`` with the locked inertia ``Λ = Rᵀ M R`` (6x6)."""
+        sys_, par = self.system, self.par
+        if state.momentum is None:
+            return v, None
+        basis = sys_.rigid_velocity_basis(q)
+        p, p_a, rate = state.momentum
+        rate1 = sys_.external_momentum_rate(q, u)
+        p_a1 = ((1.0 - par.alpha_f) * rate1 + par.alpha_f * rate - par.alpha_m * p_a) / (1.0 - par.alpha_m)
+        p1 = p + h * ((1.0 - par.gamma) * p_a + par.gamma * p_a1)
+        locked = np.column_stack([sys_.momentum_vector(q, basis[:, k]) for k in range(6)])
+        v = v + basis @ np.linalg.solve(locked, p1 - sys_.momentum_vector(q, v))
+        return v, np.array([p1, p_a1, rate1])
 
     # ----- iteration matrix -----
     def _factorize(self, q, v, dv, lam, h, u) -> None:
@@ -176,6 +212,13 @@ class GeneralizedAlpha:
         self.jacobian_point = None
         if point is not None:
             self._factorize(*point)
+
+    # ----- stop rule -----
+    def _converged(self, dq: np.ndarray, q: np.ndarray) -> bool:
+        """The last correction below ``tolerance`` relative to the coordinates' own size, group
+        by group (docs/solver.md): in every coordinate group ``g``,
+        ``max |Δq_g| <= tolerance · max(1, max |q_g|)`` (SI units)."""
+        return all(np.abs(dq[g]).max() <= self.tolerance * max(1.0, np.abs(q[g]).max()) for g in self._groups)
 
     # ----- one step -----
     def step(self, state: GAState, h: float, u: Any, t_new: float | None = None) -> GAState:
@@ -241,14 +284,11 @@ class GeneralizedAlpha:
             mu = mu + dmu
             info.iterations = it
             info.correction = norm
-            # Stop on the size of the last correction.  (An error estimate from the contraction
-            # rate, θ/(1-θ)|Δq|, saves an iteration but lets stiff axial components, small in q
-            # yet large in energy, go unconverged: energy drifted 1e3x more in the paper case.)
             theta = norm / previous if it > 1 else np.inf
             # the constraints are checked at the new iterate rather than by one more iteration:
             # with a stale matrix they are off by (Φ_q - Φ_q,stale) Δq
             constraint_residual = float(np.max(np.abs(r3))) if n_c else 0.0
-            if norm <= self.tolerance and constraint_residual <= self.constraint_tolerance:
+            if constraint_residual <= self.constraint_tolerance and self._converged(dq, q):
                 break
             if norm > 1e3 * previous and it > 2:
                 raise NewtonDivergence(t1, it, norm, "correction growing")
@@ -261,4 +301,5 @@ class GeneralizedAlpha:
         dv = ((1.0 - p.alpha_m) * a1 + p.alpha_m * state.a - p.alpha_f * state.dv) / (1.0 - p.alpha_f)
         info.constraint_residual = constraint_residual
         self.last_info = info
-        return GAState(t=t1, q=q, v=v, dv=dv, a=a1, lam=lam)
+        v, momentum = self._project_momentum(state, q, v, u, h)
+        return GAState(t=t1, q=q, v=v, dv=dv, a=a1, lam=lam, momentum=momentum)

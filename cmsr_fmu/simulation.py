@@ -26,6 +26,7 @@ __all__ = ["Simulation", "SimulationResult", "NewtonDivergence", "InputError", "
 XYZ = ("x", "y", "z")
 MAX_STEPS_PER_CALL = 10**7  # one advance() beyond this is a user error (hours of wall time), not a job
 MAX_OUTPUT_ROWS = 10**7
+MAX_HALVINGS = 6  # a failing internal step is retried as 2, 4, ... up to 64 sub-steps (docs/solver.md)
 QUAT = ("a0", "a1", "a2", "a3")
 
 
@@ -100,6 +101,7 @@ class Simulation:
         # predictor of the first step cannot follow).  From an equilibrium they are included.
         self.state: GAState = self.integrator.initial_state(t0, q0, v0, start_inputs)
         self.steps_taken = 0
+        self.substeps = 0  # internal steps that were split after a Newton failure
 
     @classmethod
     def from_file(cls, path: str | Path, overrides: Mapping[str, Any] | list[str] | None = None) -> Simulation:
@@ -158,16 +160,31 @@ class Simulation:
         n = max(1, math.ceil(span / h_max - 1e-9))
         h = span / n
         saved = (self.state, self.integrator.jacobian_point, copy.copy(self.integrator.last_info),
-                 self.steps_taken)
+                 self.steps_taken, self.substeps)
         try:
             for k in range(1, n + 1):
-                t_new = t_end if k == n else t_start + k * h
-                self.state = self.integrator.step(self.state, h, self.inputs, t_new=t_new)
-                self.steps_taken += 1
+                self._step_to(t_end if k == n else t_start + k * h, h)
         except NewtonDivergence:
-            self.state, point, self.integrator.last_info, self.steps_taken = saved
+            self.state, point, self.integrator.last_info, self.steps_taken, self.substeps = saved
             self.integrator.restore_jacobian(point)
             raise
+
+    def _step_to(self, t_new: float, h: float, halvings: int = 0) -> None:
+        """One internal step of ``h`` to ``t_new``; if Newton fails (after its full-Newton retry)
+        the interval is split into two half steps, recursively, at most ``MAX_HALVINGS`` times
+        (docs/solver.md); the interval still ends exactly on ``t_new``."""
+        try:
+            self.state = self.integrator.step(self.state, h, self.inputs, t_new=t_new)
+            self.steps_taken += 1
+            return
+        except NewtonDivergence as exc:
+            if halvings == MAX_HALVINGS:
+                raise NewtonDivergence(exc.time, exc.iteration, exc.residual, f"{exc.reason}, also after halving "
+                                       f"the step {MAX_HALVINGS} times to {h:.3g} s") from None
+        self.substeps += 1
+        t_mid = self.state.t + 0.5 * h
+        self._step_to(t_mid, 0.5 * h, halvings + 1)
+        self._step_to(t_new, t_new - t_mid, halvings + 1)
 
     @property
     def last_step(self) -> StepInfo:
@@ -199,13 +216,15 @@ class Simulation:
     def get_state(self) -> dict[str, Any]:
         """Complete state (integrator vectors, multipliers, inputs, Newton matrix point)."""
         return {"state": self.state, "inputs": self.inputs, "jacobian_point": self.integrator.jacobian_point,
-                "last_info": copy.copy(self.integrator.last_info), "steps_taken": self.steps_taken}
+                "last_info": copy.copy(self.integrator.last_info), "steps_taken": self.steps_taken,
+                "substeps": self.substeps}
 
     def set_state(self, saved: Mapping[str, Any]) -> None:
         self.state = saved["state"]
         self.inputs = saved["inputs"]
         self.integrator.last_info = copy.copy(saved["last_info"])
         self.steps_taken = saved["steps_taken"]
+        self.substeps = saved["substeps"]
         self.integrator.restore_jacobian(saved["jacobian_point"])
 
     # ----- whole runs -----------------------------------------------------------------------

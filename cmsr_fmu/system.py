@@ -194,6 +194,12 @@ class CMSRSystem:
         n_nodes = self.n_arms * self.layout.n_nodes
         self.node_dofs = self.node_offset + np.arange(8 * n_nodes).reshape(n_nodes, 8)
         self.n_q = self.node_offset + 8 * n_nodes
+        # groups of like coordinates, each with its own scale in the Newton stop rule
+        self.coordinate_groups = {
+            "base.position": np.arange(3), "base.rotation": np.arange(3, 7),
+            "arrays.modal": np.arange(self.eta_offset, self.node_offset),
+            "nodes.position": self.node_dofs[:, :3].ravel(), "nodes.rotation": self.node_dofs[:, 3:7].ravel(),
+            "nodes.strain": self.node_dofs[:, 7]}
         self.section = bb.BackboneSection.circular(
             modulus=cfg.arm.backbone.E, poisson=cfg.arm.backbone.nu,
             density=cfg.arm.backbone.density, diameter=cfg.arm.backbone.diameter)
@@ -521,6 +527,38 @@ class CMSRSystem:
         pe, he = bb.element_momentum(qe, ve, self.element_lengths, self.section)
         pn, hn = bodies.rigid_body_momentum(qn, vn, self.node_mass, self.node_inertia)
         return lin + pe.sum(0) + pn.sum(0), ang + he.sum(0) + hn.sum(0)
+
+    # ----- momentum (integrator protocol: momentum projection, docs/solver.md) ---------------
+    def momentum_vector(self, q, v) -> np.ndarray:
+        """``[L, H]`` (6,): :meth:`momentum` as one vector; linear in ``v``."""
+        return np.concatenate(self.momentum(q, v))
+
+    def rigid_velocity_basis(self, q) -> np.ndarray | None:
+        """``(n_q, 6)``: the velocity fields of a rigid motion of the whole system, translation
+        ``δV`` (columns 0-2) and rotation ``δΩ`` about the inertial origin (columns 3-5):
+        ``dr = δV + δΩ x r`` at the base and every node, ``da = E(a)ᵀ δΩ / 2`` for every
+        quaternion, no change in strains and modal coordinates.  They satisfy every velocity
+        constraint (norms, root clamps), and ``momentum_vector(q, R x) = Rᵀ M R x``: the momentum is
+        the kinetic energy's derivative along them.  None for a fixed base (momentum is then not
+        conserved)."""
+        if self.cfg.base.fixed:
+            return None
+        basis = np.zeros((self.n_q, 6))
+        points = np.concatenate([[0], self.node_dofs[:, 0]])
+        quats = np.concatenate([[3], self.node_dofs[:, 3]])
+        for k in range(3):
+            basis[points + k, k] = 1.0
+        r = np.stack([q[points + k] for k in range(3)], axis=1)
+        for k in range(3):
+            basis[points[:, None] + np.arange(3), 3 + k] = np.cross(np.eye(3)[k], r)
+        a = np.stack([q[quats + k] for k in range(4)], axis=1)
+        basis[quats[:, None] + np.arange(4), 3:] = 0.5 * np.swapaxes(E_matrix(a), -1, -2)
+        return basis
+
+    def external_momentum_rate(self, q, u: Inputs) -> np.ndarray:
+        """``[dL/dt, dH/dt]`` (6,) of the base force and torque (body frame, at the centroid)."""
+        force = rotate(q[3:7], u.base_force)
+        return np.concatenate([force, np.cross(q[:3], force) + rotate(q[3:7], u.base_torque)])
 
     def tip_dofs(self, arm: int) -> np.ndarray:
         return self.node_dofs[self.node(arm, self.layout.tip_node)]

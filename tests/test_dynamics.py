@@ -62,10 +62,7 @@ def test_cantilever_free_response_frequencies():
 
 
 def conservative_paper_case(**over):
-    # A moderate case (a) excitation (0.1 m/s at the tips).  The calibrated Fig. 14 excitation of
-    # the model file (1.89 m/s; the tips sweep 3.4 m) keeps energy to 3e-5 over 20 s but its angular
-    # momentum drift at h = 5 ms is 6e-6, an O(h²) discretization effect (1.5e-6 at 2.5 ms, unchanged
-    # by a 100x tighter Newton tolerance): see test_calibrated_excitation_conserves_to_second_order.
+    # A moderate case (a) excitation (0.1 m/s at the tips); no damping, rho_inf = 1.
     o = {"solver.rho_inf": 1.0, "array.damping_ratio": 0.0, "arm.initial_tip_velocity": [0.0, 0.0, 0.1]}
     o.update(over)
     return Simulation(config.load(MODELS / "paper_case.toml", o))
@@ -98,11 +95,12 @@ def test_energy_bounded_without_drift(paper_run):
     assert abs(slope) * 100 * r.time[-1] < 1e-4, slope
 
 
-def test_momentum_conserved(paper_run):
-    # the bound: linear and angular momentum drift < 1e-6 relative over 20 s at h = 5 ms
+def test_momentum_conserved_to_round_off(paper_run):
+    # no external input: the momentum projection (docs/solver.md) keeps linear and angular
+    # momentum at their initial values to round-off (1e-12 of their size) over 20 s
     _, r = paper_run
     _, p_rel, h_rel = drifts(r)
-    assert p_rel < 1e-6 and h_rel < 1e-6
+    assert p_rel < 1e-12 and h_rel < 1e-12, (p_rel, h_rel)
 
 
 def test_quaternion_norms(paper_run):
@@ -113,32 +111,17 @@ def test_quaternion_norms(paper_run):
     assert np.abs(np.linalg.norm(nodes, axis=1) - 1).max() < 1e-10
 
 
-def test_momentum_drift_is_second_order_in_h():
-    # The momenta are nonlinear in the quaternion/strain velocities (the tangent t = (1+ε) A(a) e1),
-    # so the discrete scheme keeps them only to O(h²): with Newton converged to 1e-13 the drift over
-    # 2 s must fall ~4x per halving of h (log-log slope 2 ± 0.3).
-    hs = [0.01, 0.005, 0.0025]
-    p, h = [], []
-    for step in hs:
-        r = conservative_paper_case(**{"solver.step": step, "solver.tolerance": 1e-13}).run(2.0, 0.05, progress=False)
-        _, p_rel, h_rel = drifts(r)
-        p.append(p_rel)
-        h.append(h_rel)
-    assert np.polyfit(np.log(hs), np.log(p), 1)[0] == pytest.approx(2.0, abs=0.3), p
-    assert np.polyfit(np.log(hs), np.log(h), 1)[0] == pytest.approx(2.0, abs=0.3), h
-
-
 @pytest.mark.slow
-def test_calibrated_excitation_conserves_to_second_order():
-    # the model file's own (large) excitation: energy within 1e-4 over 20 s, and the angular momentum
-    # drift falls ~4x when h is halved (second order), i.e. it is the scheme's, not a bug's
+def test_calibrated_excitation_conserves_energy_to_second_order():
+    # the model file's own (large) excitation (the tips sweep 3.4 m): energy within 1e-4 over 20 s,
+    # falling ~4x when h is halved (the scheme's O(h²) error, not a bug's); momentum exact
     drift = []
     for step in (0.005, 0.0025):
         sim = Simulation(config.load(MODELS / "paper_case.toml", {"solver.rho_inf": 1.0, "array.damping_ratio": 0.0,
                                                                    "solver.step": step}))
-        e_rel, _, h_rel = drifts(sim.run(20.0, 0.1, progress=False))
-        assert e_rel.max() < 1e-4
-        drift.append(h_rel)
+        e_rel, p_rel, h_rel = drifts(sim.run(20.0, 0.1, progress=False))
+        assert e_rel.max() < 1e-4 and p_rel < 1e-12 and h_rel < 1e-12
+        drift.append(e_rel.max())
     assert drift[0] / drift[1] == pytest.approx(4.0, rel=0.25)
 
 

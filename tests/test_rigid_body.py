@@ -18,7 +18,7 @@ def bare_base(omega, h, v=(0.0, 0.0, 0.0), rho_inf=1.0):
     cfg = config.from_dict({"arm": {"count": 0}, "array": {"count": 0},
                             "base": {"inertia": J, "mass": 2.0, "initial_angular_velocity": list(omega),
                                      "initial_velocity": list(v)},
-                            "solver": {"rho_inf": rho_inf, "step": h, "tolerance": 1e-13}})
+                            "solver": {"rho_inf": rho_inf, "step": h}})
     return Simulation(cfg)
 
 
@@ -32,21 +32,20 @@ def histories(sim, t_end, dt):
 
 
 def test_conservation_and_second_order_drift():
-    # A precessing body: the discrete scheme conserves energy and angular momentum only to
-    # O(h²) (they are nonlinear in the quaternion velocities), so the drift must fall ~4x
-    # per halving of h (slope 2 ± 0.2) and be small in absolute terms at h = 5 ms.
-    drifts_L, drifts_E = [], []
+    # A precessing body: the momentum projection keeps linear and angular momentum exact (to
+    # round-off); the energy, nonlinear in the quaternion velocities, only to O(h²): its drift must
+    # fall ~4x per halving of h (slope 2 ± 0.2) and be small in absolute terms at h = 5 ms.
+    drifts_E = []
     hs = [0.02, 0.01, 0.005]
     for h in hs:
         r, L, P, q, _ = histories(bare_base((0.6, 0.3, 1.0), h, v=(0.1, -0.2, 0.05)), 5.0, 0.1)
         E = r["energy.total"]
-        drifts_L.append(np.abs(L - L[0]).max() / np.linalg.norm(L[0]))
         drifts_E.append(np.abs(E - E[0]).max() / E[0])
-        assert np.abs(P - P[0]).max() < 1e-12  # linear momentum m ṙ0 is linear in v: exact
+        assert np.abs(P - P[0]).max() < 1e-14 * np.linalg.norm(P[0])
+        assert np.abs(L - L[0]).max() < 1e-14 * np.linalg.norm(L[0])
         assert np.abs(np.linalg.norm(q, axis=1) - 1).max() < 1e-12
-    assert np.polyfit(np.log(hs), np.log(drifts_L), 1)[0] == pytest.approx(2.0, abs=0.2)
     assert np.polyfit(np.log(hs), np.log(drifts_E), 1)[0] == pytest.approx(2.0, abs=0.2)
-    assert drifts_L[-1] < 1e-5 and drifts_E[-1] < 1e-6
+    assert drifts_E[-1] < 1e-6
 
 
 @pytest.mark.parametrize(("axis", "stable"), [(0, True), (1, False), (2, True)])

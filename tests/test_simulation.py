@@ -48,19 +48,36 @@ def test_changing_step_sizes_agree_to_solver_accuracy():
     assert abs(za - zb) < 1e-3 * abs(za)
 
 
-def test_divergence_restores_state_and_retry_with_smaller_step_succeeds():
+def test_a_step_newton_cannot_take_is_split_into_substeps():
+    # a sudden pull that a 5 ms step cannot follow within 4 iterations: the interval is halved
+    # (docs/solver.md) and still lands exactly on the requested time
     cfg = config.load(MODELS / "cantilever_arm.toml", {"solver.max_iterations": 4})
     sim = Simulation(cfg)
     sim.advance(0.05)
+    sim.set_inputs(tensions=[[5.0, 0, 0, 0]])
+    with pytest.raises(NewtonDivergence):  # the same step taken whole fails
+        sim.integrator.step(sim.state, 0.005, sim.inputs)
+    sim.advance(0.1)
+    assert sim.substeps > 0 and sim.time == 0.1
+    ref = Simulation(cfg)
+    ref.advance(0.05)
+    ref.set_inputs(tensions=[[5.0, 0, 0, 0]])
+    ref.advance(0.1, max_step=0.000625)  # the same interval in steps no longer than the sub-steps
+    za, zb = sim.outputs()["arm[1].tip.position.z"], ref.outputs()["arm[1].tip.position.z"]
+    assert za == pytest.approx(zb, rel=1e-2)
+
+
+def test_divergence_after_every_halving_restores_state():
+    sim = Simulation(config.load(MODELS / "cantilever_arm.toml"))
+    sim.advance(0.05)
     before = sim.get_state()
     q, v = sim.state.q.copy(), sim.state.v.copy()
-    sim.set_inputs(tensions=[[5.0, 0, 0, 0]])  # a sudden pull the Newton cap cannot follow in 5 ms
+    sim.set_inputs(tensions=[[1e6, 0, 0, 0]])  # absurd: no step size follows it
     with pytest.raises(NewtonDivergence) as exc:
         sim.advance(0.1)
-    assert "Newton failed" in str(exc.value) and "iteration" in str(exc.value)
+    assert "Newton failed" in str(exc.value) and "also after halving the step 6 times" in str(exc.value)
     assert sim.time == 0.05 and np.array_equal(sim.state.q, q) and np.array_equal(sim.state.v, v)
-    sim.advance(0.1, max_step=0.0005)  # the master's retry with smaller steps
-    assert sim.time == pytest.approx(0.1)
+    assert sim.substeps == before["substeps"]
     sim.set_state(before)
     assert np.array_equal(sim.state.q, q)
 
