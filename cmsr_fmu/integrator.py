@@ -156,6 +156,35 @@ class GeneralizedAlpha:
             momentum = np.array([sys_.momentum_vector(q0, v), rate, rate])
         return GAState(t=float(t0), q=q0.copy(), v=v, dv=dv, a=dv.copy(), lam=lam, momentum=momentum)
 
+    # ----- inputs that jump -----
+    def restart(self, state: GAState, u_old: Any, u_new: Any, h: float) -> GAState:
+        """The state at the same ``t, q, v`` when the held inputs jump from ``u_old`` to ``u_new``
+        before a step of ``h`` (docs/solver.md).
+
+        Without it the ``α_f``-weighted old acceleration in the recurrences applies the new load
+        a fraction of a step late: a first-order error in time for every change of a held input.
+        The accelerations ``dv`` and ``a`` (and ``λ``) are shifted by the jump *as the step's own
+        iteration matrix sees it*: ``S [Δq; β h² Δλ; Δμ] = [β h² ΔQ; 0; 0]``, ``Δdv = β' Δq``.  For
+        the modes the step resolves (``β h² K << M``) that is the consistent jump ``M⁻¹ ΔQ`` on the
+        constraint manifold; for the stiff ones it is the acceleration that takes them to their
+        static response within the step, not the huge consistent value that the scheme would turn
+        into a spurious overshoot."""
+        p, sys_ = self.par, self.system
+        load_jump = sys_.residual(state.q, state.v, state.dv, u_old) - sys_.residual(state.q, state.v, state.dv, u_new)
+        if not np.any(load_jump):
+            return state
+        if self._lu is None or not np.isclose(self.jacobian_point[4], h, rtol=1e-6, atol=0.0):
+            self._factorize(state.q, state.v, state.dv, state.lam, h, u_new)
+        bh2 = p.beta * h * h
+        sol = self._lu.solve(np.concatenate([bh2 * load_jump, np.zeros(2 * sys_.n_c)]))
+        jump = (1.0 - p.alpha_m) / ((1.0 - p.alpha_f) * bh2) * sol[: sys_.n_q]
+        momentum = state.momentum
+        if momentum is not None:
+            rate_jump = sys_.external_momentum_rate(state.q, u_new) - sys_.external_momentum_rate(state.q, u_old)
+            momentum = momentum + np.array([np.zeros(6), rate_jump, rate_jump])
+        return GAState(t=state.t, q=state.q, v=state.v, dv=state.dv + jump, a=state.a + jump,
+                       lam=state.lam + sol[sys_.n_q:sys_.n_q + sys_.n_c] / bh2, momentum=momentum)
+
     # ----- momentum projection -----
     def _conserves_momentum(self, q) -> bool:
         return hasattr(self.system, "rigid_velocity_basis") and self.system.rigid_velocity_basis(q) is not None

@@ -100,6 +100,7 @@ class Simulation:
         # (their consistent accelerations can be huge on light node rotations, which the
         # predictor of the first step cannot follow).  From an equilibrium they are included.
         self.state: GAState = self.integrator.initial_state(t0, q0, v0, start_inputs)
+        self._state_inputs = start_inputs  # the inputs the state's accelerations belong to
         self.steps_taken = 0
         self.substeps = 0  # internal steps that were split after a Newton failure
 
@@ -160,12 +161,15 @@ class Simulation:
         n = max(1, math.ceil(span / h_max - 1e-9))
         h = span / n
         saved = (self.state, self.integrator.jacobian_point, copy.copy(self.integrator.last_info),
-                 self.steps_taken, self.substeps)
+                 self.steps_taken, self.substeps, self._state_inputs)
         try:
+            if not self._state_inputs.same_as(self.inputs):  # a held input changed: a step in the load
+                self.state = self.integrator.restart(self.state, self._state_inputs, self.inputs, h)
+                self._state_inputs = self.inputs
             for k in range(1, n + 1):
                 self._step_to(t_end if k == n else t_start + k * h, h)
         except NewtonDivergence:
-            self.state, point, self.integrator.last_info, self.steps_taken, self.substeps = saved
+            self.state, point, self.integrator.last_info, self.steps_taken, self.substeps, self._state_inputs = saved
             self.integrator.restore_jacobian(point)
             raise
 
@@ -217,7 +221,7 @@ class Simulation:
         """Complete state (integrator vectors, multipliers, inputs, Newton matrix point)."""
         return {"state": self.state, "inputs": self.inputs, "jacobian_point": self.integrator.jacobian_point,
                 "last_info": copy.copy(self.integrator.last_info), "steps_taken": self.steps_taken,
-                "substeps": self.substeps}
+                "substeps": self.substeps, "state_inputs": self._state_inputs}
 
     def set_state(self, saved: Mapping[str, Any]) -> None:
         self.state = saved["state"]
@@ -225,6 +229,7 @@ class Simulation:
         self.integrator.last_info = copy.copy(saved["last_info"])
         self.steps_taken = saved["steps_taken"]
         self.substeps = saved["substeps"]
+        self._state_inputs = saved["state_inputs"]
         self.integrator.restore_jacobian(saved["jacobian_point"])
 
     # ----- whole runs -----------------------------------------------------------------------

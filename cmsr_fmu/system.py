@@ -39,6 +39,11 @@ class Inputs:
     base_torque: np.ndarray
     load_scale: float = 1.0  # factor on the dead loads added with ``add_dead_load`` (load stepping)
 
+    def same_as(self, other: Inputs) -> bool:
+        return (self.load_scale == other.load_scale and np.array_equal(self.tensions, other.tensions)
+                and np.array_equal(self.base_force, other.base_force)
+                and np.array_equal(self.base_torque, other.base_torque))
+
 
 @dataclass(eq=False)
 class ForceGroup:

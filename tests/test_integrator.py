@@ -127,3 +127,28 @@ def test_consistent_initial_velocity_projection():
     st = ga.initial_state(0.0, q0, np.array([1.0, 0.7]), 0.0)
     assert np.allclose(st.v, [1.0, 0.0])  # radial part removed in the (isotropic) mass metric
     assert st.lam[0] == pytest.approx(M_P * (1.0 / LEN + GRAV) / (2 * LEN), rel=1e-12)
+
+
+def pendulum_with_step_force(h, force, restart):
+    """From rest at θ0 = 1, a horizontal force ``force`` held from t = 0 on (a step at t0)."""
+    ga = GeneralizedAlpha(Pendulum(), rho_inf=0.9, tolerance=1e-14, max_iterations=30)
+    st = ga.initial_state(0.0, LEN * np.array([np.sin(1.0), -np.cos(1.0)]), np.zeros(2), 0.0)
+    if restart:
+        st = ga.restart(st, 0.0, force, h)
+    for k in range(1, round(1.0 / h) + 1):
+        st = ga.step(st, h, force, t_new=k * h)
+    return st.q
+
+
+def test_a_load_step_keeps_second_order_with_the_restart():
+    # A held input that jumps is a step in the load.  Reference: θ'' = -(g/L) sin θ + F cos θ/(m L)
+    # from t = 0.  With the restart (accelerations shifted by the jump) the error falls 4x per
+    # halving; without it the α_f-weighted old acceleration applies the load late: first order.
+    force = 3.0
+    sol = solve_ivp(lambda t, y: [y[1], -GRAV / LEN * np.sin(y[0]) + force * np.cos(y[0]) / (M_P * LEN)],
+                    (0, 1.0), [1.0, 0.0], method="DOP853", rtol=1e-13, atol=1e-13)
+    q_ref = LEN * np.array([np.sin(sol.y[0, -1]), -np.cos(sol.y[0, -1])])
+    hs = [0.004, 0.002, 0.001]
+    for restart, order in ((True, 2.0), (False, 1.0)):
+        errors = [np.linalg.norm(pendulum_with_step_force(h, force, restart) - q_ref) for h in hs]
+        assert np.polyfit(np.log(hs), np.log(errors), 1)[0] == pytest.approx(order, abs=0.15), (restart, errors)

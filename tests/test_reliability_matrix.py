@@ -47,7 +47,8 @@ STATUS = {0: "OK", 1: "Warning", 2: "Discard", 3: "Error", 4: "Fatal"}
 FORBIDDEN = ("Traceback", "a bug in cmsr-fmu")
 STILL = {"arm.initial_tip_velocity.z": 0.0}  # the cantilever starts with a tip velocity of 0.2 m/s
 ABSURD = 400.0  # N on the 10 mm cantilever rod: Newton (even the full-Newton retry) cannot follow it in 5 ms,
-RETRY_STEP = 0.00025  # s: it can in 0.25 ms steps
+RETRY_STEP = 0.00025  # s: it can in 0.25 ms steps, which the solver's halving of a failing step reaches
+IMPOSSIBLE = 1e6  # N: no step size follows it (the Newton matrix turns singular)
 
 
 @dataclass(frozen=True)
@@ -181,21 +182,23 @@ def fmu_step(t: float, h: float, limit: int = 50) -> Callable[[], tuple[str, str
     return run
 
 
-def fmu_divergence():
-    with driver() as d:
+def fmu_substeps():
+    with driver() as d, driver() as retry:
         d.set({"arm[1].cable[1].tension": ABSURD})
-        before = d.output_vector()
         status, message = fmu_status(d, lambda: d.slave.doStep(0.0, 0.005))
-        assert np.array_equal(d.output_vector(), before), "state not kept after the Discard"
-        for k in range(round(0.005 / RETRY_STEP)):  # the master's retry: the same interval in shorter steps
-            d.slave.doStep(k * RETRY_STEP, RETRY_STEP)
-        assert d.get("arm[1].tip.position.z") > 0 and np.all(np.isfinite(d.output_vector()))
+        retry.set({"arm[1].cable[1].tension": ABSURD})
+        for k in range(round(0.005 / RETRY_STEP)):  # the same interval in the short steps a master would retry
+            retry.slave.doStep(k * RETRY_STEP, RETRY_STEP)
+        z, z_retry = d.get("arm[1].tip.position.z"), retry.get("arm[1].tip.position.z")
+        # the accepted sub-steps are as long as Newton allows (down to 1.25 ms here), so the result
+        # has their discretization error: 36 % of this violent 5 ms transient (0.25 ms steps: 1.5 %)
+        assert np.all(np.isfinite(d.output_vector())) and z == pytest.approx(z_retry, rel=0.5), (z, z_retry)
         return status, message
 
 
 def fmu_absurd_tension():
     with driver() as d:
-        d.set({"arm[1].cable[1].tension": 1e6})
+        d.set({"arm[1].cable[1].tension": IMPOSSIBLE})
         before = d.output_vector()
         status, message = fmu_status(d, lambda: d.slave.doStep(0.0, 0.005))
         assert np.array_equal(d.output_vector(), before)
@@ -234,11 +237,8 @@ def cli(*args: str, model: Path | None = CANTILEVER) -> Callable[[], tuple[str, 
 
 
 def cli_divergence():
-    pull = ("--stop-time", "0.005", "--output-interval", "0.005", "--set", f"inputs.tensions=[[{ABSURD:g},0,0,0]]")
-    status, message = cli(*pull)()
-    retry = cli(*pull, "--step", str(RETRY_STEP))()
-    assert retry[0] == "exit 0", retry
-    return status, message
+    return cli("--stop-time", "0.005", "--output-interval", "0.005", "--set",
+               f"inputs.tensions=[[{IMPOSSIBLE:g},0,0,0]]")()
 
 
 def model_file(text: str) -> Callable[[], tuple[str, str]]:
@@ -271,22 +271,24 @@ def cantilever(**overrides) -> Simulation:
     return Simulation(config.load(CANTILEVER, {"arm.initial_tip_velocity": [0.0, 0.0, 0.0], **overrides}))
 
 
-def api_divergence():
-    sim = cantilever()
-    sim.set_inputs(tensions=[[ABSURD, 0, 0, 0]])
-    q = sim.state.q.copy()
+def api_substeps():
+    sim, retry = cantilever(), cantilever()
+    for x in (sim, retry):
+        x.set_inputs(tensions=[[ABSURD, 0, 0, 0]])
     status, message = api(lambda: sim.advance(0.005))()
-    assert sim.time == 0.0 and np.array_equal(sim.state.q, q), "state not restored"
-    sim.advance(0.005, max_step=RETRY_STEP)
-    assert sim.time == 0.005
+    retry.advance(0.005, max_step=RETRY_STEP)
+    assert sim.time == 0.005 and sim.substeps > 0
+    # as coarse as Newton allows: see fmu_substeps
+    assert sim.outputs()["arm[1].tip.position.z"] == pytest.approx(retry.outputs()["arm[1].tip.position.z"], rel=0.5)
     return status, message
 
 
 def api_absurd_tension():
     sim = cantilever()
-    sim.set_inputs(tensions=[[1e6, 0, 0, 0]])
+    sim.set_inputs(tensions=[[IMPOSSIBLE, 0, 0, 0]])
+    q = sim.state.q.copy()
     status, message = api(lambda: sim.advance(0.02))()
-    assert sim.time == 0.0
+    assert sim.time == 0.0 and np.array_equal(sim.state.q, q), "state not restored"
     return status, message
 
 
@@ -396,11 +398,11 @@ STEPPING = [
          ("communication point t = 0.5 but the FMU is at t = 0.01",), run=fmu_step(0.5, 0.01)),
     Case("fmu-dostep-time-nan", "FMU", "fmi2DoStep(t = NaN)", "Discard", ("communication point t = nan",),
          run=fmu_step(math.nan, 0.01)),
-    Case("fmu-divergence", "FMU",
-         f"absurd tension {ABSURD:g} N, doStep of 5 ms; retry in {1e3 * RETRY_STEP:g} ms steps", "Discard",
-         ("Newton failed", "state restored to t = 0.0", "retry with a smaller communication step"),
-         run=fmu_divergence, note="outputs unchanged after the Discard; the retry succeeds"),
-    Case("fmu-absurd-tension-1e6", "FMU", "tension 1e6 N (singular Newton matrix)", "Discard", ("Newton",),
+    Case("fmu-substeps", "FMU", f"tension {ABSURD:g} N, doStep of 5 ms (a 5 ms step cannot follow it)", "OK", (),
+         run=fmu_substeps, note=f"the step is halved until Newton converges; as in {1e3 * RETRY_STEP:g} ms steps",
+         fixed="fmi2Discard: the master had to retry with shorter communication steps"),
+    Case("fmu-absurd-tension-1e6", "FMU", "tension 1e6 N (singular Newton matrix)", "Discard",
+         ("Newton", "also after halving the step 6 times", "state restored to t = 0.0"),
          run=fmu_absurd_tension,
          fixed="scipy's 'Factor is exactly singular' RuntimeError is reported as 'a bug in cmsr-fmu' with a "
                 "traceback instead of a Newton divergence"),
@@ -452,10 +454,8 @@ CLI = [
          run=cli("--set", "foo")),
     Case("cli-unknown-option", "CLI", "--no-such-flag", "exit 2", ("unrecognized arguments: --no-such-flag",),
          run=cli("--no-such-flag")),
-    Case("cli-divergence", "CLI",
-         f"--set inputs.tensions=[[{ABSURD:g},0,0,0]] (5 ms steps diverge), then with --step {RETRY_STEP:g}", "exit 1",
-         ("simulation failed", "Newton failed"), run=cli_divergence,
-         note=f"the retry with --step {RETRY_STEP:g} exits 0"),
+    Case("cli-divergence", "CLI", f"--set inputs.tensions=[[{IMPOSSIBLE:g},0,0,0]] (no step size follows it)",
+         "exit 1", ("simulation failed", "Newton failed", "also after halving the step 6 times"), run=cli_divergence),
     Case("cli-singular", "CLI", "--set arm.backbone.diameter=1e-300 (valid by the rules)", "exit 1|exit 2",
          (), run=cli("--set", "arm.backbone.diameter=1e-300"),
          fixed="RuntimeError 'Factor is exactly singular' (scipy splu) escapes as a traceback"),
@@ -501,11 +501,11 @@ API = [
     Case("api-config-override", "API", "config.load(..., {'solver.rho_inf': 2})", "ConfigError",
          ("solver.rho_inf = 2.0: must lie in [0, 1]",),
          run=api(lambda: config.load(CANTILEVER, {"solver.rho_inf": 2}))),
-    Case("api-divergence", "API", f"tension {ABSURD:g} N, advance 5 ms; retry with max_step={RETRY_STEP:g}",
-         "NewtonDivergence",
-         ("Newton failed in the step to t = 0.005 s",), run=api_divergence,
-         note="state restored exactly; the retry succeeds"),
-    Case("api-absurd-tension-1e6", "API", "tension 1e6 N (singular Newton matrix)", "NewtonDivergence", ("Newton",),
+    Case("api-substeps", "API", f"tension {ABSURD:g} N, advance 5 ms (a 5 ms step cannot follow it)", "OK", (),
+         run=api_substeps, note=f"the step is halved until Newton converges; result as with max_step={RETRY_STEP:g}",
+         fixed="NewtonDivergence: the caller had to retry with a smaller max_step"),
+    Case("api-absurd-tension-1e6", "API", "tension 1e6 N (singular Newton matrix)", "NewtonDivergence",
+         ("Newton", "also after halving the step 6 times"),
          run=api_absurd_tension,
          fixed="RuntimeError 'Factor is exactly singular' escapes Simulation.advance (not a NewtonDivergence; "
                 "advance restores its state only for NewtonDivergence)"),
