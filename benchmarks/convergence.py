@@ -7,8 +7,9 @@ Measures, and stores as JSON:
 - a torque-free rigid body tumbling near its intermediate axis (J = 1, 2, 3 kg m², 20 s) against
   Euler's equations (DOP853, rtol 1e-12): attitude error vs h at the default Newton tolerance,
   at the former default (1e-8) and converged to round-off (1e-15);
-- the cantilever's tip and the paper case's base attitude and position against the same model
-  at h = 0.156 ms, over the first 0.2 s;
+- the cantilever's tip (1 s from a smooth initial state, its first two bending modes; and from
+  the model file's own, kinked, initial velocity) and the paper case's base attitude and
+  position (0.2 s) against the same model at h = 0.156 ms;
 - the momentum of a free base with one arm after cable-tension steps, with and without the
   momentum projection, and what the projection costs (time per step, energy error);
 - Newton iterations, re-formed matrices and time per step at the defaults (paper case,
@@ -40,7 +41,15 @@ sys.path.insert(0, str(ROOT))
 from cmsr_fmu import config  # noqa: E402
 from cmsr_fmu.simulation import Simulation  # noqa: E402
 from cmsr_fmu.system import CMSRSystem  # noqa: E402
-from tests.test_solver import attitude_error, euler_reference, free_arm, momentum, tumbling  # noqa: E402
+from tests.test_solver import (  # noqa: E402
+    attitude_error,
+    base_history,
+    euler_reference,
+    free_arm,
+    momentum,
+    tip_history,
+    tumbling,
+)
 
 MODELS = ROOT / "models"
 DOC = ROOT / "docs" / "solver.md"
@@ -63,19 +72,18 @@ def tumbling_errors(steps, stop):
     return out
 
 
-def history(model, h, stop, names):
-    r = Simulation(config.load(MODELS / model, {"solver.step": h})).run(stop, 0.01, progress=False)
-    return np.column_stack([r[n] for n in names])
+def model_file_tip_history(h):
+    r = Simulation(config.load(MODELS / "cantilever_arm.toml", {"solver.step": h})).run(1.0, 0.01, progress=False)
+    return np.column_stack([r[f"arm[1].tip.position.{c}"] for c in "xyz"])
 
 
-def model_errors(steps, stop):
-    cases = {"cantilever": ("cantilever_arm.toml", [f"arm[1].tip.position.{c}" for c in "xyz"]),
-             "paper_case": ("paper_case.toml", [f"base.quaternion.a{k}" for k in range(4)]
-                            + [f"base.position.{c}" for c in "xyz"])}
+def model_errors(steps):
+    """Max error of each history against the same model at h = FINE."""
+    cases = {"cantilever": tip_history, "paper_case": base_history, "cantilever_model_file": model_file_tip_history}
     out = {}
-    for key, (model, names) in cases.items():
-        ref = history(model, FINE, stop, names)
-        out[key] = [{"h": h, "error": float(np.abs(history(model, h, stop, names) - ref).max())} for h in steps]
+    for key, history in cases.items():
+        ref = history(FINE)
+        out[key] = [{"h": h, "error": float(np.abs(history(h) - ref).max())} for h in steps]
         print(f"[{key}] " + ", ".join(f"{r['h']:g}: {r['error']:.3e}" for r in out[key]), flush=True)
     return out
 
@@ -134,7 +142,7 @@ def measure(quick: bool) -> dict:
     stop = 5.0 if quick else 20.0
     return {"date": time.strftime("%Y-%m-%d"), "tumbling_stop_s": stop,
             "tumbling": tumbling_errors(STEPS, stop),
-            "models_stop_s": 0.2, "models": model_errors(STEPS[1:], 0.2),
+            "models": model_errors(STEPS),
             "momentum": [cable_step_momentum(p, h) for p in (False, True) for h in (0.005, 0.0025)],
             "iterations": iteration_counts(1.0 if quick else 4.0)}
 
@@ -164,13 +172,15 @@ def figure(data: dict) -> None:
            title=f"tumbling rigid body, {data['tumbling_stop_s']:g} s")
     ax.legend(fontsize=8)
     ax = axes[1]
-    for key, style in (("cantilever", "o-"), ("paper_case", "s-")):
+    labels = {"cantilever": "cantilever tip (smooth start), 1 s", "paper_case": "paper-case base, 0.2 s",
+              "cantilever_model_file": "cantilever tip (model file's start), 1 s"}
+    for key, style in (("cantilever", "o-"), ("paper_case", "s-"), ("cantilever_model_file", "^--")):
         rows = data["models"][key]
-        ax.loglog([r["h"] * 1e3 for r in rows], [r["error"] for r in rows], style, label=key.replace("_", " "))
-        h = np.array([r["h"] * 1e3 for r in rows])
-        ax.loglog(h, rows[0]["error"] * (h / h[0]) ** 2, "k-", lw=0.8)
-    ax.set(xlabel="step h [ms]", ylabel="max error vs h = 0.156 ms",
-           title=f"cantilever tip, paper-case base; {data['models_stop_s']:g} s (black: slope 2)")
+        ax.loglog([r["h"] * 1e3 for r in rows], [r["error"] for r in rows], style, label=labels[key])
+    rows = data["models"]["cantilever"]
+    h = np.array([r["h"] * 1e3 for r in rows])
+    ax.loglog(h, rows[-1]["error"] * (h / h[-1]) ** 2, "k-", lw=0.8, label="slope 2")
+    ax.set(xlabel="step h [ms]", ylabel=f"max error vs h = {FINE * 1e3:g} ms", title="histories at the model settings")
     ax.legend(fontsize=8)
     FIGURE.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(FIGURE, dpi=120)
@@ -186,14 +196,15 @@ def render(data: dict) -> str:
         lines.append(f"| {h * 1e3:g} | " + " | ".join(cells) + " |")
     lines.append("| fitted slope | " + " | ".join(f"{slope(data['tumbling'][lab]):.2f}"
                                                  for lab in ("default", "1e-8", "1e-15")) + " |")
-    lines += ["", f"Histories over {data['models_stop_s']:g} s at the model files' settings against h = "
-              f"{FINE * 1e3:g} ms (max abs. error; cantilever tip position [m], paper-case base quaternion "
-              "and position):", "", "| h [ms] | cantilever | paper case |", "|---|---|---|"]
+    lines += ["", f"Histories at the model files' settings against h = {FINE * 1e3:g} ms (max abs. error; "
+              "cantilever tip position [m] over 1 s from a smooth start and from the model file's; "
+              "paper-case base quaternion and position over 0.2 s):", "",
+              "| h [ms] | cantilever, smooth start | paper case | cantilever, model file's start |",
+              "|---|---|---|---|"]
+    keys = ("cantilever", "paper_case", "cantilever_model_file")
     for k, h in enumerate(r["h"] for r in data["models"]["cantilever"]):
-        lines.append(f"| {h * 1e3:g} | {data['models']['cantilever'][k]['error']:.3e} | "
-                     f"{data['models']['paper_case'][k]['error']:.3e} |")
-    lines.append(f"| fitted slope | {slope(data['models']['cantilever']):.2f} | "
-                 f"{slope(data['models']['paper_case']):.2f} |")
+        lines.append(f"| {h * 1e3:g} | " + " | ".join(f"{data['models'][key][k]['error']:.3e}" for key in keys) + " |")
+    lines.append("| fitted slope | " + " | ".join(f"{slope(data['models'][key]):.2f}" for key in keys) + " |")
     lines += ["", "A 4 N cable step on a free 5 kg base with one arm, 1 s, rho_inf = 1:", "",
               "| projection | h [ms] | max total momentum [N s] | momentum exchanged [N s] | ms per step |",
               "|---|---|---|---|---|"]

@@ -95,10 +95,10 @@ class Simulation:
             q0 = solve_equilibrium(self.system, self.inputs, load_steps=4).q
             start_inputs = self.inputs  # the equilibrium holds only under them
         v0 = self.system.initial_velocities(q0)
-        # Inputs given at the start act as a step from t0 on: the integrator starts from the
-        # accelerations without them, exactly as if they were set right after initialization
-        # (their consistent accelerations can be huge on light node rotations, which the
-        # predictor of the first step cannot follow).  From an equilibrium they are included.
+        # Inputs given at the start act as a step at t0: the state starts with the accelerations
+        # without them, and the first step shifts them by the load jump as any later change of
+        # the inputs does (GeneralizedAlpha.restart: the consistent accelerations of the stiff,
+        # light node rotations are filtered out).  From an equilibrium they are included.
         self.state: GAState = self.integrator.initial_state(t0, q0, v0, start_inputs)
         self._state_inputs = start_inputs  # the inputs the state's accelerations belong to
         self.steps_taken = 0
@@ -107,6 +107,12 @@ class Simulation:
     @classmethod
     def from_file(cls, path: str | Path, overrides: Mapping[str, Any] | list[str] | None = None) -> Simulation:
         return cls(config_mod.load(path, overrides))
+
+    def start_from(self, q: np.ndarray, v: np.ndarray, t0: float = 0.0) -> None:
+        """Start over at ``t0`` from positions ``q`` and velocities ``v`` (projected onto the
+        velocity constraints), with accelerations consistent with the current inputs."""
+        self.state = self.integrator.initial_state(t0, q, v, self.inputs)
+        self._state_inputs = self.inputs
 
     @property
     def time(self) -> float:

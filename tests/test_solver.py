@@ -91,7 +91,7 @@ def smooth_cantilever(h):
     tip_z = system.tip_dofs(0)[2]
     bending_z = np.flatnonzero((freq > 1e-3) & (np.abs(shapes[tip_z]) > 1e-3 * np.abs(shapes[tip_z]).max()))
     v = shapes[:, bending_z[0]] + shapes[:, bending_z[1]]
-    sim.state = sim.integrator.initial_state(0.0, q, 0.2 * v / abs(v[tip_z]), sim.inputs)
+    sim.start_from(q, 0.2 * v / abs(v[tip_z]))
     return sim
 
 

@@ -44,7 +44,7 @@ def nonlinear_step(sim: Simulation, ss: StateSpace, input_name: str, amplitude: 
     n_t = sim.system.n_arms * sim.cfg.cables_per_arm
     sim.set_inputs(tensions=u[:n_t].reshape(sim.system.n_arms, -1), base_force=u[n_t:n_t + 3],
                    base_torque=u[n_t + 3:])
-    sim.state = sim.integrator.initial_state(0.0, ss.q_eq, np.zeros_like(ss.q_eq), sim.inputs)
+    sim.start_from(ss.q_eq, np.zeros_like(ss.q_eq))
     cols = [sim.output_names.index(n) for n in ss.output_names]
     rows = [sim.output_vector()[cols]]
     t0 = time.perf_counter()
@@ -154,7 +154,7 @@ def test_output_matrix_matches_fmu_outputs(paper):
     x = rng.standard_normal(ss.n_states)
     n = ss.n_states // 2
     cols = [sim.output_names.index(nm) for nm in ss.output_names]
-    sim.state = sim.integrator.initial_state(0.0, ss.q_eq, np.zeros_like(ss.q_eq), sim.inputs)
+    sim.start_from(ss.q_eq, np.zeros_like(ss.q_eq))
     y0 = sim.output_vector()[cols]
     np.testing.assert_allclose(ss.x0_outputs, y0, rtol=0, atol=1e-14)
     np.testing.assert_allclose(output_values(sim.system, ss.q_eq, 0 * ss.q_eq, list(ss.output_names)), y0, atol=0)

@@ -153,7 +153,7 @@ def prepared_simulation(cfg: ModelConfig, tensions=None) -> Simulation:
     if tensions is not None and np.any(tensions):
         sim.set_inputs(tensions=tensions)
         point = linear.operating_point(sim.system, sim.inputs)
-        sim.state = sim.integrator.initial_state(0.0, point.q, sim.system.initial_velocities(point.q), sim.inputs)
+        sim.start_from(point.q, sim.system.initial_velocities(point.q))
     else:
         point = linear.OperatingPoint(sim.system, sim.inputs, sim.state.q.copy(), np.zeros(sim.system.n_c))
     sim.operating_point = point  # the equilibrium the run starts from
