@@ -21,17 +21,22 @@ from .equilibrium import solve_equilibrium
 from .integrator import GAState, GeneralizedAlpha, NewtonDivergence, StepInfo
 from .system import CMSRSystem, Inputs
 
-__all__ = ["Simulation", "SimulationResult", "NewtonDivergence", "InputError", "output_names"]
+__all__ = ["Simulation", "SimulationResult", "NewtonDivergence", "InputError", "StateError", "output_names"]
 
 XYZ = ("x", "y", "z")
 MAX_STEPS_PER_CALL = 10**7  # one advance() beyond this is a user error (hours of wall time), not a job
 MAX_OUTPUT_ROWS = 10**7
+STATE_QUATERNION_TOLERANCE = 1e-8  # a restored state's quaternions must be unit to this (the solver keeps 1e-10)
 MAX_HALVINGS = 6  # a failing internal step is retried as 2, 4, ... up to 64 sub-steps (docs/solver.md)
 QUAT = ("a0", "a1", "a2", "a3")
 
 
 class InputError(ValueError):
     """An input value is not admissible (names the input and the rule)."""
+
+
+class StateError(ValueError):
+    """A saved state that does not fit this simulation (names every problem)."""
 
 
 def output_names(cfg: ModelConfig) -> list[str]:
@@ -223,20 +228,106 @@ class Simulation:
         return dict(zip(self.output_names, self.output_vector().tolist(), strict=True))
 
     # ----- state ----------------------------------------------------------------------------
-    def get_state(self) -> dict[str, Any]:
-        """Complete state (integrator vectors, multipliers, inputs, Newton matrix point)."""
-        return {"state": self.state, "inputs": self.inputs, "jacobian_point": self.integrator.jacobian_point,
-                "last_info": copy.copy(self.integrator.last_info), "steps_taken": self.steps_taken,
-                "substeps": self.substeps, "state_inputs": self._state_inputs}
+    def state_layout(self) -> dict[str, tuple[str, tuple[int, ...]]]:
+        """Name -> (dtype, shape) of every array of :meth:`get_state` for this model."""
+        n_q, n_c, n_in = self.system.n_q, self.system.n_c, self.inputs.tensions.size + 7
+        layout = {name: ("f8", (n_q,)) for name in ("q", "v", "dv", "a", "jacobian.q", "jacobian.v", "jacobian.dv")}
+        layout.update({"t": ("f8", (1,)), "lam": ("f8", (n_c,)), "jacobian.lam": ("f8", (n_c,)),
+                       "momentum": ("f8", (3, 6)), "inputs": ("f8", (n_in,)), "state_inputs": ("f8", (n_in,)),
+                       "jacobian.h": ("f8", (1,)), "jacobian.inputs": ("f8", (n_in,)),
+                       "flags": ("i8", (2,)),  # [momentum record present, Newton matrix point present]
+                       "info": ("f8", (2,)),  # last step: correction, constraint residual
+                       "counters": ("i8", (4,))})  # last step: iterations, re-formed matrices; steps, split steps
+        return layout
 
-    def set_state(self, saved: Mapping[str, Any]) -> None:
-        self.state = saved["state"]
-        self.inputs = saved["inputs"]
-        self.integrator.last_info = copy.copy(saved["last_info"])
-        self.steps_taken = saved["steps_taken"]
-        self.substeps = saved["substeps"]
-        self._state_inputs = saved["state_inputs"]
-        self.integrator.restore_jacobian(saved["jacobian_point"])
+    def get_state(self) -> dict[str, np.ndarray]:
+        """The complete state as named arrays (:meth:`state_layout`): integrator vectors,
+        multipliers, momentum record, inputs, the Newton matrix point and the counters.  Restoring it
+        with :meth:`set_state` continues bitwise identically."""
+        s, ga = self.state, self.integrator
+        n_q, n_c = self.system.n_q, self.system.n_c
+        q_p, v_p, dv_p, lam_p, h_p, u_p = ga.jacobian_point or (np.zeros(n_q), np.zeros(n_q), np.zeros(n_q),
+                                                             np.zeros(n_c), 1.0, self.inputs)
+        info = ga.last_info
+        record = {"t": np.array([s.t]), "q": s.q, "v": s.v, "dv": s.dv, "a": s.a, "lam": s.lam,
+                  "momentum": np.zeros((3, 6)) if s.momentum is None else s.momentum,
+                  "inputs": self._input_vector(self.inputs), "state_inputs": self._input_vector(self._state_inputs),
+                  "jacobian.q": q_p, "jacobian.v": v_p, "jacobian.dv": dv_p, "jacobian.lam": lam_p,
+                  "jacobian.h": np.array([h_p]), "jacobian.inputs": self._input_vector(u_p),
+                  "flags": np.array([s.momentum is not None, ga.jacobian_point is not None], dtype=np.int64),
+                  "info": np.array([info.correction, info.constraint_residual]),
+                  "counters": np.array([info.iterations, info.refactorizations, self.steps_taken, self.substeps],
+                                       dtype=np.int64)}
+        return {name: np.array(value) for name, value in record.items()}
+
+    def state_problems(self, record: Mapping[str, np.ndarray]) -> list[str]:
+        """What makes ``record`` unusable as a state of this simulation (empty: usable)."""
+        layout = self.state_layout()
+        problems = [f"{name}: missing" for name in layout if name not in record]
+        problems += [f"{name}: not part of a CMSR state" for name in record if name not in layout]
+        for name, (dtype, shape) in layout.items():
+            value = record.get(name)
+            if value is None:
+                continue
+            value = np.asarray(value)
+            if value.dtype != np.dtype(dtype) or value.shape != shape:
+                problems.append(f"{name}: {value.dtype}{list(value.shape)}, this model needs "
+                                f"{np.dtype(dtype).name}{list(shape)}")
+            elif value.dtype.kind == "f" and not np.all(np.isfinite(value)):
+                problems.append(f"{name}: not every value is finite")
+        if problems:
+            return problems
+        flags, counters = record["flags"], record["counters"]
+        if not np.all((flags == 0) | (flags == 1)):
+            problems.append(f"flags = {flags.tolist()}: must be 0 or 1")
+        elif bool(flags[0]) != (self.state.momentum is not None):
+            problems.append("momentum record " + ("present" if flags[0] else "missing") + " (the base is "
+                            + ("fixed" if self.cfg.base.fixed else "free-floating") + " in this model)")
+        if np.any(counters < 0):
+            problems.append(f"counters = {counters.tolist()}: must be >= 0")
+        if not record["jacobian.h"][0] > 0:
+            problems.append(f"jacobian.h = {record['jacobian.h'][0]!r}: must be > 0")
+        n_t = self.inputs.tensions.size
+        for name in ("inputs", "state_inputs", "jacobian.inputs"):
+            if np.any(record[name][:n_t] < 0) or not record[name][-1] > 0:
+                problems.append(f"{name}: cable tensions must be >= 0 and the load scale > 0")
+        # (the Newton matrix point is an iterate, off the constraints: it only has to be finite)
+        quaternions = np.concatenate([[3], self.system.node_dofs[:, 3]])[:, None] + np.arange(4)
+        norm_error = np.abs(np.linalg.norm(record["q"][quaternions], axis=1) - 1.0).max()
+        if norm_error > STATE_QUATERNION_TOLERANCE:
+            problems.append(f"q: a quaternion is {norm_error:.2e} off unit length (at most "
+                            f"{STATE_QUATERNION_TOLERANCE:g})")
+        return problems
+
+    def set_state(self, record: Mapping[str, np.ndarray]) -> None:
+        """Restore a state of :meth:`get_state`; raises StateError naming every problem (the
+        simulation is then unchanged)."""
+        problems = self.state_problems(record)
+        if problems:
+            raise StateError("; ".join(problems))
+        r = {name: np.array(value) for name, value in record.items()}
+        has_momentum, has_point = (bool(x) for x in r["flags"])
+        self.state = GAState(t=float(r["t"][0]), q=r["q"], v=r["v"], dv=r["dv"], a=r["a"], lam=r["lam"],
+                             momentum=r["momentum"] if has_momentum else None)
+        self.inputs = self._inputs_from(r["inputs"])
+        self._state_inputs = self._inputs_from(r["state_inputs"])
+        iterations, refactorizations, self.steps_taken, self.substeps = (int(x) for x in r["counters"])
+        self.integrator.last_info = StepInfo(iterations=iterations, correction=float(r["info"][0]),
+                                             constraint_residual=float(r["info"][1]), refactorizations=refactorizations)
+        point = None
+        if has_point:
+            point = (r["jacobian.q"], r["jacobian.v"], r["jacobian.dv"], r["jacobian.lam"], float(r["jacobian.h"][0]),
+                     self._inputs_from(r["jacobian.inputs"]))
+        self.integrator.restore_jacobian(point)
+
+    @staticmethod
+    def _input_vector(u: Inputs) -> np.ndarray:
+        return np.concatenate([u.tensions.ravel(), u.base_force, u.base_torque, [u.load_scale]])
+
+    def _inputs_from(self, vector: np.ndarray) -> Inputs:
+        n_t = self.inputs.tensions.size
+        return Inputs(vector[:n_t].reshape(self.inputs.tensions.shape), vector[n_t:n_t + 3].copy(),
+                      vector[n_t + 3:n_t + 6].copy(), float(vector[n_t + 6]))
 
     # ----- whole runs -----------------------------------------------------------------------
     def run(self, stop_time: float, output_interval: float, *,

@@ -10,7 +10,7 @@ import pytest
 from pythonfmu.enums import Fmi2Status
 
 from cmsr_fmu import config
-from cmsr_fmu.fmu.slave import STATE_FORMAT, CMSRSlave, ParameterError
+from cmsr_fmu.fmu.slave import CMSRSlave, ParameterError
 from cmsr_fmu.simulation import Simulation
 
 from .conftest import MODELS
@@ -235,9 +235,9 @@ def test_foreign_or_corrupt_states_are_refused():
     state = s.slave._get_fmu_state()
     with pytest.raises(ValueError, match="another CMSR.fmu build"):
         s.slave._set_fmu_state({**state, "build": "0123456789"})
-    garbage = CMSRSlave._fmu_state_from_bytes(b"not a pickle")
-    assert garbage["format"] != STATE_FORMAT
-    with pytest.raises(ValueError, match="not a CMSR FMU state"):
+    garbage = CMSRSlave._fmu_state_from_bytes(b"not a state")
+    assert "too short" in garbage["refused"]
+    with pytest.raises(ValueError, match="the serialized state cannot be read: 11 bytes: too short"):
         s.slave._set_fmu_state(garbage)
 
 

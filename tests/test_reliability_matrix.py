@@ -356,7 +356,8 @@ PARAMETERS = [
     Case("fmu-state-other-build", "FMU", "fmi2SetFMUstate with a state serialized by another FMU build", "Fatal",
          ("fmi2SetFMUstate",), init={"state": "other build"}),
     Case("fmu-state-corrupt", "FMU", "fmi2DeSerializeFMUstate of garbage bytes, then fmi2SetFMUstate", "Fatal",
-         ("not a CMSR FMU state",), init={"state": "garbage"}),
+         ("the serialized state cannot be read", "too short", "the instance is unchanged"), init={"state": "garbage"},
+         fixed="the bytes were unpickled: a crafted state ran code in the host (issue 15)"),
 ]
 
 NON_FINITE_INPUTS = [("fmu-tension-nan", "arm[1].cable[3].tension", math.nan),

@@ -77,7 +77,7 @@ def test_divergence_after_every_halving_restores_state():
         sim.advance(0.1)
     assert "Newton failed" in str(exc.value) and "also after halving the step 6 times" in str(exc.value)
     assert sim.time == 0.05 and np.array_equal(sim.state.q, q) and np.array_equal(sim.state.v, v)
-    assert sim.substeps == before["substeps"]
+    assert sim.substeps == before["counters"][3]
     sim.set_state(before)
     assert np.array_equal(sim.state.q, q)
 

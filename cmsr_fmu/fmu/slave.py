@@ -14,7 +14,8 @@ on ``t + h``).  Status mapping - pythonfmu 0.7 turns every Python exception into
 ``do_step`` returning False into fmi2Discard; fmi2Error cannot be returned from Python:
 
 =========================================  =======================================================
-Newton divergence                           fmi2Discard, state restored to ``t`` (retry smaller)
+Newton divergence at the smallest sub-step  fmi2Discard, state restored to ``t`` (retry smaller)
+a step Newton cannot take                   halved up to 6 times inside doStep (docs/solver.md)
 NaN/inf input                               fmi2Discard without stepping, error logged naming it
 negative cable tension                      clamped to 0, warning logged (once per excursion)
 wrong communication point, step < 0,        fmi2Discard, error logged, nothing changed
@@ -22,7 +23,7 @@ doStep before initialization
 unexpected exception in doStep (a bug)      fmi2Discard, state restored, traceback logged
 invalid parameter or input at               every violated rule logged (naming the variable), then
 fmi2ExitInitializationMode                  fmi2Fatal (the only failure status Python can give)
-bad state in fmi2SetFMUstate                fmi2Fatal with the reason
+bad state in fmi2SetFMUstate                fmi2Fatal with the reason, the instance unchanged
 setting an output or a fixed parameter      ignored, error / warning logged
 after initialization
 =========================================  =======================================================
@@ -33,10 +34,14 @@ in-process masters).  Before re-raising, :meth:`_raise_fatal` compensates python
 double release of the instance after a Python exception, so a master that still calls
 ``fmi2FreeInstance`` after fmi2Fatal does not corrupt the interpreter.
 
-FMU state (``fmi2GetFMUstate``/``fmi2SerializeFMUstate``): the variable values plus
-``Simulation.get_state()`` (integrator vectors incl. the acceleration-like ``a`` and the
-multipliers, Newton-matrix point, last step info), pickled.  Restore-and-continue is bitwise
-identical, also in another process with the same FMU; a state from another build is refused.
+FMU state (``fmi2GetFMUstate``/``fmi2SerializeFMUstate``): named float64/int64 arrays, the
+variable values plus ``Simulation.get_state()`` (integrator vectors incl. the acceleration-like
+``a`` and the multipliers, momentum record, Newton-matrix point, last step info), serialized
+as the data-only, checksummed container of :mod:`state_format` (never pickle: serialized states
+are files that may come from others).  A state is checked in full before any of it is used
+(format, checksum, build, kind and size of every array, finite values, unit quaternions) and
+refused otherwise with fmi2Fatal, the instance unchanged.  Restore-and-continue is bitwise
+identical, also in another process with the same FMU.
 """
 
 from __future__ import annotations
@@ -46,7 +51,6 @@ import ctypes
 import logging
 import math
 import os
-import pickle
 import sys
 import traceback
 from pathlib import Path
@@ -59,11 +63,10 @@ from pythonfmu.enums import Fmi2Status
 from .. import config as config_mod
 from .. import variables as variables_mod
 from ..simulation import InputError, NewtonDivergence, Simulation
-from . import model_description
+from . import model_description, state_format
 
 MODEL_FILE = "model.toml"
 MAX_INTERNAL_STEPS = 10**6  # one doStep beyond this would run for hours: refused, not attempted
-STATE_FORMAT = "cmsr-fmu-state/1"
 LOGGER = logging.getLogger("cmsr_fmu.fmu")
 _PY_LEVEL = {Fmi2Status.ok: logging.INFO, Fmi2Status.warning: logging.WARNING, Fmi2Status.discard: logging.WARNING,
              Fmi2Status.error: logging.ERROR, Fmi2Status.fatal: logging.CRITICAL}
@@ -146,6 +149,7 @@ class CMSRSlave(Fmi2Slave):
         self._outputs = np.flatnonzero(self._is_output)
         self._inputs = np.flatnonzero(causality == "input")
         self._parameters = np.flatnonzero(causality == "parameter")
+        self._settable = np.flatnonzero(causality != "output")  # what an FMU state records of the values
         by_source: dict[str, list[int]] = {}
         for vr, v in enumerate(self._table):
             by_source.setdefault(v.source, []).append(vr)
@@ -200,8 +204,8 @@ class CMSRSlave(Fmi2Slave):
     def _input_values(self) -> tuple:
         return tuple(self._values[self._inputs].tolist())
 
-    def _input_arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        v = self._values
+    def _input_arrays(self, values: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        v = self._values if values is None else values
         return v[self._tension_vrs], v[self._force_vrs], v[self._torque_vrs]
 
     def _check_inputs(self) -> list[str]:
@@ -221,17 +225,17 @@ class CMSRSlave(Fmi2Slave):
                     self._clamped.discard(vr)
         return bad
 
-    def _inputs_for_simulation(self) -> dict[str, Any]:
-        tensions, force, torque = self._input_arrays()
+    def _inputs_for_simulation(self, values: np.ndarray | None = None) -> dict[str, Any]:
+        tensions, force, torque = self._input_arrays(values)
         return {"tensions": np.maximum(tensions, 0.0), "base_force": force, "base_torque": torque}
 
-    def _config(self) -> config_mod.ModelConfig:
-        """The model file's configuration with the current parameter and input values."""
+    def _config(self, values: np.ndarray) -> config_mod.ModelConfig:
+        """The model file's configuration with these parameter and input values."""
         overrides: dict[str, Any] = {}
         for key, vrs, is_vector in self._parameter_keys:
-            values = self._values[vrs].tolist()
-            overrides[key] = values if is_vector else values[0]
-        inputs = self._inputs_for_simulation()
+            chosen = values[vrs].tolist()
+            overrides[key] = chosen if is_vector else chosen[0]
+        inputs = self._inputs_for_simulation(values)
         overrides["inputs.tensions"] = inputs["tensions"].tolist()
         overrides["inputs.base_force"] = inputs["base_force"].tolist()
         overrides["inputs.base_torque"] = inputs["base_torque"].tolist()
@@ -244,16 +248,25 @@ class CMSRSlave(Fmi2Slave):
                 return f"{message} [FMU parameters {key}.x, {key}.y, {key}.z]"
         return message
 
+    def _new_simulation(self, values: np.ndarray) -> Simulation:
+        """A simulation for these parameter and input values (raises ParameterError naming every
+        violated rule); nothing of the instance changes."""
+        bad = [f"input {self._table[vr].name} = {float(values[vr])!r}: must be a finite number"
+               for vr in self._inputs[~np.isfinite(values[self._inputs])].tolist()]
+        if bad:
+            raise ParameterError(bad)
+        try:
+            cfg = self._config(values)
+        except config_mod.ConfigError as exc:
+            raise ParameterError([self._fmu_names(m) for m in exc.messages]) from None
+        return Simulation(cfg, t0=self._start_time)
+
     def _build(self) -> Simulation:
         """Build the simulation for the current values (raises ParameterError naming every violated rule)."""
         messages = self._check_inputs()
         if messages:
             raise ParameterError(messages)
-        try:
-            cfg = self._config()
-        except config_mod.ConfigError as exc:
-            raise ParameterError([self._fmu_names(m) for m in exc.messages]) from None
-        sim = Simulation(cfg, t0=self._start_time)
+        sim = self._new_simulation(self._values)
         self._sim, self._sim_parameters, self._sim_inputs = sim, self._parameter_values(), self._input_values()
         self._outputs_valid = False
         return sim
@@ -395,57 +408,117 @@ class CMSRSlave(Fmi2Slave):
             return False
 
     # ----- FMI: state --------------------------------------------------------------------------
+    # An FMU state is a dict of named float64 / int64 arrays: the slave's own ("values" of the
+    # inputs and parameters, "start_time", "flags", "parameters", "clamped") and the simulation's
+    # (Simulation.get_state, prefixed "sim.").  Serialized, it is the data-only container of
+    # state_format (never pickle); a state that comes back is checked in full before any of it
+    # is used.
+    def _state_layout(self) -> dict[str, tuple[str, tuple[int, ...]]]:
+        return {"values": ("f8", (len(self._settable),)), "start_time": ("f8", (1,)),
+                "flags": ("i8", (2,)),  # [initialized, has a simulation]
+                "parameters": ("f8", (len(self._parameters),)),  # the values the simulation was built with
+                "clamped": ("i8", (self._tension_vrs.size,))}  # tensions warned about and clamped to 0
+
     def _get_fmu_state(self) -> dict[str, Any]:
         try:
-            return {"format": STATE_FORMAT, "build": self.build_id, "values": self._values.copy(),
-                    "initialized": self._initialized, "start_time": self._start_time,
-                    "parameters": self._sim_parameters, "clamped": set(self._clamped),
-                    "simulation": None if self._sim is None else self._sim.get_state()}
+            blocks = {"values": self._values[self._settable], "start_time": np.array([self._start_time]),
+                      "flags": np.array([self._initialized, self._sim is not None], dtype=np.int64),
+                      "parameters": np.array(self._sim_parameters if self._sim is not None
+                                             else self._parameter_values(), dtype=float),
+                      "clamped": np.isin(self._tension_vrs.ravel(), list(self._clamped)).astype(np.int64)}
+            if self._sim is not None:
+                blocks.update({f"sim.{name}": value for name, value in self._sim.get_state().items()})
+            return {"build": self.build_id, "blocks": blocks}
         except Exception as exc:
             self._bug("fmi2GetFMUstate")
             self._raise_fatal(exc)
 
     def _set_fmu_state(self, state: dict[str, Any]) -> None:
-        problem = self._state_problem(state)
+        try:
+            problem, sim = self._restorable(state)
+        except Exception as exc:
+            self._bug("fmi2SetFMUstate")
+            self._raise_fatal(exc)
         if problem:
-            self._report(f"fmi2SetFMUstate: {problem}", Fmi2Status.error)
+            self._report(f"fmi2SetFMUstate: refused, the instance is unchanged: {problem}", Fmi2Status.error)
             self._raise_fatal(ValueError(problem))
         try:
-            self._values = state["values"].copy()
-            self._start_time = state["start_time"]
-            self._clamped = set(state["clamped"])
-            saved = state["simulation"]
-            if saved is None:
-                self._sim, self._sim_parameters = None, None
+            blocks = state["blocks"]
+            self._values[self._settable] = blocks["values"]  # outputs: recomputed when asked for
+            self._start_time = float(blocks["start_time"][0])
+            self._clamped = set(self._tension_vrs.ravel()[blocks["clamped"] == 1].tolist())
+            self._initialized = bool(blocks["flags"][0])
+            if sim is None:
+                self._sim, self._sim_parameters, self._sim_inputs = None, None, None
             else:
-                if self._sim is None or self._sim_parameters != state["parameters"]:
-                    self._build()
-                self._sim.set_state(saved)
-            self._initialized = state["initialized"]
+                sim.set_state({name[4:]: value for name, value in blocks.items() if name.startswith("sim.")})
+                self._sim, self._sim_parameters = sim, tuple(blocks["parameters"].tolist())
+                self._sim_inputs = self._input_values()
             self._outputs_valid = False
         except Exception as exc:
             self._bug("fmi2SetFMUstate")
             self._raise_fatal(exc)
 
-    def _state_problem(self, state: Any) -> str | None:
-        if not isinstance(state, dict) or state.get("format") != STATE_FORMAT:
-            reason = state.get("error") if isinstance(state, dict) else None
-            return f"not a CMSR FMU state ({reason or type(state).__name__})"
-        if state["build"] != self.build_id:
-            return (f"the state comes from another CMSR.fmu build ({state['build']}, this is {self.build_id}); "
-                    "states can only be restored into the FMU that produced them")
-        if len(state["values"]) != len(self._values):
-            return "the state has a different number of variables"
-        return None
+    def _restorable(self, state: Any) -> tuple[str | None, Simulation | None]:
+        """``(problem, simulation to restore into)``: the whole state is checked (format, build,
+        every array's kind, size and values) before the instance is touched."""
+        if isinstance(state, dict) and "refused" in state:
+            return f"the serialized state cannot be read: {state['refused']}", None
+        if not isinstance(state, dict) or "blocks" not in state:
+            return f"not a CMSR FMU state ({type(state).__name__})", None
+        if state.get("build") != self.build_id:
+            return (f"the state comes from another CMSR.fmu build ({state.get('build')}, this is {self.build_id}); "
+                    "states can only be restored into the FMU that produced them"), None
+        blocks = state["blocks"]
+        own = {name: value for name, value in blocks.items() if not name.startswith("sim.")}
+        problems = []
+        for name, (dtype, shape) in self._state_layout().items():
+            value = own.get(name)
+            if value is None:
+                problems.append(f"{name}: missing")
+            elif value.dtype != np.dtype(dtype) or value.shape != shape:
+                problems.append(f"{name}: {value.dtype}{list(value.shape)}, this FMU needs "
+                                f"{np.dtype(dtype).name}{list(shape)}")
+        problems += [f"{name}: not part of a CMSR FMU state" for name in own if name not in self._state_layout()]
+        if problems:
+            return "; ".join(problems), None
+        flags = blocks["flags"]
+        if not np.all((flags == 0) | (flags == 1)) or not np.all((blocks["clamped"] == 0) | (blocks["clamped"] == 1)):
+            return "flags and clamped marks must be 0 or 1", None
+        if not (math.isfinite(blocks["start_time"][0]) and np.all(np.isfinite(blocks["parameters"]))):
+            return "the start time and the parameter values must be finite", None
+        bad = np.flatnonzero(~np.isfinite(blocks["values"]))
+        if bad.size:
+            return (f"{self._table[int(self._settable[bad[0]])].name} = {blocks['values'][bad[0]]!r}: must be "
+                    "finite"), None
+        if not flags[1]:
+            has_sim_blocks = any(name.startswith("sim.") for name in blocks)
+            return ("a state without a simulation carries simulation arrays" if has_sim_blocks else None), None
+        parameters = tuple(blocks["parameters"].tolist())
+        if self._sim is not None and self._sim_parameters == parameters:
+            sim = self._sim
+        else:  # a simulation for the state's parameter values, built aside
+            values = self._values.copy()
+            values[self._settable] = blocks["values"]
+            values[self._parameters] = blocks["parameters"]
+            try:
+                sim = self._new_simulation(values)
+            except ParameterError as exc:
+                return "its parameter values are not valid: " + "; ".join(exc.messages), None
+        problems = sim.state_problems({name[4:]: value for name, value in blocks.items() if name.startswith("sim.")})
+        return ("; ".join(problems) if problems else None), sim
 
     @staticmethod
     def _fmu_state_to_bytes(state: dict[str, Any]) -> bytes:
-        return pickle.dumps(state, protocol=pickle.HIGHEST_PROTOCOL)
+        return state_format.pack(state["build"], state["blocks"])
 
     @staticmethod
     def _fmu_state_from_bytes(data: bytes) -> dict[str, Any]:
         # Never raise here (no instance to compensate pythonfmu's release): fmi2SetFMUstate reports it.
         try:
-            return pickle.loads(data)
-        except Exception as exc:
-            return {"format": None, "error": f"cannot deserialize: {exc!r}"}
+            build, blocks = state_format.unpack(data)
+        except state_format.StateFormatError as exc:
+            return {"refused": str(exc)}
+        except Exception as exc:  # a bug in the reader: still refuse, never crash the host
+            return {"refused": f"unreadable ({type(exc).__name__}: {exc})"}
+        return {"build": build, "blocks": blocks}
