@@ -14,8 +14,10 @@ from __future__ import annotations
 
 import argparse
 import math
+import subprocess
 import sys
 import tempfile
+import zipfile
 from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
@@ -25,15 +27,17 @@ XYZ = ("x", "y", "z")
 
 
 def build_controller(out_dir: Path) -> Path:
-    """Build ``AttitudeController.fmu`` from examples/attitude_controller.py."""
-    from pythonfmu import FmuBuilder
-
-    saved = list(sys.path)
-    try:
-        return Path(FmuBuilder.build_FMU(HERE / "attitude_controller.py", dest=out_dir))
-    finally:
-        sys.path[:] = saved
-        sys.modules.pop("attitude_controller", None)
+    """Build ``AttitudeController.fmu`` from examples/attitude_controller.py, with pythonfmu's
+    command line in a fresh process: once an FMU is loaded in this process, ``import pythonfmu``
+    finds the FMU's bundled copy, which builds FMUs without binaries."""
+    out_dir.mkdir(parents=True, exist_ok=True)
+    subprocess.run([sys.executable, "-P", "-m", "pythonfmu", "build", "-f", str(HERE / "attitude_controller.py"),
+                    "-d", str(out_dir)], check=True, capture_output=True, text=True)
+    fmu = out_dir / "AttitudeController.fmu"
+    with zipfile.ZipFile(fmu) as z:
+        if not any(name.startswith("binaries/") for name in z.namelist()):
+            raise RuntimeError(f"{fmu} has no binaries/")
+    return fmu
 
 
 def gains(inertia: float, bandwidth: float, damping: float) -> tuple[float, float]:
