@@ -82,16 +82,16 @@ def test_tumbling_body_60_s_refined_to_a_quarter_step():
 # ----- the cantilever and the paper case against finer steps --------------------------------------
 def smooth_cantilever(h):
     """The cantilever released from straight with the velocity of its first two bending modes in
-    the xz plane (0.2 m/s at the tip): smooth data.  (The model file's velocity field, linear in
-    arc length, has a kink at the clamp; its high-mode content converges at order ~1.5 only,
-    docs/solver.md.)"""
+    the xz plane (0.02 m/s at the tip): smooth data.  (The model file's velocity field, linear in
+    arc length, has a kink at the clamp, and ten times this amplitude pumps energy into modes the
+    step does not resolve: both converge at an apparent order below 2, docs/solver.md.)"""
     sim = Simulation(config.load(MODELS / "cantilever_arm.toml", {"solver.step": h}))
     system, q = sim.system, sim.state.q
     freq, shapes = linear.modes(linear.reduce(system, q, np.zeros(system.n_c), sim.inputs))
     tip_z = system.tip_dofs(0)[2]
     bending_z = np.flatnonzero((freq > 1e-3) & (np.abs(shapes[tip_z]) > 1e-3 * np.abs(shapes[tip_z]).max()))
     v = shapes[:, bending_z[0]] + shapes[:, bending_z[1]]
-    sim.start_from(q, 0.2 * v / abs(v[tip_z]))
+    sim.start_from(q, 0.02 * v / abs(v[tip_z]))
     return sim
 
 
@@ -111,7 +111,7 @@ def base_history(h):
 def test_refining_the_step_converges_at_second_order(history, reference_step):
     # h = 5 ms (the default) and 2.5 ms against a reference at h/8 or h/16, at the model files'
     # solver settings: the error of the whole history must fall 4x (order 2 +- 0.25; measured
-    # 1.95 and 2.03; the reference's own error is <= 1/16 of the 2.5 ms one)
+    # 1.99 and 2.03; the reference's own error is <= 1/16 of the 2.5 ms one)
     ref = history(reference_step)
     errors = [np.abs(history(h) - ref).max() for h in (0.005, 0.0025)]
     assert observed_order(errors) == pytest.approx(2.0, abs=0.25), errors
