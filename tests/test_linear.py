@@ -19,14 +19,16 @@ def test_free_floating_system_has_exactly_six_rigid_modes():
 
 
 def test_paper_case_component_frequencies_match_independent_linear_model():
-    # shared/docs/paper_case.md: an independent linear model (3D frame elements, ACM plates) gives
-    # 0.1030 / 0.4900 Hz (arms, free base, rigid arrays), 0.0907 / 0.4809 (fixed base), 0.4913 / 3.0701
-    # (clamped plate) and 0.5056 / 3.0987 (arrays, free base, rigid arms).  Within 1 % (issue).
+    # docs/paper_case.md: the independent linear model that chose the parameter set (3D frame
+    # elements, ACM plates) gives 0.1030 / 0.4900 Hz (arms, free base, rigid arrays), 0.0907 / 0.4809
+    # (fixed base), 0.4913 / 3.0701 (clamped plate) and 0.5056 / 3.0987 (arrays, free base, rigid
+    # arms).  Within 1 % (the issue's bound; measured: 0.05 % at most, on the plates' second mode,
+    # whose meshes differ), and 0.1 % for the arms on the free base, which the paper prints.
     ma = linear.modal_analysis(CMSRSystem(config.load(MODELS / "paper_case.toml")))
     arms = [m.frequency for m in ma.symmetric_bending("arms")[:2]]
     arrays = [m.frequency for m in ma.symmetric_bending("arrays")[:2]]
     clamped = [f for f in ma.arrays_clamped_hz if f in (ma.arrays_clamped_hz[0], ma.arrays_clamped_hz[2])]
-    assert arms == pytest.approx([0.1030, 0.4900], rel=0.01)
+    assert arms == pytest.approx([0.1030, 0.4900], rel=1e-3)
     assert arrays == pytest.approx([0.5056, 3.0987], rel=0.01)
     assert clamped == pytest.approx([0.4913, 3.0701], rel=0.01)
     fixed = linear.modal_analysis(CMSRSystem(config.load(MODELS / "paper_case.toml", {"base.fixed": True})))
