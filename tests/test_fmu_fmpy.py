@@ -118,9 +118,24 @@ def test_tension_step_bends_the_arm_toward_the_cable_and_momentum_stays_constant
     assert abs(result["arm[2].tip.position.z"][-1]) < 0.1 * result["arm[1].tip.position.z"][-1]
     assert result["base.angular_velocity.y"][-1] > 1e-3
     base_momentum = 384.0 * np.max(np.abs(result["base.angular_velocity.y"]))  # J_y * omega_y, N m s
-    for kind in ("linear", "angular"):
+    for kind in ("linear", "angular"):  # exact to round-off (the momentum projection, docs/solver.md)
         drift = max(np.max(np.abs(result[f"momentum.{kind}.{c}"])) for c in "xyz")
-        assert drift < 1e-4 * base_momentum, (kind, drift)
+        assert drift < 1e-10 * base_momentum, (kind, drift)
+
+
+def test_momentum_stays_zero_over_irregular_communication_steps_with_tension_steps():
+    rng = np.random.default_rng(7)
+    d = Driver(built_fmu(PAPER), start_values=QUIET)
+    names = [f"momentum.{kind}.{c}" for kind in ("linear", "angular") for c in "xyz"]
+    worst, swing = 0.0, 0.0
+    for k in range(25):
+        if k % 5 == 0:
+            d.set({"arm[1].cable[1].tension": float(rng.uniform(0, 30)), "arm[2].cable[3].tension": 10.0})
+        d.step(float(rng.uniform(0.0005, 0.03)))
+        worst = max(worst, np.abs(d.get(names)).max())
+        swing = max(swing, 576.0 * np.abs(d.get(["base.velocity.z", "base.velocity.y"])).max())
+    assert swing > 1e-4 and worst < 1e-10 * swing, (worst, swing)
+    d.free()
 
 
 # ----- the FMU against the direct API ----------------------------------------------------------

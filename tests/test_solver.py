@@ -175,3 +175,13 @@ def test_base_loads_change_momentum_by_their_trapezoidal_impulse():
         impulse += 0.5 * h * (previous + current)
         previous = current
     assert np.abs(momentum(sim) - p0 - impulse).max() <= 1e-12 * np.abs(impulse).max()
+
+
+@pytest.mark.slow
+def test_the_fast_cantilever_at_rho_1_completes():
+    # the shared cantilever released with 2 m/s at the tip, 16 elements, 5 ms, rho_inf = 1: the
+    # steps Newton cannot take are split (it diverged at 3.305 s before the sub-steps existed)
+    sim = Simulation(config.load(MODELS / "cantilever_arm.toml", {"arm.initial_tip_velocity": [0.0, 0.0, 2.0],
+                                                                   "solver.rho_inf": 1.0}))
+    sim.advance(5.0)
+    assert sim.time == 5.0 and np.all(np.isfinite(sim.state.q))
