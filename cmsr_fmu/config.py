@@ -56,17 +56,9 @@ def unit_interval(v: float) -> str | None:
     return None if 0.0 <= v <= 1.0 else "must lie in [0, 1]"
 
 
-def at_least(n: int) -> Callable[[int], str | None]:
-    return lambda v: None if v >= n else f"must be >= {n}"
-
-
 def bounded_count(lo: int, hi: int) -> Callable[[int], str | None]:
-    """An element or mode count: at least ``lo``, at most ``hi`` (beyond that the model would not
-    fit in memory or take days per step; not a physical limit)."""
-    return lambda v: None if lo <= v <= hi else f"must be between {lo} and {hi}"
-
-
-def in_range(lo: int, hi: int) -> Callable[[int], str | None]:
+    """A count between ``lo`` and ``hi`` (for element and mode counts the upper bound is where the
+    model would not fit in memory or take days per step, not a physical limit)."""
     return lambda v: None if lo <= v <= hi else f"must be between {lo} and {hi}"
 
 
@@ -99,7 +91,7 @@ class BaseConfig:
 class ArrayConfig:
     """Flexible solar arrays (model.md §5): identical plates, array k spans along +y / -y."""
 
-    count: int = _param(2, "", "number of arrays (0, 1: +y, 2: +y and -y)", in_range(0, 2))
+    count: int = _param(2, "", "number of arrays (0, 1: +y, 2: +y and -y)", bounded_count(0, 2))
     length: float = _param(5.0, "m", "span of an array (root edge to free edge)", positive)
     width: float = _param(2.0, "m", "chord of an array (along the base x axis)", positive)
     thickness: float = _param(0.02, "m", "plate thickness", positive)
@@ -403,6 +395,16 @@ def from_dict(data: Mapping[str, Any], overrides: Mapping[str, Any] | None = Non
     if errors:
         raise ConfigError(errors)
     return cfg
+
+
+def default_model(name: str = "paper_case.toml") -> Path:
+    """An embedded model file: the repository's ``models/`` folder, installed as ``cmsr_fmu.models``."""
+    repo = Path(__file__).resolve().parent.parent / "models" / name
+    if repo.is_file():
+        return repo
+    from importlib import resources
+
+    return Path(str(resources.files("cmsr_fmu.models") / name))
 
 
 def load(path: str | Path, overrides: Mapping[str, Any] | list[str] | None = None) -> ModelConfig:

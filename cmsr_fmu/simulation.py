@@ -15,20 +15,18 @@ from typing import Any
 
 import numpy as np
 
-from . import config as config_mod
+from .analysis.equilibrium import solve_equilibrium
 from .config import ModelConfig
-from .equilibrium import solve_equilibrium
 from .integrator import GAState, GeneralizedAlpha, NewtonDivergence, StepInfo
+from .outputs import XYZ, output_groups, output_names, output_values
 from .system import CMSRSystem, Inputs
 
 __all__ = ["Simulation", "SimulationResult", "NewtonDivergence", "InputError", "StateError", "output_names"]
 
-XYZ = ("x", "y", "z")
 MAX_STEPS_PER_CALL = 10**7  # one advance() beyond this is a user error (hours of wall time), not a job
 MAX_OUTPUT_ROWS = 10**7
 STATE_QUATERNION_TOLERANCE = 1e-8  # a restored state's quaternions must be unit to this (the solver keeps 1e-10)
 MAX_HALVINGS = 6  # a failing internal step is retried as 2, 4, ... up to 64 sub-steps (docs/solver.md)
-QUAT = ("a0", "a1", "a2", "a3")
 
 
 class InputError(ValueError):
@@ -37,24 +35,6 @@ class InputError(ValueError):
 
 class StateError(ValueError):
     """A saved state that does not fit this simulation (names every problem)."""
-
-
-def output_names(cfg: ModelConfig) -> list[str]:
-    """Names of all outputs, in order, as the FMU and the CSV files use them (1-based indices)."""
-    names = [f"base.position.{c}" for c in XYZ] + [f"base.velocity.{c}" for c in XYZ]
-    names += [f"base.quaternion.{c}" for c in QUAT] + [f"base.angular_velocity.{c}" for c in XYZ]
-    for i in range(1, cfg.arm.count + 1):
-        names += [f"arm[{i}].tip.position.{c}" for c in XYZ] + [f"arm[{i}].tip.velocity.{c}" for c in XYZ]
-        names += [f"arm[{i}].tip.quaternion.{c}" for c in QUAT]
-    for k in range(1, cfg.array.count + 1):
-        names += [f"array[{k}].edge.middle", f"array[{k}].edge.corner1", f"array[{k}].edge.corner2"]
-    names += ["energy.base", "energy.arrays.kinetic", "energy.arrays.elastic", "energy.arms.kinetic",
-              "energy.arms.strain", "energy.total"]
-    names += [f"momentum.linear.{c}" for c in XYZ] + [f"momentum.angular.{c}" for c in XYZ]
-    for i in range(1, cfg.arm.count + 1):
-        names += [f"arm[{i}].cable[{j}].length" for j in range(1, cfg.cables_per_arm + 1)]
-    names += ["solver.iterations", "solver.constraint_residual"]
-    return names
 
 
 @dataclass
@@ -91,7 +71,8 @@ class Simulation:
         s = cfg.solver
         self.integrator = GeneralizedAlpha(self.system, rho_inf=s.rho_inf, tolerance=s.tolerance,
                                            max_iterations=s.max_iterations)
-        self.output_names = output_names(cfg)
+        self._output_groups = output_groups(cfg)
+        self.output_names = [o.name for g in self._output_groups for o in g.outputs]
         table = cfg.tension_table()
         self.inputs = self.system.make_inputs(table, cfg.inputs.base_force, cfg.inputs.base_torque)
         q0 = self.system.initial_positions()
@@ -108,10 +89,6 @@ class Simulation:
         self._state_inputs = start_inputs  # the inputs the state's accelerations belong to
         self.steps_taken = 0
         self.substeps = 0  # internal steps that were split after a Newton failure
-
-    @classmethod
-    def from_file(cls, path: str | Path, overrides: Mapping[str, Any] | list[str] | None = None) -> Simulation:
-        return cls(config_mod.load(path, overrides))
 
     def start_from(self, q: np.ndarray, v: np.ndarray, t0: float = 0.0) -> None:
         """Start over at ``t0`` from positions ``q`` and velocities ``v`` (projected onto the
@@ -207,22 +184,8 @@ class Simulation:
 
     # ----- outputs --------------------------------------------------------------------------
     def output_vector(self) -> np.ndarray:
-        """All outputs in the order of :attr:`output_names`."""
-        s, sys_ = self.state, self.system
-        q, v = s.q, s.v
-        vals = [q[:3], v[:3], q[3:7], sys_.body_angular_velocity(q, v)]
-        for i in range(sys_.n_arms):
-            d = sys_.tip_dofs(i)
-            vals += [q[d[:3]], v[d[:3]], q[d[3:7]]]
-        vals.append(sys_.edge_deflections(q).ravel())
-        e = sys_.energies(q, v)
-        vals.append([e["base"], e["arrays.kinetic"], e["arrays.elastic"], e["arms.kinetic"], e["arms.strain"],
-                     e["total"]])
-        vals += list(sys_.momentum(q, v))
-        vals.append(sys_.cable_lengths(q).ravel())
-        info = self.integrator.last_info
-        vals.append([info.iterations, info.constraint_residual])
-        return np.concatenate([np.asarray(x, dtype=float).ravel() for x in vals])
+        """All outputs in the order of :attr:`output_names` (the table of ``cmsr_fmu.outputs``)."""
+        return output_values(self._output_groups, self.system, self.state.q, self.state.v, self.integrator.last_info)
 
     def outputs(self) -> dict[str, float]:
         return dict(zip(self.output_names, self.output_vector().tolist(), strict=True))

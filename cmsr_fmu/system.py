@@ -609,6 +609,3 @@ class CMSRSystem:
         """Tip orientation relative to the base frame would be ``a0* ⊗ a_tip``; this is the
         inertial one."""
         return q[self.tip_dofs(arm)[3:7]]
-
-    def relative_quaternion(self, q, arm: int) -> np.ndarray:
-        return quat_mul(quat_conj(q[3:7]), self.tip_quaternion(q, arm))

@@ -22,7 +22,6 @@ from __future__ import annotations
 
 import argparse
 import math
-import re
 import sys
 from collections.abc import Iterator
 from dataclasses import dataclass
@@ -30,7 +29,7 @@ from pathlib import Path
 
 from . import config as config_mod
 from .config import ModelConfig
-from .simulation import output_names
+from .outputs import output_table
 
 XYZ = ("x", "y", "z")
 INPUT_SOURCES = ("tensions", "base_force", "base_torque")
@@ -111,54 +110,10 @@ def input_variables(cfg: ModelConfig) -> list[Variable]:
 
 
 # ----- outputs ----------------------------------------------------------------------------------
-_C = r"(?P<c>[xyz])"
-_OUTPUT_PATTERNS: list[tuple[str, str, str]] = [
-    (rf"base\.position\.{_C}", "m", "position of the base centroid, inertial frame, {c}"),
-    (rf"base\.velocity\.{_C}", "m/s", "velocity of the base centroid, inertial frame, {c}"),
-    (r"base\.quaternion\.(?P<c>a[0-3])", "1",
-     "attitude of the base, unit quaternion (scalar first, rotates body to inertial), {c}"),
-    (rf"base\.angular_velocity\.{_C}", "rad/s", "angular velocity of the base, body frame, {c}"),
-    (rf"arm\[(?P<i>\d+)\]\.tip\.position\.{_C}", "m",
-     "position of the tip of arm {i} (end connector), inertial frame, {c}"),
-    (rf"arm\[(?P<i>\d+)\]\.tip\.velocity\.{_C}", "m/s", "velocity of the tip of arm {i}, inertial frame, {c}"),
-    (r"arm\[(?P<i>\d+)\]\.tip\.quaternion\.(?P<c>a[0-3])", "1",
-     "attitude of the tip frame of arm {i} (first axis = backbone tangent), unit quaternion, inertial, {c}"),
-    (r"array\[(?P<k>\d+)\]\.edge\.middle", "m",
-     "transverse deflection of solar array {k} at the middle of its free edge"),
-    (r"array\[(?P<k>\d+)\]\.edge\.corner(?P<n>[12])", "m",
-     "transverse deflection of solar array {k} at free-edge corner {n}"),
-    (r"energy\.base", "J", "kinetic energy of the rigid base"),
-    (r"energy\.arrays\.kinetic", "J", "kinetic energy of the solar arrays"),
-    (r"energy\.arrays\.elastic", "J", "elastic (strain) energy of the solar arrays"),
-    (r"energy\.arms\.kinetic", "J", "kinetic energy of the arms (backbones, disks, connectors)"),
-    (r"energy\.arms\.strain", "J", "strain energy of the backbones"),
-    (r"energy\.total", "J", "total mechanical energy (cable work and damping change it)"),
-    (rf"momentum\.linear\.{_C}", "N.s", "total linear momentum, inertial frame, {c}"),
-    (rf"momentum\.angular\.{_C}", "N.m.s", "total angular momentum about the inertial origin, inertial frame, {c}"),
-    (r"arm\[(?P<i>\d+)\]\.cable\[(?P<j>\d+)\]\.length", "m",
-     "path length of cable {j} of arm {i} through its routing holes (the controller's sensor)"),
-    (r"solver\.iterations", "1", "Newton iterations of the last internal step"),
-    (r"solver\.constraint_residual", "1",
-     "largest constraint violation after the last internal step (m for joints, 1 for normalizations)"),
-]
-_COMPILED = [(re.compile(p), unit, text) for p, unit, text in _OUTPUT_PATTERNS]
-
-
-def describe_output(name: str) -> tuple[str, str]:
-    """``(unit, description)`` of an output name; KeyError for a name without a pattern."""
-    for pattern, unit, text in _COMPILED:
-        m = pattern.fullmatch(name)
-        if m:
-            return unit, text.format(**m.groupdict())
-    raise KeyError(f"output {name!r} has no unit/description in cmsr_fmu/variables.py")
-
-
 def output_variables(cfg: ModelConfig) -> list[Variable]:
-    rows = []
-    for k, name in enumerate(output_names(cfg)):
-        unit, text = describe_output(name)
-        rows.append(Variable(name, "output", "continuous", unit, None, text, "outputs", (k,)))
-    return rows
+    """The outputs of ``cmsr_fmu.outputs`` as FMU variables."""
+    return [Variable(o.name, "output", "continuous", o.unit, None, o.description, "outputs", (k,))
+            for k, o in enumerate(output_table(cfg))]
 
 
 # ----- parameters -------------------------------------------------------------------------------

@@ -6,8 +6,9 @@ import pytest
 import scipy.linalg as sla
 from scipy.optimize import brentq
 
-from cmsr_fmu import config, linear
-from cmsr_fmu.equilibrium import solve_equilibrium
+from cmsr_fmu import config
+from cmsr_fmu.analysis import linear
+from cmsr_fmu.analysis.equilibrium import solve_equilibrium
 from cmsr_fmu.rotations import quat_from_rotvec, rotation_matrix
 from cmsr_fmu.system import CMSRSystem
 

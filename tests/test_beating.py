@@ -5,7 +5,8 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
-from cmsr_fmu import beating, config, linear
+from cmsr_fmu import config
+from cmsr_fmu.analysis import beating, linear
 from cmsr_fmu.simulation import Simulation
 from cmsr_fmu.system import CMSRSystem
 

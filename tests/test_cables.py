@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from cmsr_fmu import config
-from cmsr_fmu.equilibrium import solve_equilibrium
+from cmsr_fmu.analysis.equilibrium import solve_equilibrium
 from cmsr_fmu.rotations import G_matrix, quat_from_rotvec, rotate
 from cmsr_fmu.system import CMSRSystem
 

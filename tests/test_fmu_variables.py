@@ -11,7 +11,7 @@ import pytest
 from cmsr_fmu import config, variables
 from cmsr_fmu.fmu import model_description
 from cmsr_fmu.fmu.slave import CMSRSlave
-from cmsr_fmu.simulation import output_names
+from cmsr_fmu.outputs import output_names
 
 from .conftest import MODELS
 
@@ -62,9 +62,12 @@ def test_outputs_are_the_simulation_outputs_in_order(cfg):
     assert units["momentum.angular.z"] == "N.m.s"
 
 
-def test_an_output_without_a_pattern_is_an_error():
-    with pytest.raises(KeyError, match="no unit"):
-        variables.describe_output("base.temperature")
+def test_every_output_has_a_unit_and_a_description(cfg):
+    from cmsr_fmu.outputs import output_table
+
+    table = output_table(cfg)
+    assert len({o.name for o in table}) == len(table)
+    assert all(o.unit and o.description and "{" not in o.description for o in table)
 
 
 def test_parameters_are_the_numeric_config_leaves_under_their_dotted_keys(cfg):

@@ -3,7 +3,8 @@
 import numpy as np
 import pytest
 
-from cmsr_fmu import config, linear
+from cmsr_fmu import config
+from cmsr_fmu.analysis import linear
 from cmsr_fmu.simulation import Simulation
 from cmsr_fmu.system import CMSRSystem
 

@@ -5,7 +5,7 @@ import pytest
 
 from cmsr_fmu import config
 from cmsr_fmu.cli import main
-from cmsr_fmu.cli_studies import parse_times
+from cmsr_fmu.cli.studies import parse_times
 from cmsr_fmu.studies import sweep as sw
 
 from .conftest import MODELS

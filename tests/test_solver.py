@@ -11,7 +11,8 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
-from cmsr_fmu import config, linear
+from cmsr_fmu import config
+from cmsr_fmu.analysis import linear
 from cmsr_fmu.rotations import rotation_matrix
 from cmsr_fmu.simulation import Simulation
 

@@ -1,4 +1,4 @@
-"""Linear state-space model (cmsr_fmu.statespace) against the nonlinear simulation and against
+"""Linear state-space model (cmsr_fmu.analysis.statespace) against the nonlinear simulation and against
 the rigid-body physics of the free-floating plant (model.md §9, §11)."""
 
 import time
@@ -7,8 +7,9 @@ import numpy as np
 import pytest
 
 from cmsr_fmu import config
+from cmsr_fmu.analysis.statespace import StateSpace, linearize, output_values, rigid_body_motions
+from cmsr_fmu.cli import main
 from cmsr_fmu.simulation import Simulation
-from cmsr_fmu.statespace import StateSpace, linearize, main, output_values, rigid_body_motions
 
 from .conftest import MODELS
 
@@ -299,13 +300,15 @@ def test_save_load_round_trip(paper, tmp_path, suffix):
 
 def test_cli_linearize(tmp_path, capsys):
     out = tmp_path / "ss.mat"
-    rc = main([str(MODELS / "cantilever_arm.toml"), "--tension", "0.05", "--tension", "arm[1].cable[2]=0.02",
-               "--modes", "4", "--out", str(out)])
+    rc = main(["linearize", str(MODELS / "cantilever_arm.toml"), "--tension", "0.05", "--tension",
+               "arm[1].cable[2]=0.02", "--modes", "4", "--out", str(out)])
     assert rc == 0 and out.is_file()
     ss = StateSpace.load(out)
     assert ss.n_states == 8 and list(ss.u0[:4]) == [0.05, 0.02, 0.05, 0.05]
     assert "wrote" in capsys.readouterr().out
-    assert main([str(MODELS / "cantilever_arm.toml"), "--out", str(tmp_path / "ss.csv")]) == 2
+    assert main(["linearize", str(MODELS / "cantilever_arm.toml"), "--out", str(tmp_path / "ss.csv")]) == 2
+    assert main(["linearize", str(MODELS / "cantilever_arm.toml"), "--tension", "abc"]) == 2
+    assert "--tension 'abc'" in capsys.readouterr().err
 
 
 def test_report_timings():

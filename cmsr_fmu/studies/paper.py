@@ -29,7 +29,7 @@ import numpy as np
 import scipy.linalg as sla
 
 from .. import config as config_mod
-from .. import linear
+from ..analysis import linear
 from ..config import ModelConfig
 from ..simulation import Simulation, SimulationResult
 from ..system import CMSRSystem
@@ -71,9 +71,7 @@ TABLES = ("table4",)
 
 
 def model_path() -> Path:
-    from ..cli import default_model
-
-    return default_model("paper_case.toml")
+    return config_mod.default_model("paper_case.toml")
 
 
 def load(overrides: Mapping | None = None) -> ModelConfig:
@@ -307,217 +305,193 @@ def _save(fig, plt, out: Path, stem: str, cols: Mapping[str, np.ndarray]) -> Non
     _write_csv(out / f"{stem}.csv", cols)
 
 
+class _Study:
+    """The paper's Sec. 5 studies, one method per figure group, sharing the runs, the
+    configurations per modulus and the summary."""
+
+    def __init__(self, out_dir, quick: bool, progress: bool, sweep_E, cache_dir):
+        self.plt = _pyplot()
+        self.out = Path(out_dir)
+        self.out.mkdir(parents=True, exist_ok=True)
+        self.t_start = time.perf_counter()
+        stop = QUICK_STOP if quick else WINDOW
+        sweep = tuple(sweep_E) if sweep_E is not None else (QUICK_SWEEP_E if quick else SWEEP_E)
+        self.sweep = tuple(sorted(set(sweep) | {E_MAIN, E_STIFF}))
+        # the sweep (with 45/120 MPa), case b, 50 N
+        self.run = _Runner(stop, progress, cache_dir, total=len(self.sweep) + 2)
+        self.base_cfg = load()
+        self.cfg = {E: config_mod.with_overrides(self.base_cfg, {"arm.backbone.E": float(E)}) for E in self.sweep}
+        self.summary: dict = {"quick": quick, "window_s": stop, "model": str(model_path()),
+                              "initial_tip_velocity": list(self.base_cfg.arm.initial_tip_velocity),
+                              "routing_radius_m": self.base_cfg.arm.routing_radius,
+                              "tension_50N": {"cable_index": TENSION_50N_CABLE, "tension_N": TENSION_50N}}
+
+    def save(self, fig, stem: str, cols) -> None:
+        _save(fig, self.plt, self.out, stem, cols)
+
+    def table4(self) -> None:
+        """The frequencies (Table 4 and the printed ones), also at the 50 N equilibrium."""
+        self.freqs = {E: frequencies(self.cfg[E]) for E in self.sweep}
+        self.T50 = tension_table(self.cfg[E_MAIN])
+        self.a50 = modal(self.cfg[E_MAIN], self.T50)
+        self.summary["frequencies_hz"] = {_mpa(E): self.freqs[E] for E in self.sweep}
+        self.summary["frequencies_hz_45MPa_50N"] = frequencies(self.cfg[E_MAIN], analysis=self.a50)
+        rows = [(E / 1e6, *self.freqs[E]["arms"][:2], *self.freqs[E]["arrays_clamped"][:2]) for E in self.sweep]
+        _write_csv(self.out / "table4.csv", {
+            "E_MPa": [r[0] for r in rows], "arm_f1_hz": [r[1] for r in rows], "arm_f2_hz": [r[2] for r in rows],
+            "array_clamped_f1_hz": [r[3] for r in rows], "array_clamped_f2_hz": [r[4] for r in rows]})
+        md = ["| E (MPa) | arm f1 (Hz) | arm f2 (Hz) | array f1 (Hz) | array f2 (Hz) |", "|---|---|---|---|---|"]
+        md += [f"| {r[0]:g} | {r[1]:.4f} | {r[2]:.4f} | {r[3]:.4f} | {r[4]:.4f} |" for r in rows]
+        (self.out / "table4.md").write_text(
+            "Natural frequencies of the first two symmetric bending modes of the arms (free-floating base, "
+            "arrays held rigid) and of the arrays (clamped plates) versus the backbone modulus E.\n\n"
+            + "\n".join(md) + "\n")
+
+    def cases_a_and_b(self) -> SimulationResult:
+        """Figs. 9, 10, 12, 13: base and tips in case (a) (arms alike) and (b) (opposite), 45 MPa."""
+        plt, n_arms = self.plt, self.base_cfg.arm.count
+        ra = self.run(f"case a, {_mpa(E_MAIN)}", self.cfg[E_MAIN])
+        fig, cols = _base_figure(plt, ra, "Fig. 9")
+        self.save(fig, "fig09_case_a_base", cols)
+        fig, cols = _tips_figure(plt, ra, "Fig. 10", n_arms)
+        self.save(fig, "fig10_case_a_tips", cols)
+        cfg_b = config_mod.with_overrides(self.cfg[E_MAIN], {"arm.initial_velocity_pattern": "opposite"})
+        rb = self.run(f"case b, {_mpa(E_MAIN)}", cfg_b)
+        fig, cols = _base_figure(plt, rb, "Fig. 12")
+        self.save(fig, "fig12_case_b_base", cols)
+        fig, cols = _tips_figure(plt, rb, "Fig. 13", n_arms)
+        self.save(fig, "fig13_case_b_tips", cols)
+        return ra
+
+    def edge_vibration(self, ra: SimulationResult) -> SimulationResult:
+        """Fig. 14: the arrays' edge vibration at 45 and 120 MPa, nonlinear and linear."""
+        rs = self.run(f"case a, {_mpa(E_STIFF)}", self.cfg[E_STIFF])
+        fig, ax = self.plt.subplots(2, 1, figsize=(10, 6.5), sharex=True)
+        cols = {"time": ra.time}
+        amps = {}
+        for k, (E, res) in enumerate(((E_MAIN, ra), (E_STIFF, rs))):
+            e = 1e3 * res["array[1].edge.middle"]
+            lin = 1e3 * self.run.linear(_mpa(E), self.cfg[E], res.time)
+            cols[f"edge_mm@{_mpa(E)}"] = e
+            cols[f"edge_linear_mm@{_mpa(E)}"] = lin
+            amps[E] = (float(np.abs(e).max()), float(np.abs(lin).max()))
+            paper = PAPER["edge_amplitude_mm_45MPa" if E == E_MAIN else "edge_amplitude_mm_120MPa"]
+            _edge_panel(ax[k], res.time, e, lin,
+                        f"Fig. 14({'ab'[k]}) E = {E / 1e6:g} MPa: amplitude {amps[E][0]:.1f} mm (paper {paper} mm)")
+        ax[1].set_xlabel("t (s)")
+        self.save(fig, "fig14_edge_vibration", cols)
+        self.summary["edge_amplitude_mm"] = {_mpa(E): {"nonlinear": a[0], "linear": a[1]} for E, a in amps.items()}
+        return rs
+
+    def energies(self, ra: SimulationResult, rs: SimulationResult) -> None:
+        """Figs. 15 and 16: energies of base, arrays, arms and total, and the arrays' share."""
+        fig, ax = self.plt.subplots(2, 1, figsize=(10, 6.5), sharex=True)
+        fig2, ax2 = self.plt.subplots(1, 1, figsize=(10, 4))
+        cols, cols2 = {"time": ra.time}, {"time": ra.time}
+        for k, (E, res) in enumerate(((E_MAIN, ra), (E_STIFF, rs))):
+            parts = {"B (base)": res["energy.base"],
+                     "S (arrays)": res["energy.arrays.kinetic"] + res["energy.arrays.elastic"],
+                     "M (arms)": res["energy.arms.kinetic"] + res["energy.arms.strain"],
+                     "C (total)": res["energy.total"]}
+            for name, val in parts.items():
+                cols[f"{name.split()[0]}_J@{_mpa(E)}"] = val
+                ax[k].plot(res.time, val, label=name)
+            ax[k].set(ylabel="energy (J)", title=f"Fig. 15({'ab'[k]}) E = {E / 1e6:g} MPa")
+            ax[k].legend(loc="center right")
+            ax[k].grid(alpha=0.3)
+            share = 100.0 * parts["S (arrays)"] / res["energy.total"]
+            cols2[f"array_share_percent@{_mpa(E)}"] = share
+            ax2.plot(res.time, share, label=f"E = {E / 1e6:g} MPa")
+            e_tot = res["energy.total"]
+            self.summary.setdefault("energy", {})[_mpa(E)] = {
+                "total_initial_J": float(e_tot[0]), "total_final_J": float(e_tot[-1]),
+                "array_share_max_percent": float(share.max()),
+                "base_max_J": float(parts["B (base)"].max()), "arms_max_J": float(parts["M (arms)"].max())}
+        ax[1].set_xlabel("t (s)")
+        self.save(fig, "fig15_energy", cols)
+        ax2.set(xlabel="t (s)", ylabel="arrays / total energy (%)", title="Fig. 16 share of the arrays in the energy")
+        ax2.legend()
+        ax2.grid(alpha=0.3)
+        self.save(fig2, "fig16_array_energy_share", cols2)
+
+    def modulus_sweep(self) -> None:
+        """Figs. 17 and 18: edge vibration and amplitude versus the arms' second frequency (E sweep)."""
+        sweep, run = self.sweep, self.run
+        results = {E: run(f"case a, {_mpa(E)}", self.cfg[E]) for E in sweep}
+        n = len(sweep)
+        ncol = 3 if n > 4 else n
+        nrow = -(-n // ncol)
+        fig, ax = self.plt.subplots(nrow, ncol, figsize=(4.2 * ncol, 1.0 + 2.6 * nrow), sharex=True, sharey=True,
+                                    squeeze=False)
+        cols = {"time": results[sweep[0]].time}
+        amp_nl, amp_lin = [], []
+        for k, E in enumerate(sweep):
+            res = results[E]
+            e = 1e3 * res["array[1].edge.middle"]
+            cols[f"edge_mm@{_mpa(E)}"] = e
+            amp_nl.append(float(np.abs(e).max()))
+            amp_lin.append(float(np.abs(1e3 * run.linear(_mpa(E), self.cfg[E], res.time)).max()))
+            a = ax.flat[k]
+            a.plot(res.time, e, lw=0.6)
+            a.set_title(f"E = {E / 1e6:g} MPa, f2 = {self.freqs[E]['arms'][1]:.3f} Hz", fontsize=9)
+            a.grid(alpha=0.3)
+        for a in ax.flat[n:]:
+            a.axis("off")
+        fig.supxlabel("t (s)")
+        fig.supylabel("edge deflection (mm)")
+        fig.suptitle("Fig. 17 array edge vibration versus the arms' second symmetric frequency")
+        self.save(fig, "fig17_edge_vs_frequency", cols)
+        f2s = [self.freqs[E]["arms"][1] for E in sweep]
+        fig, ax = self.plt.subplots(1, 1, figsize=(7, 4.5))
+        ax.plot(f2s, amp_nl, "o-", label="nonlinear simulation")
+        ax.plot(f2s, amp_lin, "s--", label="linear model (all modes)")
+        f_arr = self.freqs[E_MAIN]["arrays_clamped"][0]
+        ax.axvline(f_arr, color="gray", ls=":", label=f"array clamped f1 = {f_arr:.3f} Hz")
+        ax.set(xlabel="arms' second symmetric bending frequency (Hz)", ylabel="edge amplitude (mm)",
+               title="Fig. 18 amplitude of the arrays")
+        ax.legend()
+        ax.grid(alpha=0.3)
+        self.save(fig, "fig18_amplitude_vs_frequency", {
+            "E_MPa": [E / 1e6 for E in sweep], "arm_f2_hz": f2s, "amplitude_mm": amp_nl,
+            "amplitude_linear_mm": amp_lin})
+        self.summary["sweep"] = [{"E_MPa": E / 1e6, "arm_f2_hz": f, "amplitude_mm": a, "amplitude_linear_mm": b}
+                                 for E, f, a, b in zip(sweep, f2s, amp_nl, amp_lin, strict=True)]
+
+    def tension_case(self, ra: SimulationResult) -> None:
+        """Fig. 19: 50 N constant cable tension (from its equilibrium) against 0 N."""
+        r50 = self.run(f"case a, {_mpa(E_MAIN)}, 50 N", self.cfg[E_MAIN], self.T50)
+        fig, ax = self.plt.subplots(2, 1, figsize=(10, 6.5), sharex=True)
+        cols = {"time": ra.time}
+        cases = self.summary.setdefault("tension_case", {})
+        for k, (lab, res, T) in enumerate((("0 N", ra, None), ("50 N", r50, self.T50))):
+            e = 1e3 * res["array[1].edge.middle"]
+            label = _mpa(E_MAIN) if T is None else f"{_mpa(E_MAIN)}, {lab}"
+            lin = 1e3 * self.run.linear(label, self.cfg[E_MAIN], res.time, T)
+            cols[f"edge_mm@{lab.replace(' ', '')}"] = e
+            cols[f"edge_linear_mm@{lab.replace(' ', '')}"] = lin
+            _edge_panel(ax[k], res.time, e, lin, f"Fig. {'14(a)' if T is None else '19'}: cable tension {lab}, "
+                                                 f"amplitude {np.abs(e).max():.1f} mm")
+            cases[lab] = {"amplitude_mm": float(np.abs(e).max()), "amplitude_linear_mm": float(np.abs(lin).max())}
+        ax[1].set_xlabel("t (s)")
+        self.save(fig, "fig19_tension_50N", cols)
+        cases["equilibrium_tip_position_m"] = self.a50.point.q[self.a50.point.system.tip_dofs(0)[:3]].tolist()
+
+    def finish(self) -> dict:
+        self.summary["timings_s"] = {r.label: r.wall for r in self.run.runs.values() if isinstance(r, _Run)}
+        self.summary["total_wall_s"] = time.perf_counter() - self.t_start
+        (self.out / "summary.json").write_text(json.dumps(self.summary, indent=2, default=float) + "\n")
+        return self.summary
+
+
 def reproduce(out_dir: str | Path, *, quick: bool = False, progress: bool = True,
               sweep_E: Sequence[float] | None = None, cache_dir: str | Path | None = None) -> dict:
     """Regenerate every figure/table file (see :data:`FIGURES`, :data:`TABLES`) in ``out_dir``;
     returns (and writes as ``summary.json``) the numbers quoted in docs/paper_reproduction.md."""
-    plt = _pyplot()
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    t_start = time.perf_counter()
-    stop = QUICK_STOP if quick else WINDOW
-    sweep = tuple(sweep_E) if sweep_E is not None else (QUICK_SWEEP_E if quick else SWEEP_E)
-    sweep = tuple(sorted(set(sweep) | {E_MAIN, E_STIFF}))
-    run = _Runner(stop, progress, cache_dir, total=len(sweep) + 2)  # the sweep (with 45/120 MPa), case b, 50 N
-    base_cfg = load()
-    cfg = {E: config_mod.with_overrides(base_cfg, {"arm.backbone.E": float(E)}) for E in sweep}
-    summary: dict = {"quick": quick, "window_s": stop, "model": str(model_path()),
-                     "initial_tip_velocity": list(base_cfg.arm.initial_tip_velocity),
-                     "routing_radius_m": base_cfg.arm.routing_radius,
-                     "tension_50N": {"cable_index": TENSION_50N_CABLE, "tension_N": TENSION_50N}}
-
-    # --- frequencies (Table 4 and the printed ones)
-    freqs = {E: frequencies(cfg[E]) for E in sweep}
-    T50 = tension_table(cfg[E_MAIN])
-    a50 = modal(cfg[E_MAIN], T50)
-    f50 = frequencies(cfg[E_MAIN], analysis=a50)
-    summary["frequencies_hz"] = {_mpa(E): freqs[E] for E in sweep}
-    summary["frequencies_hz_45MPa_50N"] = f50
-    rows = [(E / 1e6, *freqs[E]["arms"][:2], *freqs[E]["arrays_clamped"][:2]) for E in sweep]
-    _write_csv(out / "table4.csv", {
-        "E_MPa": [r[0] for r in rows], "arm_f1_hz": [r[1] for r in rows], "arm_f2_hz": [r[2] for r in rows],
-        "array_clamped_f1_hz": [r[3] for r in rows], "array_clamped_f2_hz": [r[4] for r in rows]})
-    md = ["| E (MPa) | arm f1 (Hz) | arm f2 (Hz) | array f1 (Hz) | array f2 (Hz) |", "|---|---|---|---|---|"]
-    md += [f"| {r[0]:g} | {r[1]:.4f} | {r[2]:.4f} | {r[3]:.4f} | {r[4]:.4f} |" for r in rows]
-    (out / "table4.md").write_text(
-        "Natural frequencies of the first two symmetric bending modes of the arms (free-floating base, "
-        "arrays held rigid) and of the arrays (clamped plates) versus the backbone modulus E.\n\n"
-        + "\n".join(md) + "\n")
-
-    # --- case (a) and (b) at 45 MPa
-    ra = run(f"case a, {_mpa(E_MAIN)}", cfg[E_MAIN])
-    for stem, title, maker in (("fig09_case_a_base", "Fig. 9", _base_figure),):
-        fig, cols = maker(plt, ra, title)
-        _save(fig, plt, out, stem, cols)
-    fig, cols = _tips_figure(plt, ra, "Fig. 10", base_cfg.arm.count)
-    _save(fig, plt, out, "fig10_case_a_tips", cols)
-    cfg_b = config_mod.with_overrides(cfg[E_MAIN], {"arm.initial_velocity_pattern": "opposite"})
-    rb = run(f"case b, {_mpa(E_MAIN)}", cfg_b)
-    fig, cols = _base_figure(plt, rb, "Fig. 12")
-    _save(fig, plt, out, "fig12_case_b_base", cols)
-    fig, cols = _tips_figure(plt, rb, "Fig. 13", base_cfg.arm.count)
-    _save(fig, plt, out, "fig13_case_b_tips", cols)
-
-    # --- Fig. 14: edge vibration at 45 / 120 MPa, nonlinear and linear
-    rs = run(f"case a, {_mpa(E_STIFF)}", cfg[E_STIFF])
-    fig, ax = plt.subplots(2, 1, figsize=(10, 6.5), sharex=True)
-    cols = {"time": ra.time}
-    amps = {}
-    for k, (E, res) in enumerate(((E_MAIN, ra), (E_STIFF, rs))):
-        e = 1e3 * res["array[1].edge.middle"]
-        lin = 1e3 * run.linear(_mpa(E), cfg[E], res.time)
-        cols[f"edge_mm@{_mpa(E)}"] = e
-        cols[f"edge_linear_mm@{_mpa(E)}"] = lin
-        amps[E] = (float(np.abs(e).max()), float(np.abs(lin).max()))
-        _edge_panel(ax[k], res.time, e, lin,
-                    f"Fig. 14({'ab'[k]}) E = {E / 1e6:g} MPa: amplitude {amps[E][0]:.1f} mm "
-                    f"(paper {PAPER['edge_amplitude_mm_45MPa' if E == E_MAIN else 'edge_amplitude_mm_120MPa']} mm)")
-    ax[1].set_xlabel("t (s)")
-    _save(fig, plt, out, "fig14_edge_vibration", cols)
-    summary["edge_amplitude_mm"] = {_mpa(E): {"nonlinear": a[0], "linear": a[1]} for E, a in amps.items()}
-
-    # --- Fig. 15 / 16: energies and the arrays' share
-    fig, ax = plt.subplots(2, 1, figsize=(10, 6.5), sharex=True)
-    fig2, ax2 = plt.subplots(1, 1, figsize=(10, 4))
-    cols, cols2 = {"time": ra.time}, {"time": ra.time}
-    share_max = {}
-    for k, (E, res) in enumerate(((E_MAIN, ra), (E_STIFF, rs))):
-        parts = {"B (base)": res["energy.base"],
-                 "S (arrays)": res["energy.arrays.kinetic"] + res["energy.arrays.elastic"],
-                 "M (arms)": res["energy.arms.kinetic"] + res["energy.arms.strain"],
-                 "C (total)": res["energy.total"]}
-        for name, val in parts.items():
-            cols[f"{name.split()[0]}_J@{_mpa(E)}"] = val
-            ax[k].plot(res.time, val, label=name)
-        ax[k].set(ylabel="energy (J)", title=f"Fig. 15({'ab'[k]}) E = {E / 1e6:g} MPa")
-        ax[k].legend(loc="center right")
-        ax[k].grid(alpha=0.3)
-        share = 100.0 * parts["S (arrays)"] / res["energy.total"]
-        cols2[f"array_share_percent@{_mpa(E)}"] = share
-        share_max[E] = float(share.max())
-        ax2.plot(res.time, share, label=f"E = {E / 1e6:g} MPa")
-        e_tot = res["energy.total"]
-        summary.setdefault("energy", {})[_mpa(E)] = {
-            "total_initial_J": float(e_tot[0]), "total_final_J": float(e_tot[-1]),
-            "array_share_max_percent": share_max[E],
-            "base_max_J": float(parts["B (base)"].max()), "arms_max_J": float(parts["M (arms)"].max())}
-    ax[1].set_xlabel("t (s)")
-    _save(fig, plt, out, "fig15_energy", cols)
-    ax2.set(xlabel="t (s)", ylabel="arrays / total energy (%)", title="Fig. 16 share of the arrays in the energy")
-    ax2.legend()
-    ax2.grid(alpha=0.3)
-    _save(fig2, plt, out, "fig16_array_energy_share", cols2)
-
-    # --- Fig. 17 / 18: the E sweep
-    results = {E: run(f"case a, {_mpa(E)}", cfg[E]) for E in sweep}
-    n = len(sweep)
-    ncol = 3 if n > 4 else n
-    nrow = -(-n // ncol)
-    fig, ax = plt.subplots(nrow, ncol, figsize=(4.2 * ncol, 1.0 + 2.6 * nrow), sharex=True, sharey=True, squeeze=False)
-    cols = {"time": results[sweep[0]].time}
-    amp_nl, amp_lin = [], []
-    for k, E in enumerate(sweep):
-        res = results[E]
-        e = 1e3 * res["array[1].edge.middle"]
-        f2 = freqs[E]["arms"][1]
-        cols[f"edge_mm@{_mpa(E)}"] = e
-        amp_nl.append(float(np.abs(e).max()))
-        amp_lin.append(float(np.abs(1e3 * run.linear(_mpa(E), cfg[E], res.time)).max()))
-        a = ax.flat[k]
-        a.plot(res.time, e, lw=0.6)
-        a.set_title(f"E = {E / 1e6:g} MPa, f2 = {f2:.3f} Hz", fontsize=9)
-        a.grid(alpha=0.3)
-    for a in ax.flat[n:]:
-        a.axis("off")
-    fig.supxlabel("t (s)")
-    fig.supylabel("edge deflection (mm)")
-    fig.suptitle("Fig. 17 array edge vibration versus the arms' second symmetric frequency")
-    _save(fig, plt, out, "fig17_edge_vs_frequency", cols)
-    f2s = [freqs[E]["arms"][1] for E in sweep]
-    fig, ax = plt.subplots(1, 1, figsize=(7, 4.5))
-    ax.plot(f2s, amp_nl, "o-", label="nonlinear simulation")
-    ax.plot(f2s, amp_lin, "s--", label="linear model (all modes)")
-    f_arr = freqs[E_MAIN]["arrays_clamped"][0]
-    ax.axvline(f_arr, color="gray", ls=":", label=f"array clamped f1 = {f_arr:.3f} Hz")
-    ax.set(xlabel="arms' second symmetric bending frequency (Hz)", ylabel="edge amplitude (mm)",
-           title="Fig. 18 amplitude of the arrays")
-    ax.legend()
-    ax.grid(alpha=0.3)
-    _save(fig, plt, out, "fig18_amplitude_vs_frequency", {
-        "E_MPa": [E / 1e6 for E in sweep], "arm_f2_hz": f2s, "amplitude_mm": amp_nl, "amplitude_linear_mm": amp_lin})
-    summary["sweep"] = [{"E_MPa": E / 1e6, "arm_f2_hz": f, "amplitude_mm": a, "amplitude_linear_mm": b}
-                        for E, f, a, b in zip(sweep, f2s, amp_nl, amp_lin, strict=True)]
-
-    # --- Fig. 19: 50 N constant cable tension (equilibrium start), against 0 N
-    r50 = run(f"case a, {_mpa(E_MAIN)}, 50 N", cfg[E_MAIN], T50)
-    fig, ax = plt.subplots(2, 1, figsize=(10, 6.5), sharex=True)
-    cols = {"time": ra.time}
-    for k, (lab, res, T) in enumerate((("0 N", ra, None), ("50 N", r50, T50))):
-        e = 1e3 * res["array[1].edge.middle"]
-        lin = 1e3 * run.linear(_mpa(E_MAIN) if T is None else f"{_mpa(E_MAIN)}, {lab}", cfg[E_MAIN], res.time, T)
-        cols[f"edge_mm@{lab.replace(' ', '')}"] = e
-        cols[f"edge_linear_mm@{lab.replace(' ', '')}"] = lin
-        _edge_panel(ax[k], res.time, e, lin,
-                    f"Fig. {'14(a)' if T is None else '19'}: cable tension {lab}, amplitude {np.abs(e).max():.1f} mm")
-        summary.setdefault("tension_case", {})[lab] = {"amplitude_mm": float(np.abs(e).max()),
-                                                       "amplitude_linear_mm": float(np.abs(lin).max())}
-    ax[1].set_xlabel("t (s)")
-    _save(fig, plt, out, "fig19_tension_50N", cols)
-    summary["tension_case"]["equilibrium_tip_position_m"] = a50.point.q[a50.point.system.tip_dofs(0)[:3]].tolist()
-
-    summary["timings_s"] = {r.label: r.wall for r in run.runs.values() if isinstance(r, _Run)}
-    summary["total_wall_s"] = time.perf_counter() - t_start
-    (out / "summary.json").write_text(json.dumps(summary, indent=2, default=float) + "\n")
-    return summary
-
-
-def cmd_paper(args) -> int:
-    sweep = None
-    if args.sweep is not None:
-        try:
-            sweep = [float(x) for x in args.sweep.split(",")]
-        except ValueError:
-            sweep = []
-        if not sweep or any(not (np.isfinite(x) and x > 0) for x in sweep):
-            raise ValueError(f"--sweep {args.sweep!r}: give positive finite moduli in Pa, comma-separated")
-    if args.out_flag is not None:
-        args.out_dir = args.out_flag
-    summary = reproduce(args.out_dir, quick=args.quick, progress=not args.quiet, sweep_E=sweep,
-                        cache_dir=args.cache)
-    print(json.dumps({"edge_amplitude_mm": summary["edge_amplitude_mm"], "total_wall_s": summary["total_wall_s"],
-                      "out_dir": str(args.out_dir)}, indent=2, default=float))
-    return 0
-
-
-def register_cli(subparsers) -> None:
-    """Add ``paper`` to the ``cmsr`` subcommands (``cli.build_parser``)."""
-    import argparse
-
-    p = subparsers.add_parser(
-        "paper", help="reproduce the paper's Figs. 9-19 and Table 4 (PNG + CSV per figure, summary.json)",
-        description="Re-run the paper's Sec. 5 studies on the embedded models/paper_case.toml: cases (a) and "
-                    "(b), the array edge vibration and energies at 45 and 120 MPa, the backbone-modulus sweep "
-                    "(Figs. 17-18) and the 50 N cable-tension case (Fig. 19). About 20 simulations of 100 s.",
-        epilog="examples:\n  cmsr paper docs/figures --cache results/paper_cache\n"
-               "  cmsr paper results/paper --quick\n  cmsr paper results/paper --sweep 40e6,50e6,60e6",
-        formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("out_dir", nargs="?", default="results/paper", help="folder to write (default: %(default)s)")
-    p.add_argument("--out", dest="out_flag", default=None, metavar="DIR", help="the same as OUT_DIR")
-    p.add_argument("--quick", action="store_true", help=f"{QUICK_STOP:g} s runs and three sweep points "
-                                                        "(a smoke test, not a reproduction)")
-    p.add_argument("--sweep", default=None, metavar="E1,E2,...",
-                   help="backbone moduli of the Fig. 17/18 sweep in Pa (default: 12 values from 30 to 150 MPa)")
-    p.add_argument("--cache", default=None, metavar="DIR",
-                   help="keep each simulation's result in DIR and reuse it (an interrupted run resumes)")
-    p.add_argument("--quiet", action="store_true", help="no progress messages")
-    p.set_defaults(execute=cmd_paper)
-
-
-def main(argv: Sequence[str] | None = None) -> int:
-    from ..cli import main as cli_main
-
-    return cli_main(["paper", *(sys.argv[1:] if argv is None else argv)])
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())
+    study = _Study(out_dir, quick, progress, sweep_E, cache_dir)
+    study.table4()
+    case_a = study.cases_a_and_b()
+    stiff = study.edge_vibration(case_a)
+    study.energies(case_a, stiff)
+    study.modulus_sweep()
+    study.tension_case(case_a)
+    return study.finish()

@@ -342,7 +342,7 @@ def evaluate(cfg: ModelConfig, metrics: Sequence[str], stop_time: float, output_
 
 
 def _linear_metrics(cfg: ModelConfig, wanted: Sequence[str]) -> dict[str, float]:
-    from cmsr_fmu import linear
+    from cmsr_fmu.analysis import linear
     from cmsr_fmu.system import CMSRSystem
 
     system = CMSRSystem(cfg)
@@ -352,7 +352,7 @@ def _linear_metrics(cfg: ModelConfig, wanted: Sequence[str]) -> dict[str, float]
     pick = lambda seq, i: float(seq[i]) if len(seq) > i else math.nan  # noqa: E731
     out = {"arm_f1": pick(arms, 0), "arm_f2": pick(arms, 1), "array_f1": pick(arrays, 0)}
     if {"beat_period_linear", "beat_fraction_linear"} & set(wanted):
-        from cmsr_fmu import beating
+        from cmsr_fmu.analysis import beating
 
         worst = max(beating.predict(ma), key=lambda p: p.energy_fraction, default=None)
         out["beat_period_linear"] = float(worst.period) if worst else math.nan
@@ -598,9 +598,7 @@ def _model(config: str | Path | ModelConfig | Mapping, overrides) -> ModelConfig
         cfg = config_mod.from_dict(config)
     else:
         if config is None:
-            from cmsr_fmu.cli import default_model
-
-            config = default_model()
+            config = config_mod.default_model()
         return config_mod.load(config, list(overrides) if isinstance(overrides, (list, tuple)) else overrides)
     if overrides:
         ov = dict(config_mod.parse_override(o) for o in overrides) if isinstance(overrides, (list, tuple)) \
@@ -651,6 +649,44 @@ def sweep(config: str | Path | ModelConfig | Mapping | None = None, vary: Mappin
     next time), ``error``, the metrics and ``wall_s``.
     """
     cfg = _model(config, overrides)
+    pts, keys = _points(cfg, vary, points)
+    metrics = _metrics(metrics)
+    stop = float(cfg.simulation.stop_time if stop_time is None else stop_time)
+    dt = float(cfg.simulation.output_interval if output_interval is None else output_interval)
+    if not (stop > 0 and dt > 0 and dt <= stop):
+        raise SweepError(f"stop time {stop!r} and output interval {dt!r} must be > 0 (interval <= stop time)")
+    if scheduler is None:
+        workers = (os.cpu_count() or 1) if not workers else int(workers)
+        if workers < 1:
+            raise SweepError(f"--workers {workers}: must be >= 1")
+    fmu_model = None
+    if fmu:
+        fmu_start_values(cfg, keys)  # every varied key must be an FMU parameter
+        fmu_model = config_mod.to_toml(cfg)
+    ident = {"stop_time": stop, "output_interval": dt, "config": config_hash(cfg) + ("-fmu" if fmu else "")}
+    columns = ["point", *keys, *ID_COLUMNS, *STATUS_COLUMNS, *metrics, "wall_s"]
+    writer = _ResultsFile(Path(out), columns) if out is not None else None  # checks an existing file's columns
+    rows = _finished_rows(out, pts, keys, ident, retry_failed) if out is not None else {}
+    model = config_mod.to_dict(cfg)
+    hist = (lambda i: str(Path(histories) / f"point_{i:04d}.csv")) if histories is not None else (lambda i: None)
+    tasks = [(i, (model, p, metrics, stop, dt, hist(i), fmu_model)) for i, p in enumerate(pts) if i not in rows]
+    bar = _Progress(len(pts), len(rows), sys.stderr.isatty() if progress is None else bool(progress))
+    try:
+        stream = _run_dask(tasks, scheduler) if scheduler is not None else _run_local(tasks, workers)
+        for i, res in stream:
+            rows[i] = {"point": i, **pts[i], **ident, **res}
+            if writer is not None:
+                writer.write(rows[i])
+            bar.update(res["status"] != "ok")
+    finally:
+        bar.close()
+        if writer is not None:
+            writer.close()
+    return [rows[i] for i in range(len(pts))]
+
+
+def _points(cfg: ModelConfig, vary, points) -> tuple[list[dict[str, Any]], list[str]]:
+    """The sweep's points (a grid of ``vary`` or the ``points`` list/file) and their keys, checked."""
     if (vary is None) == (points is None):
         raise SweepError("give either vary (a grid, --vary) or points (a list, --points), not both or neither")
     pts = grid(vary) if vary is not None else (read_points(points) if isinstance(points, (str, Path))
@@ -661,55 +697,27 @@ def sweep(config: str | Path | ModelConfig | Mapping | None = None, vary: Mappin
     if any(set(p) != set(keys) for p in pts):
         raise SweepError("every point must set the same keys")
     _check_keys(cfg, keys)
-    metrics = list(DEFAULT_METRICS if not metrics else dict.fromkeys(metrics))
-    unknown = [m for m in metrics if m not in METRICS]
+    return pts, keys
+
+
+def _metrics(metrics: Sequence[str] | None) -> list[str]:
+    chosen = list(DEFAULT_METRICS if not metrics else dict.fromkeys(metrics))
+    unknown = [m for m in chosen if m not in METRICS]
     if unknown:
         raise SweepError(f"unknown metric(s) {', '.join(unknown)}; known: {', '.join(METRICS)}")
-    stop = float(cfg.simulation.stop_time if stop_time is None else stop_time)
-    dt = float(cfg.simulation.output_interval if output_interval is None else output_interval)
-    if not (stop > 0 and dt > 0 and dt <= stop):
-        raise SweepError(f"stop time {stop!r} and output interval {dt!r} must be > 0 (interval <= stop time)")
-    if scheduler is None:
-        workers = (os.cpu_count() or 1) if not workers else int(workers)
-        if workers < 1:
-            raise SweepError(f"--workers {workers}: must be >= 1")
+    return chosen
 
-    fmu_model = None
-    if fmu:
-        fmu_start_values(cfg, keys)  # every varied key must be an FMU parameter
-        fmu_model = config_mod.to_toml(cfg)
-    fingerprint = config_hash(cfg) + ("-fmu" if fmu else "")
-    ident = {"stop_time": stop, "output_interval": dt, "config": fingerprint}
-    columns = ["point", *keys, *ID_COLUMNS, *STATUS_COLUMNS, *metrics, "wall_s"]
-    rows: dict[int, dict[str, Any]] = {}
-    writer = None
-    if out is not None:
-        out = Path(out)
-        writer = _ResultsFile(out, columns)
-        finished = {}
-        for r in read_results(out):  # the latest row of a point wins
-            finished[_key(r, keys, ID_COLUMNS)] = r
-        for i, p in enumerate(pts):
-            r = finished.get(_key({**p, **ident}, keys, ID_COLUMNS))
-            if r is not None and (r["status"] == "ok" or (r["status"] == "failed" and not retry_failed)):
-                rows[i] = {**r, **p, "point": i}
-    model = config_mod.to_dict(cfg)
-    hist = (lambda i: str(Path(histories) / f"point_{i:04d}.csv")) if histories is not None else (lambda i: None)
-    tasks = [(i, (model, p, metrics, stop, dt, hist(i), fmu_model)) for i, p in enumerate(pts) if i not in rows]
-    bar = _Progress(len(pts), len(rows), sys.stderr.isatty() if progress is None else bool(progress))
-    try:
-        stream = _run_dask(tasks, scheduler) if scheduler is not None else _run_local(tasks, workers)
-        for i, res in stream:
-            row = {"point": i, **pts[i], **ident, **res}
-            rows[i] = row
-            if writer is not None:
-                writer.write(row)
-            bar.update(res["status"] != "ok")
-    finally:
-        bar.close()
-        if writer is not None:
-            writer.close()
-    return [rows[i] for i in range(len(pts))]
+
+def _finished_rows(out, pts, keys, ident, retry_failed: bool) -> dict[int, dict[str, Any]]:
+    """The points of a results file already done for this model, stop time and interval (the
+    latest row of a point wins; failed ones count as done unless ``retry_failed``)."""
+    finished = {_key(r, keys, ID_COLUMNS): r for r in read_results(Path(out))}
+    rows = {}
+    for i, p in enumerate(pts):
+        r = finished.get(_key({**p, **ident}, keys, ID_COLUMNS))
+        if r is not None and (r["status"] == "ok" or (r["status"] == "failed" and not retry_failed)):
+            rows[i] = {**r, **p, "point": i}
+    return rows
 
 
 def sweep_keys(rows: Sequence[Mapping[str, Any]]) -> list[str]:

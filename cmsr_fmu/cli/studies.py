@@ -1,23 +1,17 @@
-"""``cmsr sweep``, ``cmsr plot`` and ``cmsr snapshot``: parameter studies and pictures.
-
-``register(sub)`` adds the three subcommands to the ``cmsr`` parser's subparsers (built with
-``parser_class=_Parser``); ``main(argv)`` runs them on their own (``python -m
-cmsr_fmu.cli_studies``) with the same exit codes as ``cmsr``: 0 success, 1 a simulation
-failed (for ``sweep``: at least one point failed), 2 usage or bad input.
-"""
+"""``cmsr sweep``, ``plot``, ``snapshot`` and ``paper``: parameter studies, pictures and the
+paper's figures.  Exit codes as ``cmsr``: for ``sweep`` 1 means at least one point failed."""
 
 from __future__ import annotations
 
-import argparse
 import functools
+import json
 import sys
 from pathlib import Path
 
 import numpy as np
 
-from .cli import EXIT_FAILED, EXIT_OK, EXIT_USAGE, _add_config_args, _load
-
-_RAW = argparse.RawDescriptionHelpFormatter
+from .. import config as config_mod
+from .options import EXIT_FAILED, EXIT_OK, EXIT_USAGE, RAW, add_config_args, add_set_arg, load_config
 
 
 def _sweep_mod():
@@ -31,7 +25,7 @@ def _usage_errors(func):
 
     @functools.wraps(func)
     def wrapper(args):
-        from .plots import PlotError
+        from ..plots import PlotError
 
         try:
             return func(args)
@@ -65,7 +59,7 @@ def cmd_sweep(args) -> int:
             if key in vary:
                 raise sw.SweepError(f"--vary {key} given twice")
             vary[key] = values
-    cfg = _load(args)
+    cfg = load_config(args)
     rows = sw.sweep(cfg, vary=vary, points=args.points, metrics=args.metric or None, stop_time=args.stop_time,
                     workers=args.workers, scheduler=args.scheduler, out=args.out,
                     progress=False if args.quiet else None, output_interval=args.output_interval,
@@ -109,7 +103,7 @@ def _is_sweep_csv(path: Path) -> bool:
 
 @_usage_errors
 def cmd_plot(args) -> int:
-    from . import plots
+    from .. import plots
 
     path = Path(args.result)
     if not path.is_file():
@@ -140,7 +134,7 @@ def cmd_plot(args) -> int:
 # ---------------------------------------------------------------------------------------------
 def parse_times(tokens) -> list[float]:
     """``["0", "5", "10"]``, ``["0,5,10"]`` or ``["0:20:5"]`` (START:STOP:N) -> sorted times."""
-    from .plots import PlotError
+    from ..plots import PlotError
 
     out: list[float] = []
     try:
@@ -160,8 +154,8 @@ def parse_times(tokens) -> list[float]:
 
 def _check_against_csv(cfg, states, csv_path: Path) -> list[str]:
     """Compare the re-simulated tips with the CSV's rows at the same times (warnings)."""
-    from .plots import read_history
-    from .system import CMSRSystem
+    from ..plots import read_history
+    from ..system import CMSRSystem
 
     names, t, values = read_history(csv_path)
     col = {n: i for i, n in enumerate(names)}
@@ -187,7 +181,7 @@ def _check_against_csv(cfg, states, csv_path: Path) -> list[str]:
 
 @_usage_errors
 def cmd_snapshot(args) -> int:
-    from . import plots
+    from .. import plots
 
     src = Path(args.source) if args.source else None
     times = parse_times(args.times) if args.times else None
@@ -226,7 +220,7 @@ def cmd_snapshot(args) -> int:
             if args.model:
                 raise plots.PlotError("--model is for a results CSV; give the model file as the first argument")
             args.config = args.source
-        cfg = _load(args)
+        cfg = load_config(args)
         if times is None:
             times = parse_times([f"0:{cfg.simulation.stop_time}:4"])
         states = plots.simulate_states(cfg, times, progress=not args.quiet and sys.stderr.isatty())
@@ -247,7 +241,7 @@ def cmd_snapshot(args) -> int:
 
 
 def _view(text: str) -> tuple[float, float]:
-    from .plots import PlotError
+    from ..plots import PlotError
 
     try:
         elev, azim = (float(v) for v in text.split(","))
@@ -298,14 +292,38 @@ outputs only: then --model (and the same --set) gives its model, the model is re
 and checked against the CSV's tip positions."""
 
 
+# ---------------------------------------------------------------------------------------------
+# cmsr paper
+# ---------------------------------------------------------------------------------------------
+def cmd_paper(args) -> int:
+    from ..studies import paper
+
+    sweep = None
+    if args.sweep is not None:
+        try:
+            sweep = [float(x) for x in args.sweep.split(",")]
+        except ValueError:
+            sweep = []
+        if not sweep or any(not (np.isfinite(x) and x > 0) for x in sweep):
+            raise config_mod.ConfigError([f"--sweep {args.sweep!r}: give positive finite moduli in Pa, "
+                                          "comma-separated"])
+    if args.out_flag is not None:
+        args.out_dir = args.out_flag
+    summary = paper.reproduce(args.out_dir, quick=args.quick, progress=not args.quiet, sweep_E=sweep,
+                              cache_dir=args.cache)
+    print(json.dumps({"edge_amplitude_mm": summary["edge_amplitude_mm"], "total_wall_s": summary["total_wall_s"],
+                      "out_dir": str(args.out_dir)}, indent=2, default=float))
+    return EXIT_OK
+
+
 def register(sub) -> None:
-    """Add ``sweep``, ``plot`` and ``snapshot`` to the ``cmsr`` subparsers ``sub``."""
+    """Add ``sweep``, ``plot``, ``snapshot`` and ``paper`` to the ``cmsr`` subparsers ``sub``."""
     p = sub.add_parser("sweep", help="parameter sweep: one simulation per point, metrics per point (CSV)",
                        description="Run a model over a grid of parameter values (or a list of points), one "
                                    "simulation and linear analysis per point, in a local process pool or on a "
                                    "Dask cluster; one CSV row per finished point.",
-                       epilog=SWEEP_EPILOG, formatter_class=_RAW)
-    _add_config_args(p)
+                       epilog=SWEEP_EPILOG, formatter_class=RAW)
+    add_config_args(p)
     p.add_argument("--vary", action="append", default=[], metavar="KEY=START:STOP:N",
                    help="varied parameter: N values from START to STOP, or KEY=V1,V2,... (repeatable: full grid)")
     p.add_argument("--points", default=None, metavar="FILE",
@@ -338,7 +356,7 @@ def register(sub) -> None:
     p = sub.add_parser("plot", help="plot time histories or sweep results (PNG, paper style)",
                        description="Plot a `cmsr simulate` CSV as stacked time histories, or a `cmsr sweep` "
                                    "CSV as metric versus parameter / heat map.",
-                       epilog=PLOT_EPILOG, formatter_class=_RAW)
+                       epilog=PLOT_EPILOG, formatter_class=RAW)
     p.add_argument("result", help="results CSV (from cmsr simulate or cmsr sweep)")
     p.add_argument("--vars", nargs="+", default=None, metavar="NAMES",
                    help="one panel per entry: output names, comma-separated, '*' as wildcard")
@@ -353,11 +371,10 @@ def register(sub) -> None:
     p = sub.add_parser("snapshot", help="3D views of the robot at given times (PNG) or an animation (GIF)",
                        description="Draw the robot (base, deformed arrays, backbones with disks) at the "
                                    "requested times, the arrays' deflection magnified by K.",
-                       epilog=SNAPSHOT_EPILOG, formatter_class=_RAW)
+                       epilog=SNAPSHOT_EPILOG, formatter_class=RAW)
     p.add_argument("source", nargs="?", default=None, metavar="CONFIG|RESULT",
                    help="model file (default: the embedded paper case), states file (.npz) or results CSV")
-    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
-                   help="override a model parameter (repeatable)")
+    add_set_arg(p)
     p.add_argument("--model", default=None, help="model file of a results CSV")
     p.add_argument("--times", nargs="+", default=None, metavar="T",
                    help="times in s (numbers or START:STOP:N; default: 4 over the run)")
@@ -373,3 +390,24 @@ def register(sub) -> None:
     p.add_argument("--columns", type=int, default=None, help="panels per row (default: 2)")
     p.add_argument("--quiet", action="store_true", help="no progress messages")
     p.set_defaults(execute=cmd_snapshot, config=None)
+
+    from ..studies import paper
+
+    p = sub.add_parser(
+        "paper", help="reproduce the paper's Figs. 9-19 and Table 4 (PNG + CSV per figure, summary.json)",
+        description="Re-run the paper's Sec. 5 studies on the embedded models/paper_case.toml: cases (a) and "
+                    "(b), the array edge vibration and energies at 45 and 120 MPa, the backbone-modulus sweep "
+                    "(Figs. 17-18) and the 50 N cable-tension case (Fig. 19). About 20 simulations of 100 s.",
+        epilog="examples:\n  cmsr paper docs/figures --cache results/paper_cache\n"
+               "  cmsr paper results/paper --quick\n  cmsr paper results/paper --sweep 40e6,50e6,60e6",
+        formatter_class=RAW)
+    p.add_argument("out_dir", nargs="?", default="results/paper", help="folder to write (default: %(default)s)")
+    p.add_argument("--out", dest="out_flag", default=None, metavar="DIR", help="the same as OUT_DIR")
+    p.add_argument("--quick", action="store_true", help=f"{paper.QUICK_STOP:g} s runs and three sweep points "
+                                                        "(a smoke test, not a reproduction)")
+    p.add_argument("--sweep", default=None, metavar="E1,E2,...",
+                   help="backbone moduli of the Fig. 17/18 sweep in Pa (default: 12 values from 30 to 150 MPa)")
+    p.add_argument("--cache", default=None, metavar="DIR",
+                   help="keep each simulation's result in DIR and reuse it (an interrupted run resumes)")
+    p.add_argument("--quiet", action="store_true", help="no progress messages")
+    p.set_defaults(execute=cmd_paper)

@@ -15,9 +15,9 @@ import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
-from .config import replace
-from .rotations import G_matrix
-from .system import CMSRSystem, Inputs
+from ..config import replace
+from ..rotations import G_matrix
+from ..system import CMSRSystem, Inputs
 
 
 class EquilibriumError(RuntimeError):

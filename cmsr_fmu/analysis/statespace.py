@@ -54,16 +54,12 @@ complement of the rigid motions.  The damping is projected (``Φᵀ C Φ``, not 
 arrays' modal damping couples the modes), no static correction is added, so the truncated
 model loses the quasi-static contribution of the dropped modes.
 
-``cmsr linearize CONFIG [--set K=V]... [--tension ...] [--modes N] [--out ss.npz|ss.mat]``
-is :func:`cmd_linearize` (register it with :func:`register_cli`; also
-``python -m cmsr_fmu.statespace``).
+The command line ``cmsr linearize`` is in ``cmsr_fmu/cli/analysis.py``.
 """
 
 from __future__ import annotations
 
-import argparse
 import re
-import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -71,16 +67,18 @@ import numpy as np
 import scipy.io
 import scipy.linalg as sla
 
+from ..config import ModelConfig
+from ..integrator import StepInfo
+from ..outputs import output_groups, output_names, output_table
+from ..outputs import output_values as all_output_values
+from ..rotations import E_matrix, G_matrix
+from ..system import CMSRSystem
+from ..variables import input_variables
 from . import linear
-from .config import ModelConfig
 from .equilibrium import EquilibriumError
-from .rotations import E_matrix, G_matrix
-from .simulation import output_names
-from .system import CMSRSystem
-from .variables import describe_output, input_variables
 
 __all__ = ["StateSpace", "linearize", "linear_output_names", "rigid_body_motions", "output_values",
-           "parse_tensions", "register_cli", "cmd_linearize", "main"]
+           "parse_tensions"]
 
 NONLINEAR_OUTPUTS = ("energy.", "solver.")  # no first-order part (energies) or not physical
 EQUILIBRIUM_TOLERANCE = 1e-7  # static balance of the free system, relative to its force scale
@@ -388,31 +386,11 @@ def _output_maps(system: CMSRSystem, names: list[str], q: np.ndarray, N: np.ndar
 
 
 def output_values(system: CMSRSystem, q: np.ndarray, v: np.ndarray, names: list[str]) -> np.ndarray:
-    """The outputs ``names`` (a subset of ``simulation.output_names``) at ``(q, v)``, computed
-    as ``Simulation.output_vector`` computes them."""
-    vals = {}
-    xyz, quat = ("x", "y", "z"), ("a0", "a1", "a2", "a3")
-
-    def put(prefix, comps, x):
-        vals.update({f"{prefix}{c}": float(val) for c, val in zip(comps, np.asarray(x).ravel(), strict=True)})
-
-    put("base.position.", xyz, q[:3])
-    put("base.velocity.", xyz, v[:3])
-    put("base.quaternion.", quat, q[3:7])
-    put("base.angular_velocity.", xyz, system.body_angular_velocity(q, v))
-    for i in range(system.n_arms):
-        d = system.tip_dofs(i)
-        put(f"arm[{i + 1}].tip.position.", xyz, q[d[:3]])
-        put(f"arm[{i + 1}].tip.velocity.", xyz, v[d[:3]])
-        put(f"arm[{i + 1}].tip.quaternion.", quat, q[d[3:7]])
-    for k, row in enumerate(system.edge_deflections(q)):
-        put(f"array[{k + 1}].edge.", ("middle", "corner1", "corner2"), row)
-    lin, ang = system.momentum(q, v)
-    put("momentum.linear.", xyz, lin)
-    put("momentum.angular.", xyz, ang)
-    for i, row in enumerate(system.cable_lengths(q)):
-        put(f"arm[{i + 1}].cable[", [f"{j + 1}].length" for j in range(len(row))], row)
-    return np.array([vals[n] for n in names])
+    """The outputs ``names`` (a subset of the model's outputs) at ``(q, v)``, from the output
+    table (``cmsr_fmu.outputs``) as ``Simulation.output_vector`` computes them."""
+    everything = all_output_values(output_groups(system.cfg), system, q, v, StepInfo())
+    index = {name: k for k, name in enumerate(output_names(system.cfg))}
+    return everything[[index[n] for n in names]]
 
 
 def _modal_basis(M, K, rigid_z: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
@@ -468,6 +446,7 @@ def linearize(cfg: ModelConfig, *, tensions=None, n_modes: int | None = None, lo
         Qu[:, k] = -(system.residual(q, zero, zero, system.make_inputs(t, f, tau)) - r0)
 
     names = linear_output_names(cfg)
+    units = {o.name: o.unit for o in output_table(cfg)}
     Cz, Cdz = _output_maps(system, names, q, N)
 
     n_rigid = 0 if cfg.base.fixed else 6
@@ -500,93 +479,6 @@ def linearize(cfg: ModelConfig, *, tensions=None, n_modes: int | None = None, lo
         A=A, B=B, C=C, D=D,
         state_names=coord + [f"der({c})" for c in coord],
         input_names=[v.name for v in in_vars], input_units=[v.unit for v in in_vars],
-        output_names=names, output_units=[describe_output(nm)[0] for nm in names],
+        output_names=names, output_units=[units[nm] for nm in names],
         x0_outputs=output_values(system, q, zero, names), q_eq=q, N=N @ T, u0=u0,
         frequencies=frequencies, mass=Mm, damping=Cm, stiffness=Km, n_rigid=n_rigid, model=cfg.name)
-
-
-# ------------------------------------------------------------------------------------------------
-# command line: cmsr linearize
-def register_cli(subparsers) -> argparse.ArgumentParser:
-    """Add ``linearize`` to the ``cmsr`` subcommands (``cli.build_parser``)."""
-    p = subparsers.add_parser(
-        "linearize", help="linear state-space model about the equilibrium (for controller design)",
-        description="Linearize the plant about its static equilibrium under constant cable tensions (base at "
-                    "rest) in minimal coordinates: dx/dt = A x + B u, y = C x + D u, with the FMU's inputs and "
-                    "outputs (deviations from the operating point), names and units attached, rigid-body "
-                    "modes kept.",
-        epilog="examples:\n  cmsr linearize --out ss.mat\n  cmsr linearize models/paper_case.toml --tension 50 "
-               "--modes 20 --out ss50.npz\n  cmsr linearize --tension 'arm[1].cable[1]=10' --out ss.npz",
-        formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("config", nargs="?", default=None,
-                   help="model file (TOML); default: the embedded models/paper_case.toml")
-    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
-                   help="override a parameter by its dotted key, e.g. --set arm.backbone.E=120e6 (repeatable)")
-    p.add_argument("--tension", action="append", default=[], metavar="T | arm[i].cable[j]=T",
-                   help="operating-point cable tension in N: a number sets every cable, arm[i].cable[j]=T one "
-                        "cable (repeatable; default: the model file's [inputs] tensions)")
-    p.add_argument("--modes", type=int, default=None, metavar="N",
-                   help="modal truncation: keep the rigid-body modes and the lowest N elastic modes")
-    p.add_argument("--out", default="results/statespace.npz", help=".npz or .mat file to write (default: %(default)s)")
-    p.set_defaults(execute=cmd_linearize)
-    return p
-
-
-def _cli_tensions(cfg: ModelConfig, items: list[str]):
-    if not items:
-        return None
-    table = parse_tensions(cfg, None)
-    for item in items:
-        if "=" in item:
-            name, value = item.split("=", 1)
-            one = parse_tensions(cfg, {name: 1.0})
-            table = np.where(one > 0, float(value), table)
-        else:
-            table = np.full_like(table, float(item))
-    return table
-
-
-def cmd_linearize(args) -> int:
-    from . import cli
-    from . import config as config_mod
-
-    cfg = cli._load(args)
-    try:
-        tensions = _cli_tensions(cfg, args.tension)
-        out = Path(args.out)
-        if out.suffix not in (".npz", ".mat"):
-            raise ValueError(f"--out {args.out}: the file must end in .npz or .mat")
-        ss = linearize(cfg, tensions=tensions, n_modes=args.modes)
-    except ValueError as exc:
-        raise config_mod.ConfigError([str(exc)]) from None
-    out.parent.mkdir(parents=True, exist_ok=True)
-    ss.save(out)
-    elastic = ss.frequencies[ss.n_rigid:ss.n_rigid + 6]
-    print(f"wrote {out}: {ss.n_states} states, {ss.n_inputs} inputs, {ss.n_outputs} outputs; "
-          f"{ss.n_rigid} rigid-body modes; lowest elastic modes "
-          + ", ".join(f"{f:.4g}" for f in elastic) + " Hz")
-    return cli.EXIT_OK
-
-
-def main(argv: list[str] | None = None) -> int:
-    """``python -m cmsr_fmu.statespace ...`` (the same arguments as ``cmsr linearize``)."""
-    from . import cli
-
-    parser = cli._Parser(prog="cmsr")
-    sub = parser.add_subparsers(dest="command", required=True, parser_class=cli._Parser)
-    register_cli(sub)
-    argv = list(sys.argv[1:] if argv is None else argv)
-    args = parser.parse_args(["linearize", *argv])
-    from . import config as config_mod
-    try:
-        return args.execute(args)
-    except config_mod.ConfigError as exc:
-        sys.stderr.write(f"cmsr linearize: {exc}\n")
-        return cli.EXIT_USAGE
-    except EquilibriumError as exc:
-        sys.stderr.write(f"cmsr linearize: no operating point: {exc}\n")
-        return cli.EXIT_FAILED
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())

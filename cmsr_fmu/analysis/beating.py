@@ -19,9 +19,9 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.linalg as sla
 
+from ..config import ModelConfig, with_overrides
+from ..system import CMSRSystem
 from . import linear
-from .config import ModelConfig, with_overrides
-from .system import CMSRSystem
 
 BEATING_FRACTION = 0.25  # "beating": a quarter or more of the arm mode's energy can reach the array (|ε| <= √3 Γ)
 WEAK_FRACTION = 0.1  # below this the exchange is negligible

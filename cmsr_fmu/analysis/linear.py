@@ -15,9 +15,9 @@ from dataclasses import dataclass, field
 import numpy as np
 import scipy.linalg as sla
 
+from ..rotations import quat_mul
+from ..system import CMSRSystem, Inputs
 from .equilibrium import solve_equilibrium
-from .rotations import quat_mul
-from .system import CMSRSystem, Inputs
 
 RIGID_TOL_HZ = 1e-4  # |f| below this is a rigid-body (zero) mode
 
