@@ -410,10 +410,16 @@ def default_model(name: str = "paper_case.toml") -> Path:
 def load(path: str | Path, overrides: Mapping[str, Any] | list[str] | None = None) -> ModelConfig:
     """Load a TOML model file; ``overrides`` is a mapping of dotted keys or a list of ``KEY=VALUE``."""
     path = Path(path)
+    if path.is_dir():
+        raise ConfigError([f"{path}: a directory, not a model file (give the .toml file)"])
     try:
-        data = tomllib.loads(path.read_text())
+        data = tomllib.loads(path.read_text(encoding="utf-8"))
     except FileNotFoundError:
         raise ConfigError([f"{path}: model file not found"]) from None
+    except UnicodeDecodeError:
+        raise ConfigError([f"{path}: not a text file (a model file is UTF-8 TOML)"]) from None
+    except OSError as exc:
+        raise ConfigError([f"{path}: cannot read the model file ({exc.strerror or exc})"]) from None
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError([f"{path}: not valid TOML ({exc})"]) from None
     if isinstance(overrides, list):

@@ -37,6 +37,13 @@ class StateError(ValueError):
     """A saved state that does not fit this simulation (names every problem)."""
 
 
+RESULT_FORMATS = {  # suffix -> what is written
+    ".csv": "CSV text: a header row (time and every output name), one row per output time, 17 digits",
+    ".mat": "MATLAB file (scipy.io.savemat): time (n x 1), values (n x outputs), names (outputs x 1 cell)",
+    ".npz": "NumPy archive (numpy.load): time (n,), values (n, outputs), names (outputs,)",
+}
+
+
 @dataclass
 class SimulationResult:
     """Time histories: ``time (n,)``, ``values (n, n_outputs)`` with column ``names``."""
@@ -54,6 +61,22 @@ class SimulationResult:
         header = ",".join(["time"] + self.names)
         np.savetxt(path, np.column_stack([self.time, self.values]), delimiter=",", header=header,
                    comments="", fmt="%.17g")
+
+    def save(self, path: str | Path) -> None:
+        """Write in the format of the file's suffix (:data:`RESULT_FORMATS`); ValueError otherwise."""
+        path = Path(path)
+        suffix = path.suffix.lower()
+        if suffix == ".csv":
+            self.to_csv(path)
+        elif suffix == ".npz":
+            np.savez(path, time=self.time, values=self.values, names=np.array(self.names))
+        elif suffix == ".mat":
+            import scipy.io
+
+            scipy.io.savemat(path, {"time": self.time[:, None], "values": self.values,
+                                    "names": np.array(self.names, dtype=object)[:, None]}, oned_as="column")
+        else:
+            raise ValueError(f"{path}: unknown result format {path.suffix!r} (use {', '.join(RESULT_FORMATS)})")
 
 
 class Simulation:

@@ -112,3 +112,94 @@ def test_paper_rejects_a_bad_sweep_and_writes_the_figures(tmp_path, capsys):
     assert main(["paper", "--out", str(tmp_path), "--quick", "--quiet", "--sweep", "45e6,120e6"]) == 0
     written = {p.name for p in tmp_path.iterdir()}
     assert {"fig14_edge_vibration.png", "fig19_tension_50N.csv", "table4.md", "summary.json"} <= written
+
+
+# ----- paths checked before any work, real output formats, time-varying inputs ------------------------
+CANT = str(MODELS / "cantilever_arm.toml")
+SHORT = ["--stop-time", "0.05", "--output-interval", "0.01", "--quiet"]
+
+
+def cli_error(capsys, *argv) -> str:
+    assert main(list(argv)) == 2
+    err = capsys.readouterr().err
+    assert "Traceback" not in err
+    return err
+
+
+def test_bad_paths_exit_2_naming_the_option_and_the_path(tmp_path, capsys):
+    (tmp_path / "afile").write_text("x")
+    (tmp_path / "binary.toml").write_bytes(bytes(range(256)))
+    assert f"{tmp_path}: a directory, not a model file" in cli_error(capsys, "simulate", str(tmp_path), *SHORT)
+    assert "binary.toml: not a text file" in cli_error(capsys, "simulate", str(tmp_path / "binary.toml"), *SHORT)
+    err = cli_error(capsys, "simulate", CANT, *SHORT, "--output", str(tmp_path / "afile" / "x.csv"))
+    assert f"--output {tmp_path / 'afile' / 'x.csv'}: {tmp_path / 'afile'} is a file, not a folder" in err
+    assert f"--output {tmp_path}: is a folder" in cli_error(capsys, "simulate", CANT, *SHORT, "--output", str(tmp_path))
+    for suffix in (".json", ".h5", ""):
+        err = cli_error(capsys, "simulate", CANT, *SHORT, "--output", str(tmp_path / f"t{suffix}"))
+        assert "unknown file type" in err and ".csv, .mat, .npz" in err
+    assert "--tension 'abc'" in cli_error(capsys, "linearize", CANT, "--tension", "abc")
+    assert "--output" in cli_error(capsys, "linearize", CANT, "--output", str(tmp_path / "ss.txt"))
+    assert "--output" in cli_error(capsys, "build-fmu", "--config", CANT, "--output", str(tmp_path / "x.zip"))
+    assert not list(tmp_path.glob("t*"))  # nothing written
+
+
+def test_results_are_written_in_the_format_their_suffix_names(tmp_path):
+    import scipy.io
+
+    for suffix in (".csv", ".mat", ".npz"):
+        assert main(["simulate", CANT, *SHORT, "--output", str(tmp_path / f"r{suffix}")]) == 0
+    csv = np.loadtxt(tmp_path / "r.csv", delimiter=",", skiprows=1)
+    names = (tmp_path / "r.csv").read_text().splitlines()[0].split(",")[1:]
+    mat = scipy.io.loadmat(tmp_path / "r.mat")
+    with np.load(tmp_path / "r.npz", allow_pickle=False) as npz:
+        assert list(npz["names"]) == names
+        np.testing.assert_array_equal(npz["values"], csv[:, 1:])
+        np.testing.assert_array_equal(npz["time"], csv[:, 0])
+    assert [str(n[0][0]) for n in mat["names"]] == names
+    np.testing.assert_array_equal(mat["values"], csv[:, 1:])
+    np.testing.assert_array_equal(mat["time"].ravel(), csv[:, 0])
+
+
+def test_version(capsys):
+    import pytest
+
+    with pytest.raises(SystemExit) as exc:
+        main(["--version"])
+    assert exc.value.code == 0 and capsys.readouterr().out.startswith("cmsr-fmu ")
+
+
+def test_an_input_profile_drives_the_simulation_as_held_steps(tmp_path):
+    # a tension step at t = 0.02 s (a repeated time) and a ramp of the base torque; the CLI run
+    # equals the API fed the same values at the start of each output interval, held over it
+    from cmsr_fmu import config
+    from cmsr_fmu.input_profile import InputProfile
+    from cmsr_fmu.simulation import Simulation
+
+    profile = tmp_path / "p.csv"
+    profile.write_text("time,arm[1].cable[1].tension,base.torque.z\n0,0,0\n0.02,0,0.01\n0.02,2.0,0.01\n0.05,2.0,0.04\n")
+    out = tmp_path / "r.csv"
+    assert main(["simulate", CANT, *SHORT, "--inputs", str(profile), "--output", str(out)]) == 0
+    cli = np.loadtxt(out, delimiter=",", skiprows=1)
+    cfg = config.load(CANT)
+    p = InputProfile.read(profile, cfg)
+    assert p(0.0)["tensions"][0, 0] == 0.0 and p(0.02)["tensions"][0, 0] == 2.0 and p(0.035)["base_torque"][2] == 0.025
+    api = Simulation(cfg).run(0.05, 0.01, inputs=p, progress=False)
+    np.testing.assert_array_equal(cli[:, 1:], api.values)
+    z = api["arm[1].tip.position.z"] - Simulation(cfg).run(0.05, 0.01, progress=False)["arm[1].tip.position.z"]
+    assert np.all(z[:3] == 0.0) and z[-1] > 0  # nothing before the step reaches the tip, the pull lifts it after
+
+
+def test_bad_input_profiles_exit_2_naming_the_problem(tmp_path, capsys):
+    cases = {"time,arm[1].cable[9].tension\n0,1\n": "'arm[1].cable[9].tension' is not an input",
+             "t,arm[1].cable[1].tension\n0,1\n": "the first column must be 'time'",
+             "time,arm[1].cable[1].tension\n0,1\n0.5,1\n0.2,1\n": "row 4: time 0.2 comes after 0.5",
+             "time,arm[1].cable[1].tension\n0,nan\n": "row 2, column 'arm[1].cable[1].tension': 'nan' is not finite",
+             "time,arm[1].cable[1].tension\n0,-1\n": "-1.0 N < 0 (a cable cannot push)",
+             "time,base.force.x\n0,abc\n": "'abc' is not a number",
+             "time,base.force.x\n": "needs a header row and at least one row"}
+    for k, (text, words) in enumerate(cases.items()):
+        path = tmp_path / f"p{k}.csv"
+        path.write_text(text)
+        err = cli_error(capsys, "simulate", CANT, *SHORT, "--inputs", str(path), "--output", str(tmp_path / "r.csv"))
+        assert f"--inputs {path}" in err and words in err, (text, err)
+    assert "file not found" in cli_error(capsys, "simulate", CANT, *SHORT, "--inputs", str(tmp_path / "none.csv"))

@@ -13,17 +13,27 @@ from .. import config as config_mod
 from ..analysis.equilibrium import EquilibriumError
 from ..simulation import InputError, NewtonDivergence
 from . import analysis, run, studies
-from .options import EXIT_FAILED, EXIT_USAGE, Parser
+from .options import EXIT_FAILED, EXIT_USAGE, Parser, UsageError
 
 __all__ = ["build_parser", "main"]
 
 
 def build_parser() -> Parser:
     parser = Parser(prog="cmsr", description="Continuum-manipulator space robot dynamics (cmsr-fmu).")
+    parser.add_argument("--version", action="version", version=f"cmsr-fmu {_version()}")
     sub = parser.add_subparsers(dest="command", required=True, parser_class=Parser)
     for group in (run, analysis, studies):
         group.register(sub)
     return parser
+
+
+def _version() -> str:
+    from importlib import metadata
+
+    try:
+        return metadata.version("cmsr-fmu")
+    except metadata.PackageNotFoundError:
+        return "(not installed)"
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -31,6 +41,9 @@ def main(argv: list[str] | None = None) -> int:
     try:
         return args.execute(args)
     except config_mod.ConfigError as exc:
+        sys.stderr.write(f"cmsr {args.command}: {exc}\n")
+        return EXIT_USAGE
+    except UsageError as exc:
         sys.stderr.write(f"cmsr {args.command}: {exc}\n")
         return EXIT_USAGE
     except InputError as exc:

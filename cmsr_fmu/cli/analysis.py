@@ -2,12 +2,19 @@
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import numpy as np
 
 from .. import config as config_mod
-from .options import EXIT_OK, RAW, add_config_args, emit, load_config
+from .options import (
+    EXIT_OK,
+    RAW,
+    UsageError,
+    add_config_args,
+    add_output_arg,
+    check_output,
+    emit,
+    load_config,
+)
 
 
 def _analysis(cfg):
@@ -62,8 +69,7 @@ def _parse_range(text: str) -> tuple[str, list[float]]:
         start, stop, n = spec.split(":")
         values = list(np.linspace(float(start), float(stop), int(n)))
     except ValueError:
-        raise config_mod.ConfigError([f"--vary {text!r}: expected KEY=START:STOP:N, e.g. arm.backbone.E=30e6:150e6:9"]
-                                     ) from None
+        raise UsageError(f"--vary {text!r}: expected KEY=START:STOP:N, e.g. arm.backbone.E=30e6:150e6:9") from None
     return key.strip(), values
 
 
@@ -100,22 +106,20 @@ def _cli_tensions(cfg: config_mod.ModelConfig, items: list[str]):
             table = np.where(parse_tensions(cfg, {name: 1.0}) > 0, tension, table) if name else \
                 np.full_like(table, tension)
         except ValueError as exc:
-            raise config_mod.ConfigError([f"--tension {item!r}: {exc}"]) from None
+            raise UsageError(f"--tension {item!r}: {exc}") from None
     return table
 
 
 def cmd_linearize(args) -> int:
     from ..analysis.statespace import linearize
 
+    out = check_output("--output", args.output, (".npz", ".mat"))
     cfg = load_config(args)
     tensions = _cli_tensions(cfg, args.tension)
-    out = Path(args.out)
-    if out.suffix not in (".npz", ".mat"):
-        raise config_mod.ConfigError([f"--out {args.out}: the file must end in .npz or .mat"])
     try:
         ss = linearize(cfg, tensions=tensions, n_modes=args.modes)
     except ValueError as exc:  # linearize validates its arguments (tensions, --modes, base loads)
-        raise config_mod.ConfigError([str(exc)]) from None
+        raise UsageError(str(exc)) from None
     out.parent.mkdir(parents=True, exist_ok=True)
     ss.save(out)
     elastic = ss.frequencies[ss.n_rigid:ss.n_rigid + 6]
@@ -153,8 +157,8 @@ def register(sub) -> None:
                     "rest) in minimal coordinates: dx/dt = A x + B u, y = C x + D u, with the FMU's inputs and "
                     "outputs (deviations from the operating point), names and units attached, rigid-body "
                     "modes kept.",
-        epilog="examples:\n  cmsr linearize --out ss.mat\n  cmsr linearize models/paper_case.toml --tension 50 "
-               "--modes 20 --out ss50.npz\n  cmsr linearize --tension 'arm[1].cable[1]=10' --out ss.npz",
+        epilog="examples:\n  cmsr linearize --output ss.mat\n  cmsr linearize models/paper_case.toml --tension 50 "
+               "--modes 20 --output ss50.npz\n  cmsr linearize --tension 'arm[1].cable[1]=10' --output ss.npz",
         formatter_class=RAW)
     add_config_args(p)
     p.add_argument("--tension", action="append", default=[], metavar="T | arm[i].cable[j]=T",
@@ -162,5 +166,5 @@ def register(sub) -> None:
                         "cable (repeatable; default: the model file's [inputs] tensions)")
     p.add_argument("--modes", type=int, default=None, metavar="N",
                    help="modal truncation: keep the rigid-body modes and the lowest N elastic modes")
-    p.add_argument("--out", default="results/statespace.npz", help=".npz or .mat file to write (default: %(default)s)")
+    add_output_arg(p, "results/statespace.npz", ".npz or .mat file to write")
     p.set_defaults(execute=cmd_linearize)

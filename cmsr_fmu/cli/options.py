@@ -5,13 +5,19 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
+from collections.abc import Iterable
 from pathlib import Path
 
 from .. import config as config_mod
 
 EXIT_OK, EXIT_FAILED, EXIT_USAGE = 0, 1, 2
 RAW = argparse.RawDescriptionHelpFormatter
+
+
+class UsageError(ValueError):
+    """A command-line option that cannot be used (names the option and why); exit 2."""
 
 
 class Parser(argparse.ArgumentParser):
@@ -42,3 +48,30 @@ def emit(data, as_json: bool, text: str) -> None:
         print(json.dumps(data, indent=2))
     else:
         print(text)
+
+
+def check_output(option: str, path: str | Path, suffixes: Iterable[str] = ()) -> Path:
+    """The file ``option`` will write, checked before any work is done: a known suffix (if
+    ``suffixes``), not a directory, and a folder that exists or can be made and is writable."""
+    path = Path(path)
+    suffixes = tuple(suffixes)
+    if path.is_dir():
+        raise UsageError(f"{option} {path}: is a folder; give a file name"
+                                      + (f" ({', '.join(suffixes)})" if suffixes else ""))
+    if suffixes and path.suffix.lower() not in suffixes:
+        raise UsageError(f"{option} {path}: unknown file type {path.suffix or '(no suffix)'}; "
+                                      f"use {', '.join(suffixes)}")
+    for folder in path.parents:
+        if folder.exists():
+            if not folder.is_dir():
+                raise UsageError(f"{option} {path}: {folder} is a file, not a folder")
+            if not os.access(folder, os.W_OK | os.X_OK):
+                raise UsageError(f"{option} {path}: cannot write in {folder} (permission denied)")
+            break
+    return path
+
+
+def add_output_arg(p: argparse.ArgumentParser, default: str | None, what: str) -> None:
+    """``--output FILE`` (also spelled ``--out``), the one name every subcommand uses."""
+    p.add_argument("--output", "--out", dest="output", default=default, metavar="FILE",
+                   help=what + (" (default: %(default)s)" if default else ""))

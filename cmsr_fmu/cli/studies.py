@@ -10,8 +10,20 @@ from pathlib import Path
 
 import numpy as np
 
-from .. import config as config_mod
-from .options import EXIT_FAILED, EXIT_OK, EXIT_USAGE, RAW, add_config_args, add_set_arg, load_config
+from .options import (
+    EXIT_FAILED,
+    EXIT_OK,
+    EXIT_USAGE,
+    RAW,
+    UsageError,
+    add_config_args,
+    add_output_arg,
+    add_set_arg,
+    check_output,
+    load_config,
+)
+
+PICTURES = (".png", ".pdf", ".svg")
 
 
 def _sweep_mod():
@@ -47,6 +59,8 @@ def cmd_sweep(args) -> int:
             default = " (default)" if name in sw.DEFAULT_METRICS else ""
             print(f"{name:22} [{m.unit or '-'}] {m.doc}{default}")
         return EXIT_OK
+    if args.output:
+        check_output("--output", args.output, (".csv",))
     if args.vary and args.points:
         raise sw.SweepError("give --vary or --points, not both")
     if not args.vary and not args.points:
@@ -61,14 +75,14 @@ def cmd_sweep(args) -> int:
             vary[key] = values
     cfg = load_config(args)
     rows = sw.sweep(cfg, vary=vary, points=args.points, metrics=args.metric or None, stop_time=args.stop_time,
-                    workers=args.workers, scheduler=args.scheduler, out=args.out,
+                    workers=args.workers, scheduler=args.scheduler, out=args.output,
                     progress=False if args.quiet else None, output_interval=args.output_interval,
                     retry_failed=args.retry_failed, histories=args.save_histories, fmu=args.fmu)
     keys = sw.sweep_keys(rows)
     metrics = [m for m in (args.metric or sw.DEFAULT_METRICS)]
     print(_table(rows, keys, metrics))
     failed = [r for r in rows if r["status"] != "ok"]
-    where = f"{args.out}" if args.out else "(no --out file)"
+    where = f"{args.output}" if args.output else "(no --output file)"
     print(f"{len(rows)} points, {len(failed)} failed; results in {where}")
     for r in failed:
         print(f"  point {r['point']} ({', '.join(f'{k}={r[k]}' for k in keys)}): {r['error']}", file=sys.stderr)
@@ -108,7 +122,7 @@ def cmd_plot(args) -> int:
     path = Path(args.result)
     if not path.is_file():
         raise plots.PlotError(f"{path}: file not found")
-    out = Path(args.out) if args.out else path.with_suffix(".png")
+    out = check_output("--output", args.output or path.with_suffix(".png"), PICTURES)
     if args.sweep or args.metric or _is_sweep_csv(path):
         if not _is_sweep_csv(path):
             raise plots.PlotError(f"{path}: --sweep/--metric need a `cmsr sweep` results CSV")
@@ -188,6 +202,12 @@ def cmd_snapshot(args) -> int:
     if args.magnify < 0:
         raise plots.PlotError(f"--magnify {args.magnify}: must be >= 0")
     view = _view(args.view)
+    if args.output:
+        check_output("--output", args.output, PICTURES)
+    if args.animate:
+        check_output("--animate", args.animate, (".gif",))
+    if args.save_states:
+        check_output("--save-states", args.save_states, (".npz",))
     csv_source = None
     if src is not None and src.suffix.lower() == ".npz":  # a states file: draw, no simulation
         if args.overrides or args.model:
@@ -230,8 +250,8 @@ def cmd_snapshot(args) -> int:
     if args.save_states:
         plots.save_states(args.save_states, cfg, states)
         print(f"wrote {args.save_states} ({len(states)} states)")
-    if args.out or not args.animate:
-        out = args.out or "results/snapshot.png"
+    if args.output or not args.animate:
+        out = args.output or "results/snapshot.png"
         plots.plot_snapshot(cfg, states, magnify=args.magnify, out=out, view=view, columns=args.columns)
         print(f"wrote {out} ({len(states)} views)")
     if args.animate:
@@ -256,19 +276,19 @@ def _view(text: str) -> tuple[float, float]:
 SWEEP_EPILOG = """examples:
   cmsr sweep models/paper_case.toml --vary arm.backbone.E=30e6:150e6:20 \\
       --set solver.step=0.01 --set "arm.initial_tip_velocity=[0,0,0.5]" \\
-      --stop-time 80 --workers 2 --out results/sweep_E.csv
+      --stop-time 80 --workers 2 --output results/sweep_E.csv
   cmsr sweep models/paper_case.toml --vary arm.backbone.E=30e6:150e6:5 \\
       --vary arm.backbone.diameter=0.03,0.04 --metric edge_amplitude --metric arm_f2 --stop-time 20
   cmsr sweep models/paper_case.toml --points points.csv --scheduler tcp://10.0.0.5:8786
   cmsr sweep --list-metrics
 
-Re-running the same command skips the points already in --out (resumable).  Metrics:
+Re-running the same command skips the points already in --output (resumable).  Metrics:
 edge_amplitude, beat_period, tip_displacement, array_energy_share, arm_f1, arm_f2 (default),
 array_f1, beat_period_linear, beat_fraction_linear (see --list-metrics).  Exit code 1 when
 a point failed (its row holds the error), 2 for bad usage."""
 
 PLOT_EPILOG = """examples:
-  cmsr plot results/simulate.csv --out results/history.png
+  cmsr plot results/simulate.csv --output results/history.png
   cmsr plot results/simulate.csv --vars "arm[*].tip.position.z" "array[*].edge.middle" energy.total
   cmsr plot results/sweep_E.csv --sweep x=arm.backbone.E --metric edge_amplitude --metric arm_f2
   cmsr plot results/sweep_2d.csv --sweep x=arm.backbone.E --sweep y=arm.backbone.diameter \\
@@ -280,10 +300,10 @@ separated by commas, '*' matches anything); a `cmsr sweep` CSV gives metric vers
 
 SNAPSHOT_EPILOG = """examples:
   cmsr snapshot models/paper_case.toml --set "arm.initial_tip_velocity=[0,0,0.5]" \\
-      --times 0 5 10 15 --magnify 50 --out results/snapshot.png
+      --times 0 5 10 15 --magnify 50 --output results/snapshot.png
   cmsr snapshot models/paper_case.toml --times 0:20:81 --magnify 50 --animate results/robot.gif \\
       --save-states results/states.npz
-  cmsr snapshot results/states.npz --times 5 10 --magnify 100 --out results/two.png
+  cmsr snapshot results/states.npz --times 5 10 --magnify 100 --output results/two.png
   cmsr snapshot results/simulate.csv --model models/paper_case.toml --times 10 20
 
 SOURCE is a model file (simulated to the requested times), a states file written by
@@ -305,8 +325,8 @@ def cmd_paper(args) -> int:
         except ValueError:
             sweep = []
         if not sweep or any(not (np.isfinite(x) and x > 0) for x in sweep):
-            raise config_mod.ConfigError([f"--sweep {args.sweep!r}: give positive finite moduli in Pa, "
-                                          "comma-separated"])
+            raise UsageError(f"--sweep {args.sweep!r}: give positive finite moduli in Pa, "
+                                          "comma-separated")
     if args.out_flag is not None:
         args.out_dir = args.out_flag
     summary = paper.reproduce(args.out_dir, quick=args.quick, progress=not args.quiet, sweep_E=sweep,
@@ -342,8 +362,7 @@ def register(sub) -> None:
     where.add_argument("--scheduler", default=None, metavar="tcp://HOST:PORT",
                        help="run on this Dask distributed scheduler instead (needs dask[distributed]; the "
                             "workers need cmsr-fmu installed)")
-    p.add_argument("--out", default="results/sweep.csv", help="results CSV (default: %(default)s); "
-                                                              "finished points in it are skipped")
+    add_output_arg(p, "results/sweep.csv", "results CSV; finished points in it are skipped")
     p.add_argument("--retry-failed", action="store_true", help="run the points that failed before again")
     p.add_argument("--fmu", action="store_true",
                    help="simulate each point through CMSR.fmu (FMPy) built from the model; the varied keys must be "
@@ -365,7 +384,7 @@ def register(sub) -> None:
     p.add_argument("--metric", action="append", default=[], metavar="NAME",
                    help="sweep metric to plot (repeatable: one panel each)")
     p.add_argument("--title", default=None, help="figure title")
-    p.add_argument("--out", default=None, help="picture file (default: RESULT with .png)")
+    add_output_arg(p, None, "picture file, .png, .pdf or .svg (default: RESULT with .png)")
     p.set_defaults(execute=cmd_plot)
 
     p = sub.add_parser("snapshot", help="3D views of the robot at given times (PNG) or an animation (GIF)",
@@ -380,7 +399,7 @@ def register(sub) -> None:
                    help="times in s (numbers or START:STOP:N; default: 4 over the run)")
     p.add_argument("--magnify", type=float, default=1.0, metavar="K",
                    help="multiply the arrays' deflection by K (default: %(default)s)")
-    p.add_argument("--out", default=None, help="picture file (default: results/snapshot.png unless --animate)")
+    add_output_arg(p, None, "picture file, .png, .pdf or .svg (default: results/snapshot.png unless --animate)")
     p.add_argument("--animate", default=None, metavar="OUT.gif", help="write an animated GIF, one frame per time")
     p.add_argument("--fps", type=float, default=10.0, help="frames per second of --animate (default: %(default)s)")
     p.add_argument("--save-states", default=None, metavar="FILE.npz",
@@ -402,7 +421,7 @@ def register(sub) -> None:
                "  cmsr paper results/paper --quick\n  cmsr paper results/paper --sweep 40e6,50e6,60e6",
         formatter_class=RAW)
     p.add_argument("out_dir", nargs="?", default="results/paper", help="folder to write (default: %(default)s)")
-    p.add_argument("--out", dest="out_flag", default=None, metavar="DIR", help="the same as OUT_DIR")
+    p.add_argument("--output", "--out", dest="out_flag", default=None, metavar="DIR", help="the same as OUT_DIR")
     p.add_argument("--quick", action="store_true", help=f"{paper.QUICK_STOP:g} s runs and three sweep points "
                                                         "(a smoke test, not a reproduction)")
     p.add_argument("--sweep", default=None, metavar="E1,E2,...",

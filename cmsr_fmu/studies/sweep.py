@@ -443,8 +443,8 @@ class _ResultsFile:
             with open(path, newline="") as fh:
                 header = next(csv.reader(fh), [])
             if header != columns:
-                raise SweepError(f"--out {path}: it holds a sweep with other columns ({', '.join(header)}); "
-                                 f"this sweep writes {', '.join(columns)} - use another --out file")
+                raise SweepError(f"--output {path}: it holds a sweep with other columns ({', '.join(header)}); "
+                                 f"this sweep writes {', '.join(columns)} - use another --output file")
             with open(path, "rb") as fh:
                 fh.seek(-1, os.SEEK_END)
                 cut = fh.read(1) not in (b"\n", b"\r")  # killed while writing a row
