@@ -11,7 +11,7 @@ assembled sparse, so a step costs O(number of elements).
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from functools import lru_cache
 
 import numpy as np
@@ -524,6 +524,14 @@ class CMSRSystem:
         out["arms"] = arms_T + arms_U
         out["total"] = out["base"] + out["arrays"] + out["arms"]
         return out
+
+    def backbone_strain_energy_parts(self, q) -> dict[str, float]:
+        """The backbones' strain energy split into its axial, bending and torsion terms (J)."""
+        qe = q[self.backbone.dofs]
+        zero = dict(EA=0.0, EI=0.0, GJ=0.0)
+        return {part: float(np.sum(bb.element_strain_energy(qe, self.element_lengths, replace(
+                    self.section, **{**zero, key: getattr(self.section, key)}))))
+                for part, key in (("axial", "EA"), ("bending", "EI"), ("torsion", "GJ"))}
 
     def momentum(self, q, v) -> tuple[np.ndarray, np.ndarray]:
         """Total linear momentum and angular momentum about the inertial origin."""

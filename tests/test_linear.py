@@ -85,3 +85,31 @@ def test_geometric_stiffness_of_cable_tension():
     assert f1 < 0.95 * f0
     f_sim = small_amplitude_frequencies(cfg1, "arm[1].tip.velocity.z", 20.0, 1)[0]
     assert f_sim == pytest.approx(f1, rel=0.01)
+
+
+def test_torsion_modes_are_labelled_and_match_the_clamped_free_shaft():
+    # The cantilever (tip point mass without rotary inertia): its torsion modes are those of a
+    # clamped-free shaft, f_n = (2n - 1) / (4 L) sqrt(GJ / (rho J_p)) (Timoshenko & Young,
+    # torsional vibration of shafts), independent of the tip's mass.  The rod's polar inertia is
+    # lumped on the 17 nodes (second order in the element size: 0.1 % at 16 elements for the
+    # first, 0.5 % for the second), so within 1 %.  Bending and axial modes must not be labelled
+    # torsion; every torsion mode has more than 99 % of its strain energy in twist.
+    s = CMSRSystem(config.load(MODELS / "cantilever_arm.toml"))
+    ma = linear.modal_analysis(s, n_modes=60)
+    L, sec = s.cfg.arm.module_length, s.section
+    c = np.sqrt(sec.GJ / sec.rho_Jp)
+    torsion = [m for m in ma.coupled if m.deformation == "torsion"]
+    assert [m.frequency for m in torsion[:2]] == pytest.approx([c / (4 * L), 3 * c / (4 * L)], rel=0.01)
+    assert all(m.strain["torsion"] > 0.99 for m in torsion)
+    bending = [m for m in ma.coupled if m.deformation == "bending"]
+    assert bending[0].frequency < torsion[0].frequency and all(m.strain["bending"] > 0.9 for m in bending[:4])
+
+
+def test_paper_case_torsion_modes_are_not_symmetric_bending():
+    # at 45 MPa the arms' first torsion pair (1.364 Hz) lies among the bending modes; it has no
+    # place in "symmetric bending" (the paper's frequencies are bending frequencies)
+    ma = linear.modal_analysis(CMSRSystem(config.load(MODELS / "paper_case.toml")))
+    torsion = [m for m in ma.coupled if m.deformation == "torsion"]
+    assert torsion and torsion[0].frequency == pytest.approx(1.364, abs=1e-3)
+    assert not {m.frequency for m in torsion} & {m.frequency for m in ma.symmetric_bending("coupled")}
+    assert not any(m.deformation == "torsion" for m in ma.symmetric_bending("arms"))

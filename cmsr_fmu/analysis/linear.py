@@ -43,10 +43,13 @@ class Mode:
     symmetry: str  # "symmetric" | "antisymmetric" | "mixed"
     component: str  # "base" | "arrays" | "arms"
     tip_direction: str  # dominant direction of the arm tips' motion: "x" | "y" | "z" | "-"
+    deformation: str = "-"  # the backbones' dominant strain: "bending" | "torsion" | "axial" | "-" (no arms)
+    strain: dict[str, float] = field(default_factory=dict)  # fractions of the backbones' modal strain energy
 
     def as_dict(self) -> dict:
         return {"frequency_hz": self.frequency, "energy_fractions": self.energy, "symmetry": self.symmetry,
-                "component": self.component, "tip_direction": self.tip_direction}
+                "component": self.component, "tip_direction": self.tip_direction,
+                "deformation": self.deformation, "backbone_strain_fractions": self.strain}
 
 
 @dataclass
@@ -199,9 +202,29 @@ def classify(system: CMSRSystem, q: np.ndarray, freq: np.ndarray, shapes: np.nda
             direction = "xyz"[int(np.argmax(tip))] if tip.max() > 0 else "-"
         else:
             direction = "-"
+        strain = backbone_strain_fractions(system, q, phi) if system.n_arms else {}
         out.append(Mode(frequency=float(f), shape=phi, energy=frac, symmetry=sym,
-                        component=max(frac, key=frac.get), tip_direction=direction))
+                        component=max(frac, key=frac.get), tip_direction=direction,
+                        deformation=max(strain, key=strain.get) if strain else "-", strain=strain))
     return out
+
+
+def backbone_strain_fractions(system: CMSRSystem, q: np.ndarray, phi: np.ndarray) -> dict[str, float]:
+    """How a mode's backbone strain energy divides into axial, bending and torsion: the second
+    difference of each term along the mode, ``U(q + sφ) + U(q - sφ) - 2 U(q)``, with the
+    quaternions renormalized (the mode is tangent to their unit spheres)."""
+    s = 1e-5 / max(float(np.abs(phi).max()), 1e-300)
+    quats = system.node_dofs[:, 3:7]
+
+    def along(sign: float) -> dict[str, float]:
+        x = q + sign * s * phi
+        x[quats] /= np.linalg.norm(x[quats], axis=1, keepdims=True)
+        return system.backbone_strain_energy_parts(x)
+
+    plus, minus, here = along(1.0), along(-1.0), system.backbone_strain_energy_parts(q)
+    second = {k: max(plus[k] + minus[k] - 2.0 * here[k], 0.0) for k in here}
+    total = sum(second.values())
+    return {k: v / total for k, v in second.items()} if total > 0 else {}
 
 
 # ----- the analyses the paper quotes -----------------------------------------------------------
@@ -229,7 +252,8 @@ class ModalAnalysis:
             eta = slice(s.eta_offset, s.node_offset)
             return [m for m in modes_ if m.symmetry == "symmetric"
                     and np.sum(m.shape[eta][bending] ** 2) > np.sum(m.shape[eta][~bending] ** 2)]
-        return [m for m in modes_ if m.symmetry == "symmetric" and self._bends_in_xz_plane(m)]
+        return [m for m in modes_ if m.symmetry == "symmetric" and m.deformation != "torsion"
+                and self._bends_in_xz_plane(m)]
 
     def _bends_in_xz_plane(self, mode: Mode) -> bool:
         """Arm tips moving in the arms' x-z plane with a z share: along z for straight arms, and

@@ -29,11 +29,12 @@ def cmd_modes(args) -> int:
     cfg = load_config(args)
     _, ma = _analysis(cfg)
     lines = [f"{cfg.name}: {ma.n_rigid} rigid-body modes dropped; coupled elastic modes",
-             f"{'#':>3} {'f [Hz]':>10} {'symmetry':>14} {'component':>10} {'tip':>4}  KE base/arrays/arms"]
+             f"{'#':>3} {'f [Hz]':>10} {'symmetry':>14} {'component':>10} {'tip':>4} {'strain':>8}  "
+             "KE base/arrays/arms"]
     for i, m in enumerate(ma.coupled, 1):
         e = m.energy
-        lines.append(f"{i:>3} {m.frequency:>10.4f} {m.symmetry:>14} {m.component:>10} {m.tip_direction:>4}  "
-                     f"{e['base']:.3f}/{e['arrays']:.3f}/{e['arms']:.3f}")
+        lines.append(f"{i:>3} {m.frequency:>10.4f} {m.symmetry:>14} {m.component:>10} {m.tip_direction:>4} "
+                     f"{m.deformation:>8}  {e['base']:.3f}/{e['arrays']:.3f}/{e['arms']:.3f}")
     d = ma.as_dict()
     lines.append("arms, symmetric bending (free base, arrays rigid) [Hz]: "
                  + ", ".join(f"{f:.4f}" for f in d["arms_symmetric_bending_hz"][:4]))

@@ -106,7 +106,7 @@ def frequencies(cfg: ModelConfig, tensions=None, *, analysis: linear.ModalAnalys
         "arrays_clamped": array_bending_clamped(a)[:2].tolist(),
         "arrays_free_base": [m.frequency for m in a.symmetric_bending("arrays")[:2]],
         "coupled_symmetric": [m.frequency for m in a.coupled if m.symmetry == "symmetric"
-                              and m.tip_direction != "y"][:4],
+                              and m.tip_direction != "y" and m.deformation != "torsion"][:4],
     }
 
 
