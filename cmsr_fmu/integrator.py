@@ -256,19 +256,22 @@ class GeneralizedAlpha:
         if not (h > 0 and np.isfinite(h)):
             raise ValueError(f"step size must be positive and finite, got {h!r}")
         t1 = state.t + h if t_new is None else float(t_new)
-        try:
-            return self._step(state, h, u, t1)
-        except NewtonDivergence:
-            # the modified iteration may stall where Newton converges: retry once with full
-            # Newton (the matrix re-formed at every iteration)
-            self._lu = None
-        try:
-            return self._step(state, h, u, t1, full_newton=True)
-        except NewtonDivergence as exc:
-            self._lu = None
-            if np.isnan(exc.time):  # raised while factorizing: stamp the step's time
-                raise NewtonDivergence(t1, exc.iteration, exc.residual, exc.reason) from None
-            raise
+        # an iterate far off (a diverging step) can overflow or divide by zero in the kernels: the
+        # non-finite correction is detected and reported, so numpy's warnings would only be noise
+        with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+            try:
+                return self._step(state, h, u, t1)
+            except NewtonDivergence:
+                # the modified iteration may stall where Newton converges: retry once with full
+                # Newton (the matrix re-formed at every iteration)
+                self._lu = None
+            try:
+                return self._step(state, h, u, t1, full_newton=True)
+            except NewtonDivergence as exc:
+                self._lu = None
+                if np.isnan(exc.time):  # raised while factorizing: stamp the step's time
+                    raise NewtonDivergence(t1, exc.iteration, exc.residual, exc.reason) from None
+                raise
 
     def _step(self, state: GAState, h: float, u: Any, t1: float, full_newton: bool = False) -> GAState:
         p, sys_ = self.par, self.system

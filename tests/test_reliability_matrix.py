@@ -44,7 +44,7 @@ from .test_fmu_support import CANTILEVER, PAPER, Driver, built_fmu, extracted
 
 REPO = Path(__file__).resolve().parent.parent
 STATUS = {0: "OK", 1: "Warning", 2: "Discard", 3: "Error", 4: "Fatal"}
-FORBIDDEN = ("Traceback", "a bug in cmsr-fmu")
+FORBIDDEN = ("Traceback", "a bug in cmsr-fmu", "RuntimeWarning")
 STILL = {"arm.initial_tip_velocity.z": 0.0}  # the cantilever starts with a tip velocity of 0.2 m/s
 ABSURD = 400.0  # N on the 10 mm cantilever rod: Newton (even the full-Newton retry) cannot follow it in 5 ms,
 RETRY_STEP = 0.00025  # s: it can in 0.25 ms steps, which the solver's halving of a failing step reaches
@@ -631,8 +631,20 @@ def markdown() -> str:
     return "\n".join(rows)
 
 
+def write(path: Path) -> None:
+    """Replace the table between ``<!-- matrix:begin -->`` and ``<!-- matrix:end -->`` in ``path``."""
+    text = path.read_text()
+    begin, end = "<!-- matrix:begin -->", "<!-- matrix:end -->"
+    start, stop = text.index(begin) + len(begin), text.index(end)
+    path.write_text(text[:start] + "\n" + markdown() + "\n" + text[stop:])
+
+
 if __name__ == "__main__":
     import logging
+    import sys
 
     logging.disable(logging.CRITICAL)
-    print(markdown())
+    if sys.argv[1:2] == ["--write"]:
+        write(Path(sys.argv[2]))
+    else:
+        print(markdown())
