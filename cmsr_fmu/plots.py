@@ -36,6 +36,7 @@ import numpy as np
 __all__ = ["plot_history", "plot_sweep", "plot_snapshot", "animate", "simulate_states", "save_states",
            "load_states", "robot_geometry", "read_history", "quantity", "PlotError"]
 
+DPI = 150  # raster figures; a .pdf or .svg file name gives vector output
 STYLE = {
     "font.family": "serif",
     "font.size": 9,
@@ -49,10 +50,11 @@ STYLE = {
     "ytick.right": True,
     "legend.frameon": False,
     "legend.fontsize": 8,
-    "savefig.dpi": 150,
+    "savefig.dpi": DPI,
     "figure.dpi": 100,
 }
 COLORS = ("#1f3b73", "#c0392b", "#2e7d32", "#e67e22", "#6a1b9a", "#00838f")
+LINESTYLES = ("-", "--", ":", "-.")  # with the colors: lines that coincide stay distinguishable
 
 
 class PlotError(ValueError):
@@ -68,14 +70,16 @@ def _figure(figsize):
     return fig
 
 
-def _save(fig, out) -> None:
+def _save(fig, out, dpi: float | None = None) -> None:
+    """Write ``out``: PNG at ``dpi`` (default :data:`DPI`), or vector PDF / SVG by the suffix."""
     if out is not None:
         out = Path(out)
         out.parent.mkdir(parents=True, exist_ok=True)
-        fig.savefig(out, bbox_inches="tight")
+        fig.savefig(out, bbox_inches="tight", dpi=dpi or DPI)
 
 
-def _style():
+def style():
+    """The one figure style of cmsr-fmu (``cmsr plot``, ``snapshot`` and ``paper``), as a context."""
     import matplotlib
 
     return matplotlib.rc_context(STYLE)
@@ -187,7 +191,7 @@ DEFAULT_PANELS = ("arm[*].tip.position.z", "array[*].edge.middle", "base.angular
 
 
 def plot_history(source, vars: Sequence[str] | None = None, out: str | Path | None = None, *,
-                 title: str | None = None, width: float = 6.0, panel_height: float = 1.6):
+                 title: str | None = None, width: float = 6.0, panel_height: float = 1.6, dpi: float | None = None):
     """Stacked time histories: one panel per entry of ``vars`` (each a comma-separated list of
     output names, ``*`` as wildcard, e.g. ``"arm[*].tip.position.z"``), sharing the time axis.
     ``source`` is a CSV path, a ``SimulationResult`` or ``(names, time, values)``.  Default
@@ -212,7 +216,7 @@ def plot_history(source, vars: Sequence[str] | None = None, out: str | Path | No
     if not panels:
         raise PlotError("nothing to plot: give --vars")
     col = {n: i for i, n in enumerate(names)}
-    with _style():
+    with style():
         fig = _figure((width, panel_height * len(panels) + 0.6))
         axes = fig.subplots(len(panels), 1, sharex=True, squeeze=False)[:, 0]
         for ax, group in zip(axes, panels, strict=True):
@@ -221,8 +225,10 @@ def plot_history(source, vars: Sequence[str] | None = None, out: str | Path | No
             scale, unit = _length_scale(units[0], data) if len(units) == 1 else (1.0, ", ".join(units))
             ax.cmsr_scale = scale
             for j, n in enumerate(group):
-                ax.plot(t, scale * values[:, col[n]], color=COLORS[j % len(COLORS)], label=_legend_label(n, group),
-                        gid=n)
+                ax.plot(t, scale * values[:, col[n]], color=COLORS[j % len(COLORS)],
+                        ls=LINESTYLES[j % len(LINESTYLES)], label=_legend_label(n, group), gid=n)
+            if _spans_decades(data):  # e.g. energies: the small parts stay visible next to the large
+                ax.set_yscale("log")
             ax.set_ylabel(f"{_capital(_common_label(group))}\n({_unit_text(unit)})")
             if len(group) > 1:
                 ax.legend(loc="lower right", bbox_to_anchor=(1.0, 1.0), ncol=min(len(group), 4), borderaxespad=0.1,
@@ -233,8 +239,16 @@ def plot_history(source, vars: Sequence[str] | None = None, out: str | Path | No
             fig.suptitle(title)
         fig.align_ylabels(axes)
         fig.tight_layout()
-        _save(fig, out)
+        _save(fig, out, dpi)
     return fig
+
+
+def _spans_decades(data: np.ndarray, decades: float = 2.0) -> bool:
+    """Several non-negative curves whose typical sizes differ by more than ``decades``."""
+    if data.shape[1] < 2 or np.any(data < 0) or not np.all(np.isfinite(data)):
+        return False
+    typical = np.max(data, axis=0)
+    return bool(typical.min() > 0 and typical.max() / typical.min() > 10.0**decades)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -287,7 +301,8 @@ def _latest(rows):
 
 
 def plot_sweep(source, x: str | None = None, y: str | None = None, metrics: Sequence[str] | None = None,
-               out: str | Path | None = None, *, title: str | None = None, width: float = 5.0):
+               out: str | Path | None = None, *, title: str | None = None, width: float = 5.0,
+               dpi: float | None = None):
     """Metric(s) versus a swept parameter (stacked panels, the paper's Fig. 18), or with ``y``
     a heat map per metric over two parameters.
 
@@ -315,7 +330,7 @@ def plot_sweep(source, x: str | None = None, y: str | None = None, metrics: Sequ
     if missing:
         raise PlotError(f"--metric {', '.join(missing)}: not in the sweep file")
     num = lambda r, k: float(r[k]) if isinstance(r.get(k), (int, float)) else math.nan  # noqa: E731
-    with _style():
+    with style():
         if y is None:
             fig = _sweep_lines(rows, params, x, metrics, num, width)
         else:
@@ -323,7 +338,7 @@ def plot_sweep(source, x: str | None = None, y: str | None = None, metrics: Sequ
         if title:
             fig.axes[0].set_title(title)
         fig.tight_layout()
-        _save(fig, out)
+        _save(fig, out, dpi)
     return fig
 
 
@@ -574,43 +589,63 @@ def _setup_axes(ax, lo, hi, view) -> None:
 
     for axis in (ax.xaxis, ax.yaxis, ax.zaxis):
         axis.set_major_locator(MaxNLocator(4))
-    ax.set_xlabel("x (m)", labelpad=-4)
-    ax.set_ylabel("y (m)", labelpad=-4)
-    ax.set_zlabel("z (m)", labelpad=-4)
-    ax.tick_params(labelsize=6, pad=-2)
+    ax.set_xlabel("x (m)", labelpad=2)
+    ax.set_ylabel("y (m)", labelpad=2)
+    ax.set_zlabel("z (m)", labelpad=2)
+    ax.tick_params(labelsize=6, pad=0)
     for axis in (ax.xaxis, ax.yaxis, ax.zaxis):
         axis.pane.set_facecolor((0.97, 0.97, 0.97, 1.0))
 
 
-def plot_snapshot(cfg, states: Sequence[tuple[float, np.ndarray]], magnify: float = 1.0,
+def auto_magnification(system, states: Sequence[tuple[float, np.ndarray]], visible: float = 0.1) -> float:
+    """The factor that draws the largest array deflection of ``states`` as ``visible`` times the
+    array span (1 if it is that large already, or there are no arrays), rounded to 1, 2 or 5 x 10^k."""
+    if not system.n_arrays:
+        return 1.0
+    largest = max(float(np.abs(system.edge_deflections(q)).max()) for _, q in states)
+    wanted = visible * system.cfg.array.length / largest if largest > 0 else 1.0
+    if wanted <= 1.0:
+        return 1.0
+    power = 10.0 ** math.floor(math.log10(wanted))
+    return max(m * power for m in (1.0, 2.0, 5.0) if m * power <= wanted)
+
+
+def _grid(n: int) -> int:
+    """Columns for ``n`` panels, leaving no empty cell where that is possible (up to 3 a row)."""
+    return n if n <= 3 else (3 if n % 3 == 0 else 2 if n % 2 == 0 else 3)
+
+
+def plot_snapshot(cfg, states: Sequence[tuple[float, np.ndarray]], magnify: float | None = None,
                   out: str | Path | None = None, *, view: tuple[float, float] = (24.0, -28.0),
-                  columns: int | None = None, panel_size: float = 4.2):
+                  columns: int | None = None, panel_size: float = 4.2, dpi: float | None = None):
     """3D views of the robot at each ``(t, q)`` of ``states``, one panel per time, common axes.
-    The arrays' deflection is multiplied by ``magnify`` (noted in the panel titles)."""
+    The arrays' deflection is multiplied by ``magnify`` (default: :func:`auto_magnification`;
+    noted in the panel titles)."""
     from cmsr_fmu.system import CMSRSystem
 
     if not states:
         raise PlotError("no states to draw")
     system = CMSRSystem(cfg)
+    magnify = auto_magnification(system, states) if magnify is None else magnify
     geos = [robot_geometry(system, q, magnify) for _, q in states]
     lo, hi = _bounds(geos)
     n = len(states)
-    cols = columns or min(n, 2)
+    cols = columns or _grid(n)
     rows = math.ceil(n / cols)
     note = f" (arrays x{magnify:g})" if system.n_arrays and magnify != 1 else ""
-    with _style():
+    with style():
         fig = _figure((panel_size * cols, panel_size * rows * 0.75))
         for i, ((t, _), geo) in enumerate(zip(states, geos, strict=True)):
             ax = fig.add_subplot(rows, cols, i + 1, projection="3d", computed_zorder=False)
             _draw_robot(ax, geo, cfg)
             _setup_axes(ax, lo, hi, view)
             ax.set_title(f"t = {t:g} s{note}")
-        fig.subplots_adjust(left=0.0, right=1.0, bottom=0.02, top=0.95, wspace=0.0, hspace=0.05)
-        _save(fig, out)
+        fig.subplots_adjust(left=0.02, right=0.98, bottom=0.03, top=0.95, wspace=0.05, hspace=0.08)
+        _save(fig, out, dpi)
     return fig
 
 
-def animate(cfg, states: Sequence[tuple[float, np.ndarray]], out: str | Path, magnify: float = 1.0, *,
+def animate(cfg, states: Sequence[tuple[float, np.ndarray]], out: str | Path, magnify: float | None = None, *,
             fps: float = 10.0, view: tuple[float, float] = (24.0, -28.0), size: float = 4.5) -> int:
     """An animated GIF, one frame per state (common axes); returns the number of frames."""
     from PIL import Image
@@ -620,11 +655,12 @@ def animate(cfg, states: Sequence[tuple[float, np.ndarray]], out: str | Path, ma
     if not states:
         raise PlotError("no states to animate")
     system = CMSRSystem(cfg)
+    magnify = auto_magnification(system, states) if magnify is None else magnify
     geos = [robot_geometry(system, q, magnify) for _, q in states]
     lo, hi = _bounds(geos)
     note = f" (arrays x{magnify:g})" if system.n_arrays and magnify != 1 else ""
     frames = []
-    with _style():
+    with style():
         for (t, _), geo in zip(states, geos, strict=True):
             fig = _figure((size, size * 0.85))
             ax = fig.add_subplot(1, 1, 1, projection="3d", computed_zorder=False)

@@ -226,3 +226,34 @@ def test_cli_snapshot_of_a_model_and_of_its_csv(tmp_path, capsys):
     assert main(["snapshot", str(csv_path), "--model", str(CANTILEVER), "--set", "solver.step=0.01", "--set",
                  "arm.backbone.E=90e6", "--times", "0.2", "--out", str(tmp_path / "d.png"), "--quiet"]) == 0
     assert "is this the model" in capsys.readouterr().err
+
+
+def test_coinciding_lines_stay_distinguishable_and_small_energies_visible(tmp_path):
+    # case (a): the two arms move identically, so their tip curves coincide; each must have its
+    # own line style.  Energies spanning decades get a log axis (the small shares stay visible).
+    from cmsr_fmu import plots
+
+    t = np.linspace(0.0, 1.0, 11)
+    names = ["arm[1].tip.position.z", "arm[2].tip.position.z", "energy.arms.kinetic", "energy.arrays.kinetic"]
+    values = np.column_stack([np.sin(t), np.sin(t), 10.0 + t, 1e-4 * (1.0 + t)])
+    fig = plots.plot_history((names, t, values), vars=["arm[*].tip.position.z", "energy.arms.*,energy.arrays.*"],
+                             out=tmp_path / "h.svg")
+    tips, energy = fig.axes
+    assert len({line.get_linestyle() for line in tips.lines}) == 2
+    assert energy.get_yscale() == "log" and tips.get_yscale() == "linear"
+    assert (tmp_path / "h.svg").read_text().lstrip().startswith("<?xml")  # vector output by the suffix
+
+
+def test_snapshot_magnifies_the_arrays_automatically():
+    from cmsr_fmu import config, plots
+    from cmsr_fmu.system import CMSRSystem
+
+    cfg = config.load(MODELS / "paper_case.toml")
+    system = CMSRSystem(cfg)
+    q = system.initial_positions()
+    q[system.eta_offset] = 0.01  # a small first-mode deflection of array 1
+    k = plots.auto_magnification(system, [(0.0, q)])
+    largest = np.abs(system.edge_deflections(q)).max()
+    assert k * largest <= 0.1 * cfg.array.length < 2.5 * k * largest  # 1-2-5 rounding below a tenth of the span
+    assert plots.auto_magnification(system, [(0.0, system.initial_positions())]) == 1.0
+    assert plots._grid(3) == 3 and plots._grid(4) == 2 and plots._grid(6) == 3

@@ -10,6 +10,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..plots import DPI
 from .options import (
     EXIT_FAILED,
     EXIT_OK,
@@ -24,6 +25,7 @@ from .options import (
 )
 
 PICTURES = (".png", ".pdf", ".svg")
+
 
 
 def _sweep_mod():
@@ -136,9 +138,9 @@ def cmd_plot(args) -> int:
                 raise plots.PlotError(f"--sweep {text!r}: expected x=KEY or y=KEY")
             axes[axis] = key
         plots.plot_sweep(path, x=axes.get("x"), y=axes.get("y"), metrics=args.metric or None, out=out,
-                         title=args.title)
+                         title=args.title, dpi=args.dpi)
     else:
-        plots.plot_history(path, vars=args.vars or None, out=out, title=args.title)
+        plots.plot_history(path, vars=args.vars or None, out=out, title=args.title, dpi=args.dpi)
     print(f"wrote {out}")
     return EXIT_OK
 
@@ -199,8 +201,7 @@ def cmd_snapshot(args) -> int:
 
     src = Path(args.source) if args.source else None
     times = parse_times(args.times) if args.times else None
-    if args.magnify < 0:
-        raise plots.PlotError(f"--magnify {args.magnify}: must be >= 0")
+    magnify = None if args.magnify == "auto" else _magnification(args.magnify)
     view = _view(args.view)
     if args.output:
         check_output("--output", args.output, PICTURES)
@@ -252,12 +253,24 @@ def cmd_snapshot(args) -> int:
         print(f"wrote {args.save_states} ({len(states)} states)")
     if args.output or not args.animate:
         out = args.output or "results/snapshot.png"
-        plots.plot_snapshot(cfg, states, magnify=args.magnify, out=out, view=view, columns=args.columns)
+        plots.plot_snapshot(cfg, states, magnify=magnify, out=out, view=view, columns=args.columns, dpi=args.dpi)
         print(f"wrote {out} ({len(states)} views)")
     if args.animate:
-        n = plots.animate(cfg, states, args.animate, magnify=args.magnify, fps=args.fps, view=view)
+        n = plots.animate(cfg, states, args.animate, magnify=magnify, fps=args.fps, view=view)
         print(f"wrote {args.animate} ({n} frames)")
     return EXIT_OK
+
+
+def _magnification(text: str) -> float:
+    from ..plots import PlotError
+
+    try:
+        k = float(text)
+    except ValueError:
+        raise PlotError(f"--magnify {text!r}: expected a number >= 0 or 'auto'") from None
+    if not (k >= 0 and np.isfinite(k)):
+        raise PlotError(f"--magnify {text}: must be a finite number >= 0 (or 'auto')")
+    return k
 
 
 def _view(text: str) -> tuple[float, float]:
@@ -384,6 +397,8 @@ def register(sub) -> None:
     p.add_argument("--metric", action="append", default=[], metavar="NAME",
                    help="sweep metric to plot (repeatable: one panel each)")
     p.add_argument("--title", default=None, help="figure title")
+    p.add_argument("--dpi", type=float, default=None,
+                   help=f"resolution of a PNG (default: {DPI:g}); .pdf and .svg are vector")
     add_output_arg(p, None, "picture file, .png, .pdf or .svg (default: RESULT with .png)")
     p.set_defaults(execute=cmd_plot)
 
@@ -397,8 +412,11 @@ def register(sub) -> None:
     p.add_argument("--model", default=None, help="model file of a results CSV")
     p.add_argument("--times", nargs="+", default=None, metavar="T",
                    help="times in s (numbers or START:STOP:N; default: 4 over the run)")
-    p.add_argument("--magnify", type=float, default=1.0, metavar="K",
-                   help="multiply the arrays' deflection by K (default: %(default)s)")
+    p.add_argument("--magnify", default="auto", metavar="K",
+                   help="multiply the arrays' deflection by K; 'auto' (default) draws the largest deflection as "
+                        "a tenth of the span, rounded to 1, 2 or 5 x 10^k")
+    p.add_argument("--dpi", type=float, default=None,
+                   help=f"resolution of a PNG (default: {DPI:g}); .pdf and .svg are vector")
     add_output_arg(p, None, "picture file, .png, .pdf or .svg (default: results/snapshot.png unless --animate)")
     p.add_argument("--animate", default=None, metavar="OUT.gif", help="write an animated GIF, one frame per time")
     p.add_argument("--fps", type=float, default=10.0, help="frames per second of --animate (default: %(default)s)")

@@ -31,6 +31,7 @@ import scipy.linalg as sla
 from .. import config as config_mod
 from ..analysis import linear
 from ..config import ModelConfig
+from ..plots import COLORS, DPI, style
 from ..simulation import Simulation, SimulationResult
 from ..system import CMSRSystem
 
@@ -49,7 +50,8 @@ TENSION_50N = 50.0  # N, the paper's constant cable tension (Fig. 19)
 TENSION_50N_CABLE = 0  # cable index within an arm: module 1 (j // 4 = 0), hole c = 0 at +z
 WINDOW = 100.0  # s, time span of Figs. 14-17 and 19 over which the amplitude is taken
 OUTPUT_INTERVAL = 0.025  # s (80 samples per array period: the sampled peak is within 0.1 %)
-SWEEP_E = (30e6, 36e6, 40e6, 45e6, 48e6, 52e6, 56e6, 65e6, 80e6, 100e6, 120e6, 150e6)  # Pa, Figs. 17-18
+# Pa, Figs. 17-18: dense where the arms' f2 meets the arrays' f1 (45-50 MPa), to resolve the peak
+SWEEP_E = (30e6, 36e6, 40e6, 42e6, 45e6, 46.5e6, 47e6, 48e6, 50e6, 52e6, 56e6, 65e6, 80e6, 100e6, 120e6, 150e6)
 QUICK_STOP = 1.0  # s, simulated time per run with quick=True
 QUICK_SWEEP_E = (45e6, 60e6, 120e6)
 E_MAIN, E_STIFF = 45e6, 120e6
@@ -290,17 +292,18 @@ def _tips_figure(plt, res: SimulationResult, title: str, n_arms: int):
 
 
 def _edge_panel(ax, time: np.ndarray, edge_mm: np.ndarray, linear_mm: np.ndarray, title: str) -> None:
-    """One panel of array edge deflection: the nonlinear run and the linear (all modes) response."""
-    ax.plot(time, edge_mm, lw=0.8, label="nonlinear")
-    ax.plot(time, linear_mm, lw=0.6, alpha=0.7, label="linear (all modes)")
+    """One panel of array edge deflection: the nonlinear run and the linear (all modes) response;
+    the legend sits outside the axes so that it never hides a peak."""
+    ax.plot(time, edge_mm, lw=0.8, color=COLORS[0], label="nonlinear")
+    ax.plot(time, linear_mm, lw=0.7, ls="--", color=COLORS[1], label="linear (all modes)")
     ax.set(ylabel="edge deflection (mm)", title=title)
-    ax.legend(loc="upper right")
+    ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0))
     ax.grid(alpha=0.3)
 
 
 def _save(fig, plt, out: Path, stem: str, cols: Mapping[str, np.ndarray]) -> None:
     fig.tight_layout()
-    fig.savefig(out / f"{stem}.png", dpi=110)
+    fig.savefig(out / f"{stem}.png", dpi=DPI)
     plt.close(fig)
     _write_csv(out / f"{stem}.csv", cols)
 
@@ -376,8 +379,8 @@ class _Study:
             cols[f"edge_linear_mm@{_mpa(E)}"] = lin
             amps[E] = (float(np.abs(e).max()), float(np.abs(lin).max()))
             paper = PAPER["edge_amplitude_mm_45MPa" if E == E_MAIN else "edge_amplitude_mm_120MPa"]
-            _edge_panel(ax[k], res.time, e, lin,
-                        f"Fig. 14({'ab'[k]}) E = {E / 1e6:g} MPa: amplitude {amps[E][0]:.1f} mm (paper {paper} mm)")
+            _edge_panel(ax[k], res.time, e, lin, f"Fig. 14({'ab'[k]}) E = {E / 1e6:g} MPa: amplitude "
+                                                 f"{amps[E][0]:.1f} mm (the paper prints {paper} mm)")
         ax[1].set_xlabel("t (s)")
         self.save(fig, "fig14_edge_vibration", cols)
         self.summary["edge_amplitude_mm"] = {_mpa(E): {"nonlinear": a[0], "linear": a[1]} for E, a in amps.items()}
@@ -487,11 +490,12 @@ def reproduce(out_dir: str | Path, *, quick: bool = False, progress: bool = True
               sweep_E: Sequence[float] | None = None, cache_dir: str | Path | None = None) -> dict:
     """Regenerate every figure/table file (see :data:`FIGURES`, :data:`TABLES`) in ``out_dir``;
     returns (and writes as ``summary.json``) the numbers quoted in docs/paper_reproduction.md."""
-    study = _Study(out_dir, quick, progress, sweep_E, cache_dir)
-    study.table4()
-    case_a = study.cases_a_and_b()
-    stiff = study.edge_vibration(case_a)
-    study.energies(case_a, stiff)
-    study.modulus_sweep()
-    study.tension_case(case_a)
-    return study.finish()
+    with style():  # the figures' style is that of cmsr plot / snapshot
+        study = _Study(out_dir, quick, progress, sweep_E, cache_dir)
+        study.table4()
+        case_a = study.cases_a_and_b()
+        stiff = study.edge_vibration(case_a)
+        study.energies(case_a, stiff)
+        study.modulus_sweep()
+        study.tension_case(case_a)
+        return study.finish()
