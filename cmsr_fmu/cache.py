@@ -1,4 +1,4 @@
-"""The user's own cache directory of cmsr-fmu (built FMUs for sweeps, and other derived files).
+"""The user's own cache directory of cmsr-fmu (built FMUs for sweeps, plate modes).
 
 Location, first that applies: ``$CMSR_FMU_CACHE``; ``$XDG_CACHE_HOME/cmsr-fmu``;
 ``%LOCALAPPDATA%/cmsr-fmu/Cache`` on Windows; ``~/Library/Caches/cmsr-fmu`` on macOS;
@@ -12,11 +12,18 @@ never see a half-written entry; each user of the cache verifies an entry's conte
 from __future__ import annotations
 
 import hashlib
+import json
 import os
+import shutil
 import stat
 import sys
 import tempfile
+import zipfile
+from collections.abc import Callable, Mapping
 from pathlib import Path
+from typing import Any
+
+import numpy as np
 
 ENV_VAR = "CMSR_FMU_CACHE"
 
@@ -75,3 +82,34 @@ def file_digest(path: str | Path) -> str:
         for chunk in iter(lambda: f.read(1 << 20), b""):
             digest.update(chunk)
     return digest.hexdigest()
+
+
+def cached_arrays(kind: str, key: Mapping[str, Any], compute: Callable[[], Mapping[str, np.ndarray]]
+                  ) -> dict[str, np.ndarray]:
+    """Arrays computed by ``compute()`` for ``key`` (JSON-able), kept across processes in
+    ``cache_dir(kind)/<sha256 of key>.npz``.  An entry is used only if it holds exactly this key
+    (read with ``allow_pickle=False``); a missing, damaged or foreign entry is recomputed and
+    replaced.  If the cache folder cannot be used safely, the arrays are computed and not kept."""
+    text = json.dumps(key, sort_keys=True)
+    name = hashlib.sha256(text.encode()).hexdigest() + ".npz"
+    try:
+        folder = cache_dir(kind)
+    except OSError:
+        return dict(compute())
+    entry = folder / name
+    try:
+        with np.load(entry, allow_pickle=False) as data:
+            if str(data["__key__"]) == text:
+                return {k: data[k] for k in data.files if k != "__key__"}
+    except (OSError, KeyError, ValueError, zipfile.BadZipFile, EOFError):
+        pass
+    arrays = dict(compute())
+    work = private_workdir(kind)
+    try:
+        np.savez(work / name, __key__=np.array(text), **arrays)
+        os.replace(work / name, entry)
+    except OSError:
+        pass
+    finally:
+        shutil.rmtree(work, ignore_errors=True)
+    return arrays

@@ -20,6 +20,7 @@ from .config import ModelConfig
 from .integrator import GAState, GeneralizedAlpha, NewtonDivergence, StepInfo
 from .outputs import XYZ, output_groups, output_names, output_values
 from .system import CMSRSystem, Inputs
+from .threads import single_threaded
 
 __all__ = ["Simulation", "SimulationResult", "NewtonDivergence", "InputError", "StateError", "output_names"]
 
@@ -88,6 +89,7 @@ class Simulation:
     state before the call.
     """
 
+    @single_threaded
     def __init__(self, cfg: ModelConfig, *, t0: float = 0.0):
         self.cfg = cfg
         self.system = CMSRSystem(cfg)
@@ -155,6 +157,7 @@ class Simulation:
         return XYZ[int(index[0])]
 
     # ----- time stepping --------------------------------------------------------------------
+    @single_threaded
     def advance(self, t_end: float, *, max_step: float | None = None) -> None:
         """Integrate to ``t_end`` with the current inputs."""
         h_max = self.cfg.solver.step if max_step is None else max_step

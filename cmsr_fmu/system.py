@@ -10,15 +10,17 @@ assembled sparse, so a step costs O(number of elements).
 
 from __future__ import annotations
 
+import hashlib
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from functools import lru_cache
+from pathlib import Path
 
 import numpy as np
 import scipy.sparse as sp
 
+from . import cache, plate
 from . import constraints as con
-from . import plate
 from .components import backbone as bb
 from .components import base as base_body
 from .components import bodies, cables
@@ -137,10 +139,24 @@ def _constraint_product(c: ConstraintGroup, weights: np.ndarray, subscripts: str
 @lru_cache(maxsize=16)
 def _clamped_modes(ac: ArrayConfig) -> plate.PlateModes:
     """Plate modes depend only on the (frozen, hashable) array section of the config: computed
-    once per distinct array, shared by every system built from it (e.g. the held-base copy)."""
-    return plate.clamped_plate_modes(length=ac.length, width=ac.width, thickness=ac.thickness, density=ac.density,
-                                     modulus=ac.E, poisson=ac.nu, n_span=ac.elements_span,
-                                     n_chord=ac.elements_chord, n_modes=ac.n_modes)
+    once per distinct array and process (shared by every system built from it, e.g. the
+    held-base copy) and kept across processes in the user cache, keyed by the plate's values
+    and the plate code (a second FMU start does not solve the plate again)."""
+    kw = dict(length=ac.length, width=ac.width, thickness=ac.thickness, density=ac.density, modulus=ac.E,
+              poisson=ac.nu, n_span=ac.elements_span, n_chord=ac.elements_chord, n_modes=ac.n_modes)
+
+    def solve() -> dict[str, np.ndarray]:
+        modes = plate.clamped_plate_modes(**kw)
+        return {"frequencies": modes.frequencies, "shapes": modes.shapes}
+
+    key = {"plate": kw, "code": _PLATE_CODE}
+    arrays = cache.cached_arrays("plate-modes", key, solve)
+    return plate.PlateModes(frequencies=arrays["frequencies"], length=ac.length, width=ac.width,
+                            thickness=ac.thickness, density=ac.density, modulus=ac.E, poisson=ac.nu,
+                            n_span=ac.elements_span, n_chord=ac.elements_chord, shapes=arrays["shapes"])
+
+
+_PLATE_CODE = hashlib.sha256(Path(plate.__file__).read_bytes()).hexdigest()[:16]
 
 
 @dataclass(frozen=True)

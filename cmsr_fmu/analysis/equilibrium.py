@@ -18,6 +18,7 @@ import scipy.sparse.linalg as spla
 from ..config import replace
 from ..rotations import G_matrix
 from ..system import CMSRSystem, Inputs
+from ..threads import single_threaded
 
 
 class EquilibriumError(RuntimeError):
@@ -47,6 +48,7 @@ def held_base_system(system: CMSRSystem) -> CMSRSystem:
     return held
 
 
+@single_threaded
 def solve_equilibrium(system: CMSRSystem, u: Inputs, *, q0: np.ndarray | None = None, load_steps: int = 1,
                       tolerance: float = 1e-11, max_iterations: int = 30, max_bisections: int = 8) -> Equilibrium:
     """Static equilibrium of ``system`` under inputs ``u`` (and its dead loads), base held.

@@ -17,6 +17,7 @@ import scipy.linalg as sla
 
 from ..rotations import quat_mul
 from ..system import CMSRSystem, Inputs
+from ..threads import single_threaded
 from .equilibrium import solve_equilibrium
 
 RIGID_TOL_HZ = 1e-4  # |f| below this is a rigid-body (zero) mode
@@ -280,6 +281,7 @@ def _elastic(system, point, basis, symmetric):
     return classify(system, point.q, freq[keep], shapes[:, keep], symmetric), int(np.sum(~keep))
 
 
+@single_threaded
 def modal_analysis(system: CMSRSystem, u: Inputs | None = None, *, n_modes: int = 24,
                    point: OperatingPoint | None = None) -> ModalAnalysis:
     """Equilibrium, linearization and the three modal analyses of the paper's Sec. 4."""

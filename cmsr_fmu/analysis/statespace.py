@@ -73,6 +73,7 @@ from ..outputs import output_groups, output_names, output_table
 from ..outputs import output_values as all_output_values
 from ..rotations import E_matrix, G_matrix
 from ..system import CMSRSystem
+from ..threads import single_threaded
 from ..variables import input_variables
 from . import linear
 from .equilibrium import EquilibriumError
@@ -410,6 +411,7 @@ def _modal_basis(M, K, rigid_z: np.ndarray | None) -> tuple[np.ndarray, np.ndarr
 
 
 # ------------------------------------------------------------------------------------------------
+@single_threaded
 def linearize(cfg: ModelConfig, *, tensions=None, n_modes: int | None = None, load_steps: int = 4,
               system: CMSRSystem | None = None) -> StateSpace:
     """The linear state-space plant about the static equilibrium under constant ``tensions``
