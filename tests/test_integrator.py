@@ -58,7 +58,7 @@ def run(h, t_end, rho_inf, theta0=1.0):
     return st
 
 
-@pytest.mark.parametrize("rho_inf", [0.6, 0.9, 1.0])
+@pytest.mark.parametrize("rho_inf", [0.0, 0.3, 0.6, 0.9, 1.0])
 def test_second_order_in_q_and_lambda(rho_inf):
     # Arnold & Brüls (2007) prove global order 2 in q, v and λ; the log-log slope of the error
     # over h = 8..1 ms must be 2 within 0.2 (asymptotic regime, 4 points).
