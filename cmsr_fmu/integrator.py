@@ -179,9 +179,9 @@ class GeneralizedAlpha:
         sol = self._lu.solve(np.concatenate([bh2 * load_jump, np.zeros(2 * sys_.n_c)]))
         jump = (1.0 - p.alpha_m) / ((1.0 - p.alpha_f) * bh2) * sol[: sys_.n_q]
         momentum = state.momentum
-        if momentum is not None:
-            rate_jump = sys_.external_momentum_rate(state.q, u_new) - sys_.external_momentum_rate(state.q, u_old)
-            momentum = momentum + np.array([np.zeros(6), rate_jump, rate_jump])
+        if momentum is not None:  # the momentum's recurrences restart from the new external rate
+            rate = sys_.external_momentum_rate(state.q, u_new)
+            momentum = np.array([momentum[0], rate, rate])
         return GAState(t=state.t, q=state.q, v=state.v, dv=state.dv + jump, a=state.a + jump,
                        lam=state.lam + sol[sys_.n_q:sys_.n_q + sys_.n_c] / bh2, momentum=momentum)
 

@@ -23,7 +23,8 @@ sys.path.insert(0, str(HERE.parent))  # run from a checkout without installing
 
 def measure(model: Path, fmu: Path, steps: int = 200, step: float = 0.005,
             tension_value: float = 0.2) -> dict[str, float]:
-    """Seconds per step: ``fmu``, ``direct`` and the ``overhead`` (their difference)."""
+    """Seconds per step: ``fmu``, ``direct`` and the ``overhead`` (their difference); ``difference``:
+    the largest difference of the two sides' final outputs (they do the same work: 0)."""
     import numpy as np
     from fmpy import extract, read_model_description
     from fmpy.fmi2 import FMU2Slave
@@ -59,9 +60,10 @@ def measure(model: Path, fmu: Path, steps: int = 200, step: float = 0.005,
         direct_time += time.perf_counter() - middle
     fmu_time /= steps
     direct_time /= steps
+    difference = float(np.max(np.abs(np.array(slave.getReal(outputs)) - sim.output_vector())))
     slave.terminate()
     slave.freeInstance()
-    return {"fmu": fmu_time, "direct": direct_time, "overhead": fmu_time - direct_time}
+    return {"fmu": fmu_time, "direct": direct_time, "overhead": fmu_time - direct_time, "difference": difference}
 
 
 def main(argv: list[str] | None = None) -> int:

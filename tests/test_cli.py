@@ -64,8 +64,8 @@ def test_modes_beating_design_json():
     assert {"epsilon", "gamma", "period_s", "energy_fraction", "verdict", "edge_amplitude_m"} <= set(pair)
     p = run_cli("design", str(MODELS / "paper_case.toml"), "--vary", "arm.backbone.E=45e6:120e6:2", "--json")
     d = json.loads(p.stdout)
-    # the paper's 45 vs 120 MPa (at 120 MPa a higher arm mode near the arrays' 3.1 Hz gives a weak exchange)
-    assert [r["verdict"] for r in d["rows"]] == ["beating", "weak exchange"]
+    # the paper: obvious beating at 45 MPa, none at 120 MPa (50.0 vs 8.8 mm)
+    assert d["rows"][0]["verdict"] == "beating" and d["rows"][1]["verdict"] != "beating"
     assert d["avoided"] == [120e6]
 
 

@@ -322,7 +322,8 @@ def test_overhead_example_measures_both_sides():
     finally:
         sys.path.remove(str(EXAMPLES))
     r = fmu_overhead.measure(CANTILEVER, built_fmu(CANTILEVER), steps=3)
-    assert r["fmu"] > 0 and r["direct"] > 0
+    assert r["difference"] == 0.0  # both sides computed the same steps, bit for bit
+    assert r["fmu"] > 0 and r["direct"] > 0 and r["overhead"] == r["fmu"] - r["direct"]
 
 
 # ----- failures ---------------------------------------------------------------------------------------

@@ -61,7 +61,7 @@ def test_init_registers_variables_and_builds_nothing():
 
 def test_parameters_take_effect_on_leaving_initialization_mode():
     s = Slave(start_values={"arm.backbone.E": 120e6, "base.inertia.z": 400.0}, initialize=False)
-    assert s.slave._sim is None or not s.slave._initialized
+    assert s.slave._sim is None and not s.slave._initialized  # setting values builds nothing
     s.slave.exit_initialization_mode()
     cfg = s.slave._sim.cfg
     assert cfg.arm.backbone.E == 120e6 and cfg.base.inertia == (384.0, 384.0, 400.0)

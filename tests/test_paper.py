@@ -40,8 +40,7 @@ def test_arm_frequencies_50N(cfg):
     a = paper.modal(cfg, T)
     assert a.n_rigid == 6  # the base-norm multiplier fix: no spurious negative rigid modes
     f = [m.frequency for m in a.symmetric_bending("arms")[:2]]
-    assert printed(f[1]) == 0.47
-    assert printed(f[0]) == 0.10  # paper: 0.11 (not reproduced)
+    assert printed(f[1]) == 0.47  # the paper's f1 = 0.11 Hz is not reproduced: see the regression pins below
     # the arms bend toward +z, mirror-symmetrically
     s = a.point.system
     tips = np.array([a.point.q[s.tip_dofs(k)[:3]] for k in range(2)])
@@ -122,3 +121,12 @@ def test_quick_values_are_physical(quick_run):
     # the linear and nonlinear early responses agree roughly (same initial velocity)
     f14 = paper.read_csv(out / "fig14_edge_vibration.csv")
     assert np.corrcoef(f14["edge_mm@45MPa"], f14["edge_linear_mm@45MPa"])[0, 1] > 0.8
+
+
+# ----- regression pins of our model (not references) -------------------------------------------------
+# Values of this code's own output that no independent source gives; they only flag a change of the
+# model to be explained in docs/paper_reproduction.md, and are kept apart from the tests above.
+def test_regression_pin_first_arm_frequency_under_50N(cfg):
+    a = paper.modal(cfg, paper.tension_table(cfg))
+    f1 = a.symmetric_bending("arms")[0].frequency
+    assert f1 == pytest.approx(0.1006, abs=5e-4)  # our model: 0.1006 Hz; the paper prints 0.11

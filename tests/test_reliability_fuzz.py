@@ -232,11 +232,15 @@ def momentum_checks(names: list[str], rows: np.ndarray, boundaries: list[int], s
     return problems
 
 
-# Generalized-alpha keeps the momenta of this nonlinear (floating frame, quaternion) model only to
-# O(h) after an input jump and O(h^2) in free motion.  Measured over the examples below (h <= 10
-# ms): drift / part momentum <= 2.2e-3 (linear), 6e-4 (angular).  A missing reaction force gives a
-# drift of the order of the part momenta themselves (ratio ~ 1).
-MOMENTUM_REL = 2e-2
+# The momentum projection (docs/solver.md) keeps the momenta exact to round-off over segments
+# without base loads: drift / part momentum at round-off (1e-12 of the scale leaves a margin for
+# the sums over many nodes).  A missing reaction force gives a drift of the order of the part
+# momenta themselves (ratio ~ 1).
+MOMENTUM_REL = 1e-12
+# Every run either completes or ends in the documented divergence; most must complete, else the
+# fuzz would pass while testing nothing (measured: all complete).
+OUTCOMES: dict[str, list[str]] = {"api": [], "fmu": []}
+MIN_COMPLETED = 0.8
 
 
 # ----- strategies ----------------------------------------------------------------------------------
@@ -387,6 +391,7 @@ def test_api_random_models_and_inputs(run):
         result = run_api(over, segs)
         assert time.perf_counter() - start < RUN_LIMIT
     event(result["outcome"])
+    OUTCOMES["api"].append(result["outcome"])
 
 
 # ----- the FMU fuzz --------------------------------------------------------------------------------
@@ -468,6 +473,17 @@ def test_fmu_random_parameters_and_inputs(run):
         result = run_fmu(over, segs, steps)
         assert time.perf_counter() - start < RUN_LIMIT
     event(result["outcome"])
+    OUTCOMES["fmu"].append(result["outcome"])
+
+
+@pytest.mark.parametrize("surface", ["api", "fmu"])
+def test_most_fuzzed_runs_complete(surface):
+    # runs after the fuzz tests above (file order); alone it has nothing to judge
+    outcomes = OUTCOMES[surface]
+    if not outcomes:
+        pytest.skip("the fuzz test of this surface did not run in this session")
+    completed = outcomes.count("completed") / len(outcomes)
+    assert completed >= MIN_COMPLETED, f"{surface}: only {completed:.0%} of {len(outcomes)} runs completed"
 
 
 # ----- invalid overrides: only ConfigError -----------------------------------------------------------

@@ -457,8 +457,9 @@ CLI = [
          run=cli("--no-such-flag")),
     Case("cli-divergence", "CLI", f"--set inputs.tensions=[[{IMPOSSIBLE:g},0,0,0]] (no step size follows it)",
          "exit 1", ("simulation failed", "Newton failed", "also after halving the step 6 times"), run=cli_divergence),
-    Case("cli-singular", "CLI", "--set arm.backbone.diameter=1e-300 (valid by the rules)", "exit 1|exit 2",
-         (), run=cli("--set", "arm.backbone.diameter=1e-300"),
+    Case("cli-singular", "CLI", "--set arm.backbone.diameter=1e-300 (valid by the rules)", "exit 1",
+         ("simulation failed", "singular mass/constraint matrix at the initial state", "degenerate section"),
+         run=cli("--set", "arm.backbone.diameter=1e-300"),
          fixed="RuntimeError 'Factor is exactly singular' (scipy splu) escapes as a traceback"),
 ]
 

@@ -1,7 +1,6 @@
 """Linear state-space model (cmsr_fmu.analysis.statespace) against the nonlinear simulation and against
 the rigid-body physics of the free-floating plant (model.md §9, §11)."""
 
-import time
 
 import numpy as np
 import pytest
@@ -13,20 +12,16 @@ from cmsr_fmu.simulation import Simulation
 
 from .conftest import MODELS
 
-TIMINGS: dict[str, float] = {}
-
 # Comparison runs: ρ∞ = 1 (no numerical damping: generalized-α is then the trapezoidal rule,
-# period error (ω h)²/12) and a tight Newton tolerance (the responses are 1e-6..1e-3 m).
-STILL = {"arm.initial_tip_velocity": [0.0, 0.0, 0.0], "solver.rho_inf": 1.0, "solver.tolerance": 1e-9}
+# period error (ω h)²/12) at the default Newton tolerance, tight enough for responses of 1e-6..1e-3 m.
+STILL = {"arm.initial_tip_velocity": [0.0, 0.0, 0.0], "solver.rho_inf": 1.0}
 
 
 @pytest.fixture(scope="module")
 def paper():
     cfg = config.load(MODELS / "paper_case.toml", {**STILL, "solver.step": 0.00125})
     sim = Simulation(cfg)
-    t = time.perf_counter()
     ss = linearize(cfg, system=sim.system)
-    TIMINGS["linearize paper case"] = time.perf_counter() - t
     return cfg, ss, sim
 
 
@@ -48,11 +43,9 @@ def nonlinear_step(sim: Simulation, ss: StateSpace, input_name: str, amplitude: 
     sim.start_from(ss.q_eq, np.zeros_like(ss.q_eq))
     cols = [sim.output_names.index(n) for n in ss.output_names]
     rows = [sim.output_vector()[cols]]
-    t0 = time.perf_counter()
     for t in times[1:]:
         sim.advance(t, max_step=h)
         rows.append(sim.output_vector()[cols])
-    TIMINGS[f"simulate {input_name} {sim.cfg.name} u0={ss.u0.max():g}"] = time.perf_counter() - t0
     return np.array(rows) - ss.x0_outputs
 
 
@@ -134,7 +127,7 @@ def test_cantilever_cable_step_matches_nonlinear(cantilever, pretension):
     # Jacobian and multiplier-weighted constraint Hessian) in the nonlinear and the linear model.
     cfg, sim = cantilever
     ss = linearize(cfg, tensions=pretension, system=sim.system)
-    if pretension:
+    if pretension:  # a regression pin of our model (no independent value): 0.4304 Hz
         assert ss.frequencies[0] == pytest.approx(0.4304, rel=2e-3)
     times = np.linspace(0.0, 2.0, 101)
     y_nl = nonlinear_step(sim, ss, "arm[1].cable[1].tension", 1e-3, times)
@@ -309,7 +302,3 @@ def test_cli_linearize(tmp_path, capsys):
     assert main(["linearize", str(MODELS / "cantilever_arm.toml"), "--out", str(tmp_path / "ss.csv")]) == 2
     assert main(["linearize", str(MODELS / "cantilever_arm.toml"), "--tension", "abc"]) == 2
     assert "--tension 'abc'" in capsys.readouterr().err
-
-
-def test_report_timings():
-    print({k: f"{v:.2f} s" for k, v in TIMINGS.items()})
