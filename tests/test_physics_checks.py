@@ -135,3 +135,49 @@ def test_a_spinning_node_body_precesses_as_eulers_equations_say():
         worst = max(worst, 2.0 * np.arctan2(np.linalg.norm(a[0] * b[1:] - b[0] * a[1:] - np.cross(a[1:], b[1:])),
                                             abs(a @ b)))
     assert worst < 1e-4, worst
+
+
+# ----- one array on a free base: the base/array coupling without mirror symmetry ---------------------
+def test_single_array_on_a_free_base_matches_the_linear_floating_frame_model():
+    # One array (no mirror twin to cancel its pull on the base), no arms, free base.  Reference:
+    # the linear floating-frame equations built here from scratch, M = [[m I, -[S]x, P], [[S]x,
+    # I_o, H], [P^T, H^T, I]], K = diag(0, omega_j^2), with the rigid-plate properties in closed
+    # form and the modal integrals int phi dm, int (rho x n) phi dm by a 400 x 160 midpoint grid
+    # over the deflection field (not the FE quadrature the model uses; its error ~ (grid step)^2,
+    # 1e-5).  The model linearizes its nonlinear floating-frame Lagrangian by complex step on the
+    # constraint null space.  Elastic frequencies agree to 1e-4.
+    cfg = config.load(MODELS / "paper_case.toml", {"arm.count": 0, "array.count": 1,
+                                                   "base.inertia": [300.0, 384.0, 450.0]})
+    system = CMSRSystem(cfg)
+    got = [m.frequency for m in linear.modal_analysis(system).coupled]
+    modes, ac = system.plate_modes, cfg.array
+    L, W = ac.length, ac.width
+    mu = ac.density * ac.thickness
+    nx, ny = 400, 160
+    x = (np.arange(nx) + 0.5) * L / nx
+    y = (np.arange(ny) + 0.5) * W / ny - W / 2
+    X, Y = np.meshgrid(x, y, indexing="ij")
+    dm = mu * (L / nx) * (W / ny)
+    phi = modes.deflection(np.column_stack([X.ravel(), Y.ravel()]))  # (points, n_modes)
+    span, normal = np.array([0.0, 1.0, 0.0]), np.array([0.0, 0.0, 1.0])
+    chord = np.cross(normal, span)
+    rho = np.array([0.0, ac.root_offset, 0.0]) + X.ravel()[:, None] * span + Y.ravel()[:, None] * chord
+    P = np.outer(normal, dm * phi.sum(0))
+    H = dm * np.cross(rho, normal).T @ phi
+    m_s = mu * L * W
+    centre = np.array([0.0, ac.root_offset + L / 2, 0.0])
+    # thin rectangle: about its centre, (W^2, L^2, L^2 + W^2) m/12 about chord, span, normal
+    own = m_s / 12 * np.diag([L**2, W**2, L**2 + W**2])
+    shift = m_s * (centre @ centre * np.eye(3) - np.outer(centre, centre))
+    m = cfg.base.mass + m_s
+    S = m_s * centre
+    Io = np.diag(cfg.base.inertia) + own + shift
+    skew = np.array([[0, -S[2], S[1]], [S[2], 0, -S[0]], [-S[1], S[0], 0]])
+    n = modes.n_modes
+    M = np.block([[m * np.eye(3), -skew, P], [skew, Io, H], [P.T, H.T, np.eye(n)]])
+    K = np.diag(np.concatenate([np.zeros(6), modes.frequencies**2]))
+    w2 = np.sort(np.real(np.linalg.eigvals(np.linalg.solve(M, K))))
+    expected = np.sqrt(w2[6:]) / (2 * np.pi)
+    assert got == pytest.approx(expected, rel=1e-4)
+    # and the coupling is real: a clamped plate's frequencies are not the answer
+    assert np.max(np.abs(np.array(got) / (modes.frequencies / (2 * np.pi)) - 1)) > 1e-3
