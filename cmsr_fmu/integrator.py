@@ -207,8 +207,8 @@ class GeneralizedAlpha:
         rate1 = sys_.external_momentum_rate(q, u)
         p_a1 = ((1.0 - par.alpha_f) * rate1 + par.alpha_f * rate - par.alpha_m * p_a) / (1.0 - par.alpha_m)
         p1 = p + h * ((1.0 - par.gamma) * p_a + par.gamma * p_a1)
-        locked = np.column_stack([sys_.momentum_vector(q, basis[:, k]) for k in range(6)])
-        v = v + basis @ np.linalg.solve(locked, p1 - sys_.momentum_vector(q, v))
+        moments = sys_.momentum_vector(q, np.vstack([basis.T, v]))  # of the six fields and of v, one call
+        v = v + basis @ np.linalg.solve(moments[:6].T, p1 - moments[6])
         return v, np.array([p1, p_a1, rate1])
 
     # ----- iteration matrix -----

@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 import scipy.sparse as sp
 
-from . import cache, plate
+from . import cache, compiled, plate
 from . import constraints as con
 from .components import backbone as bb
 from .components import base as base_body
@@ -58,6 +58,9 @@ class ForceGroup:
     params: Callable[[Inputs], tuple]
     uses_v: bool = True
     uses_dv: bool = True
+    # the compiled twin (cmsr_fmu/compiled/kernels.py): its kind and its parameters (N, n_p)
+    compiled_kind: int | None = None
+    packed: Callable[[Inputs], np.ndarray] | None = None
 
 
 @dataclass(eq=False)
@@ -69,24 +72,34 @@ class ConstraintGroup:
     rows: np.ndarray  # (N, m) global constraint rows
     kernel: Callable
     params: tuple = ()
+    compiled_kind: int | None = None  # the compiled twin and its parameters (N, n_p)
+    packed: np.ndarray | None = None
 
 
 class BlockOperator:
     """A sparse matrix kept as its dense local blocks ``(rows (N, m), cols (N, n), data (N, m, n))``:
     products are scatter-adds of small batched mat-vecs, cheaper than building a CSR matrix
     when the blocks change every Newton iteration.  ``.T`` is the transposed operator;
-    ``tocsr()`` assembles it for factorization."""
+    ``tocsr()`` assembles it for factorization.  ``kernels``: the compiled kernels, which then
+    form the products."""
 
-    def __init__(self, blocks, shape, assemble, transposed=False):
+    def __init__(self, blocks, shape, assemble, transposed=False, kernels=None):
         self.blocks, self.shape, self._assemble, self._transposed = blocks, shape, assemble, transposed
+        self._kernels = kernels
 
     @property
     def T(self) -> BlockOperator:
-        return BlockOperator(self.blocks, self.shape[::-1], self._assemble, not self._transposed)
+        return BlockOperator(self.blocks, self.shape[::-1], self._assemble, not self._transposed, self._kernels)
 
     def __matmul__(self, x: np.ndarray) -> np.ndarray:
         """Product with a vector ``(n,)`` or with the columns of ``(n, k)`` in one pass."""
         k = x.shape[1] if x.ndim == 2 else 1
+        if self._kernels is not None:
+            out = np.zeros((self.shape[0], k))
+            x2 = np.ascontiguousarray(x.reshape(x.shape[0], k), dtype=float)
+            for rows, cols, data in self.blocks:
+                self._kernels.add_block_product(rows, cols, data, x2, self._transposed, out)
+            return out if x.ndim == 2 else out[:, 0]
         out = np.zeros(self.shape[0] * k)
         for rows, cols, data in self.blocks:
             if self._transposed:
@@ -103,6 +116,11 @@ class BlockOperator:
 
     def toarray(self) -> np.ndarray:
         return self.tocsr().toarray()
+
+
+def _index(dofs) -> np.ndarray:
+    """An index table as the compiled drivers take it (C-contiguous int64)."""
+    return np.ascontiguousarray(dofs, dtype=np.int64)
 
 
 def _spread(params: tuple) -> list:
@@ -206,6 +224,7 @@ class CMSRSystem:
 
     def __post_init__(self):
         cfg = self.cfg
+        self.kernels = compiled.load()  # None: the reference numpy kernels (compiled/__init__.py)
         self.n_arms = cfg.arm.count
         self.layout = arm_layout(cfg)
         self._build_arrays()
@@ -239,6 +258,7 @@ class CMSRSystem:
         self._patterns: dict = {}
         self.constraint_groups = self._constraint_groups()
         self.n_c = sum(g.rows.size for g in self.constraint_groups)
+        self._no_inputs = self.make_inputs()
 
     # ----- construction ------------------------------------------------------------------
     def node(self, arm: int, k: int) -> int:
@@ -281,8 +301,16 @@ class CMSRSystem:
         def kernel(q, v, dv, force, torque):
             return base_body.floating_body_residual(q, v, dv, fb, Mb, force, torque)
 
-        return ForceGroup("base", np.arange(7 + self.n_eta)[None, :], kernel,
-                          lambda u: (u.base_force[None, :], u.base_torque[None, :]))
+        static = np.concatenate([np.zeros(6), Mb.ravel(), fb.modal_damping, fb.modal_stiffness])[None, :]
+
+        def packed(u):
+            row = static.copy()
+            row[0, :3], row[0, 3:6] = u.base_force, u.base_torque
+            return row
+
+        return ForceGroup("base", _index(np.arange(7 + self.n_eta)[None, :]), kernel,
+                          lambda u: (u.base_force[None, :], u.base_torque[None, :]), compiled_kind=compiled.BASE,
+                          packed=packed)
 
     def _node_body_group(self) -> ForceGroup:
         """Disks, connectors and tip as rigid bodies, plus the lumped polar (and optionally
@@ -306,11 +334,12 @@ class CMSRSystem:
             inertia[idx] += [body.inertia_axial, body.inertia_transverse, body.inertia_transverse]
         self.node_mass = np.tile(mass, self.n_arms)
         self.node_inertia = np.tile(inertia, (self.n_arms, 1))
-        dofs = self.node_dofs[:, :7]
+        dofs = _index(self.node_dofs[:, :7])
         m, J = self.node_mass, self.node_inertia
+        packed = np.column_stack([m, J])
         return ForceGroup("node bodies", dofs,
                           lambda q, v, dv, mm, jj: bodies.rigid_body_inertia_force(q, v, dv, mm, jj),
-                          lambda u: (m, J))
+                          lambda u: (m, J), compiled_kind=compiled.NODE_BODIES, packed=lambda u: packed)
 
     def _backbone_groups(self) -> tuple[ForceGroup, ForceGroup]:
         """The rod elements (model.md §6): inertia (depends on q, v, dv) and elastic force (on q
@@ -318,16 +347,19 @@ class CMSRSystem:
         lay = self.layout
         first = np.array([self.node(a, k) for a in range(self.n_arms) for k in range(lay.n_nodes - 1)], dtype=int)
         self.element_nodes = np.stack([first, first + 1], axis=1)
-        dofs = self.node_dofs[self.element_nodes].reshape(-1, 16)
+        dofs = _index(self.node_dofs[self.element_nodes].reshape(-1, 16))
         self.element_lengths = np.full(len(first), lay.element_length)
         sec = self.section
         lengths = self.element_lengths
+        mass_par = np.column_stack([lengths, np.full_like(lengths, sec.rho_A)])
+        elastic_par = np.column_stack([lengths] + [np.full_like(lengths, x) for x in (sec.EA, sec.EI, sec.GJ)])
         inertia = ForceGroup("backbone inertia", dofs,
                              lambda q, v, dv, length: bb.element_inertia_force(q, v, dv, length, sec),
-                             lambda u: (lengths,))
+                             lambda u: (lengths,), compiled_kind=compiled.BACKBONE_INERTIA, packed=lambda u: mass_par)
         elastic = ForceGroup("backbone elastic", dofs,
                              lambda q, v, dv, length: -bb.element_elastic_force(q, length, sec),
-                             lambda u: (lengths,), uses_v=False, uses_dv=False)
+                             lambda u: (lengths,), uses_v=False, uses_dv=False,
+                             compiled_kind=compiled.BACKBONE_ELASTIC, packed=lambda u: elastic_par)
         return inertia, elastic
 
     def _cable_group(self) -> ForceGroup | None:
@@ -353,36 +385,39 @@ class CMSRSystem:
         self.cable_segment_nodes = seg_nodes
         self.cable_holes = np.array(holes)
         self.cable_of_segment = np.array(cable_of_seg)
-        dofs = np.concatenate([self.node_dofs[seg_nodes[:, 0], :7], self.node_dofs[seg_nodes[:, 1], :7]], axis=1)
+        dofs = _index(np.concatenate([self.node_dofs[seg_nodes[:, 0], :7], self.node_dofs[seg_nodes[:, 1], :7]],
+                                     axis=1))
         holes_arr, which = self.cable_holes, self.cable_of_segment
         return ForceGroup("cables", dofs,
                           lambda q, v, dv, t, h: cables.segment_residual(q, t, h),
                           lambda u: (u.tensions.reshape(-1)[which], holes_arr),
-                          uses_v=False, uses_dv=False)
+                          uses_v=False, uses_dv=False, compiled_kind=compiled.CABLES,
+                          packed=lambda u: np.column_stack([u.tensions.reshape(-1)[which], holes_arr]))
 
     def _constraint_groups(self) -> list[ConstraintGroup]:
         groups = []
         row = 0
 
-        def add(name, dofs, m, kernel, params=()):
+        def add(name, dofs, m, kernel, kind, params=()):
             nonlocal row
             if len(dofs) == 0:
                 return
-            rows = row + np.arange(len(dofs) * m).reshape(len(dofs), m)
+            rows = _index(row + np.arange(len(dofs) * m).reshape(len(dofs), m))
             row += rows.size
-            groups.append(ConstraintGroup(name, np.asarray(dofs), rows, kernel, params))
+            packed = np.ascontiguousarray(np.hstack(params) if params else np.zeros((len(dofs), 0)), dtype=float)
+            groups.append(ConstraintGroup(name, _index(dofs), rows, kernel, params, kind, packed))
 
         if self.cfg.base.fixed:
             ref = np.concatenate([np.zeros(3), IDENTITY_QUAT])[None, :]
-            add("base fixed", self.base_dofs[None, :], 7, con.fixed_pose, (ref,))
+            add("base fixed", self.base_dofs[None, :], 7, con.fixed_pose, compiled.FIXED_POSE, (ref,))
         else:
-            add("base norm", self.base_dofs[None, 3:7], 1, con.unit_norm)
+            add("base norm", self.base_dofs[None, 3:7], 1, con.unit_norm, compiled.UNIT_NORM)
         roots = [self.node(a, 0) for a in range(self.n_arms)]
         free = np.setdiff1d(np.arange(len(self.node_dofs)), roots)
-        add("node norms", self.node_dofs[free, 3:7], 1, con.unit_norm)
+        add("node norms", self.node_dofs[free, 3:7], 1, con.unit_norm, compiled.UNIT_NORM)
         clamp_dofs = np.concatenate([np.tile(self.base_dofs, (self.n_arms, 1)), self.node_dofs[roots, :7]],
                                     axis=1).astype(int)
-        add("root clamps", clamp_dofs, 7, con.root_clamp, (self.mounts, self.mount_quats))
+        add("root clamps", clamp_dofs, 7, con.root_clamp, compiled.ROOT_CLAMP, (self.mounts, self.mount_quats))
         return groups
 
     def add_dead_load(self, arm: int, node: int, *, force=(0.0, 0.0, 0.0), moment=(0.0, 0.0, 0.0)) -> None:
@@ -412,10 +447,18 @@ class CMSRSystem:
                       np.zeros(3) if base_torque is None else np.asarray(base_torque, float))
 
     # ----- residual and matrices (integrator protocol) -------------------------------------
+    def _compiled(self, group):
+        """The compiled kernels if ``group`` has a compiled twin and they are in use, else None."""
+        return self.kernels if group.compiled_kind is not None else None
+
     def residual(self, q, v, dv, u: Inputs) -> np.ndarray:
         """``M(q) dv - Q(q, v, u)`` (n_q,)."""
         r = np.zeros(self.n_q)
+        q, v, dv = (np.ascontiguousarray(x, dtype=float) for x in (q, v, dv))
         for g in self.groups:
+            if (kern := self._compiled(g)) is not None:
+                kern.add_group_residual(g.compiled_kind, q, v, dv, g.dofs, g.packed(u), r)
+                continue
             loc = g.kernel(q[g.dofs], v[g.dofs], dv[g.dofs], *g.params(u))
             r += np.bincount(g.dofs.ravel(), weights=loc.ravel(), minlength=self.n_q)
         return r
@@ -441,41 +484,63 @@ class CMSRSystem:
     def iteration_matrices(self, q, v, dv, lam, u: Inputs):
         """``(M, C_t, K_t)`` sparse, exact (complex step of the kernels)."""
         Mb, Cb, Kb = [], [], []
+        q, v, dv, lam = (np.ascontiguousarray(x, dtype=float) for x in (q, v, dv, lam))
         for g in self.groups:
-            local = [q[g.dofs], v[g.dofs], dv[g.dofs]]
             targets = [(0, Kb)] + [(1, Cb)] * g.uses_v + [(2, Mb)] * g.uses_dv
-            jacobians = _kernel_jacobians(g.kernel, local, _spread(g.params(u)), [k for k, _ in targets])
+            which = [k for k, _ in targets]
+            if (kern := self._compiled(g)) is not None:
+                n, n_loc = g.dofs.shape
+                jacobians = np.empty((len(which), n, n_loc, n_loc))
+                kern.group_jacobians(g.compiled_kind, q, v, dv, g.dofs, g.packed(u), np.array(which), jacobians)
+            else:
+                jacobians = _kernel_jacobians(g.kernel, [q[g.dofs], v[g.dofs], dv[g.dofs]], _spread(g.params(u)),
+                                              which)
             for (_, out), jac in zip(targets, jacobians, strict=True):
                 out.append((g.dofs, g.dofs, jac))
         for c in self.constraint_groups:  # multiplier-weighted constraint Hessian (geometric stiffness)
-            Kb.append((c.dofs, c.dofs, _local_jacobians(
-                _constraint_product(c, lam[c.rows], "...mi,...m->...i"), q[c.dofs])))
+            Kb.append((c.dofs, c.dofs, self._constraint_derivative(c, q, lam[c.rows], transpose=True)))
         shape = (self.n_q, self.n_q)
         return self._assemble(Mb, shape), self._assemble(Cb, shape), self._assemble(Kb, shape)
 
+    def _constraint_values(self, c: ConstraintGroup, q) -> tuple[np.ndarray, np.ndarray]:
+        """``Φ`` (N, m) and ``Φ_q`` (N, m, n_loc) of one constraint group."""
+        if (kern := self._compiled(c)) is None:
+            return c.kernel(q[c.dofs], *c.params)
+        phi, jac = np.empty(c.rows.shape), np.empty(c.rows.shape + c.dofs.shape[1:])
+        kern.group_constraints(c.compiled_kind, np.ascontiguousarray(q, dtype=float), c.dofs, c.packed, phi, jac)
+        return phi, jac
+
+    def _constraint_derivative(self, c: ConstraintGroup, q, weights, transpose: bool) -> np.ndarray:
+        """``∂(Φ_qᵀ w)/∂q`` (N, n_loc, n_loc) with ``transpose`` (``w`` (N, m)), else ``∂(Φ_q w)/∂q``
+        (N, m, n_loc) (``w`` (N, n_loc)), exact by complex step."""
+        if (kern := self._compiled(c)) is None:
+            product = _constraint_product(c, weights, "...mi,...m->...i" if transpose else "...mi,...i->...m")
+            return _local_jacobians(product, q[c.dofs])
+        n, n_loc = c.dofs.shape
+        out = np.empty((n, n_loc, n_loc) if transpose else (n, c.rows.shape[1], n_loc))
+        kern.group_constraint_derivatives(c.compiled_kind, np.ascontiguousarray(q, dtype=float), c.dofs, c.packed,
+                                          np.ascontiguousarray(weights, dtype=float), transpose, out)
+        return out
+
     def constraint(self, q) -> np.ndarray:
-        phi = np.zeros(self.n_c)
-        for c in self.constraint_groups:
-            phi[c.rows] = c.kernel(q[c.dofs], *c.params)[0]
-        return phi
+        return self.constraint_terms(q)[0]
 
     def constraint_terms(self, q) -> tuple[np.ndarray, BlockOperator]:
         """``Φ(q)`` and ``Φ_q(q)`` (as a :class:`BlockOperator`) in one pass."""
         phi = np.zeros(self.n_c)
         blocks = []
         for c in self.constraint_groups:
-            value, jac = c.kernel(q[c.dofs], *c.params)
+            value, jac = self._constraint_values(c, q)
             phi[c.rows] = value
             blocks.append((c.rows, c.dofs, jac))
-        return phi, BlockOperator(blocks, (self.n_c, self.n_q), self._assemble)
+        return phi, BlockOperator(blocks, (self.n_c, self.n_q), self._assemble, kernels=self.kernels)
 
     def constraint_jacobian(self, q) -> sp.csr_matrix:
         return self.constraint_terms(q)[1].tocsr()
 
     def constraint_velocity_jacobian(self, q, v) -> sp.csr_matrix:
         """``Z = ∂(Φ_q v)/∂q`` (n_c, n_q)."""
-        blocks = [(c.rows, c.dofs, _local_jacobians(_constraint_product(c, v[c.dofs], "...mi,...i->...m"),
-                                                    q[c.dofs]))
+        blocks = [(c.rows, c.dofs, self._constraint_derivative(c, q, v[c.dofs], transpose=False))
                   for c in self.constraint_groups]
         return self._assemble(blocks, (self.n_c, self.n_q))
 
@@ -522,8 +587,9 @@ class CMSRSystem:
 
     # ----- diagnostics -----------------------------------------------------------------------
     def _arm_locals(self, q, v):
+        """Element and node-body coordinates and velocities; ``v`` may carry leading axes."""
         e_dofs = self.backbone.dofs
-        return q[e_dofs], v[e_dofs], q[self.node_dofs[:, :7]], v[self.node_dofs[:, :7]]
+        return q[e_dofs], v[..., e_dofs], q[self.node_dofs[:, :7]], v[..., self.node_dofs[:, :7]]
 
     def energies(self, q, v) -> dict[str, float]:
         """Kinetic and strain energies per component (J)."""
@@ -550,17 +616,27 @@ class CMSRSystem:
                 for part, key in (("axial", "EA"), ("bending", "EI"), ("torsion", "GJ"))}
 
     def momentum(self, q, v) -> tuple[np.ndarray, np.ndarray]:
-        """Total linear momentum and angular momentum about the inertial origin."""
-        lin, ang = base_body.floating_body_momentum(q[:7 + self.n_eta], v[:7 + self.n_eta], self.Mb)
+        """Total linear momentum and angular momentum about the inertial origin, each ``(..., 3)``
+        for velocities ``v (..., n_q)`` (several velocity fields at the same ``q`` in one call)."""
+        lin, ang = base_body.floating_body_momentum(q[:7 + self.n_eta], v[..., :7 + self.n_eta], self.Mb)
         qe, ve, qn, vn = self._arm_locals(q, v)
         pe, he = bb.element_momentum(qe, ve, self.element_lengths, self.section)
         pn, hn = bodies.rigid_body_momentum(qn, vn, self.node_mass, self.node_inertia)
-        return lin + pe.sum(0) + pn.sum(0), ang + he.sum(0) + hn.sum(0)
+        return lin + pe.sum(-2) + pn.sum(-2), ang + he.sum(-2) + hn.sum(-2)
 
     # ----- momentum (integrator protocol: momentum projection, docs/solver.md) ---------------
     def momentum_vector(self, q, v) -> np.ndarray:
-        """``[L, H]`` (6,): :meth:`momentum` as one vector; linear in ``v``."""
-        return np.concatenate(self.momentum(q, v))
+        """``[L, H]`` (..., 6): :meth:`momentum` as one vector; linear in ``v (..., n_q)``."""
+        if self.kernels is None:
+            return np.concatenate(self.momentum(q, v), axis=-1)
+        velocities = np.ascontiguousarray(np.reshape(v, (-1, self.n_q)), dtype=float)
+        out = np.zeros((velocities.shape[0], 6))
+        q = np.ascontiguousarray(q, dtype=float)
+        for g in self.groups:
+            if g.compiled_kind in (compiled.BASE, compiled.NODE_BODIES, compiled.BACKBONE_INERTIA):
+                self.kernels.add_group_momentum(g.compiled_kind, q, velocities, g.dofs, g.packed(self._no_inputs),
+                                                out)
+        return out.reshape(np.shape(v)[:-1] + (6,))
 
     def rigid_velocity_basis(self, q) -> np.ndarray | None:
         """``(n_q, 6)``: the velocity fields of a rigid motion of the whole system, translation

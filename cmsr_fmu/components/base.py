@@ -133,8 +133,9 @@ def floating_body_energies(q, v, body: FloatingBody, Mb):
 
 def floating_body_momentum(q, v, Mb):
     """Linear momentum ``A0 p_u`` and angular momentum about the inertial origin
-    ``r0 x A0 p_u + A0 p_w`` of base + arrays (∂L/∂ν of the model's Lagrangian)."""
+    ``r0 x A0 p_u + A0 p_w`` of base + arrays (∂L/∂ν of the model's Lagrangian), each ``(..., 3)``
+    for ``q (7+n,)`` and velocities ``v (..., 7+n)``."""
     a = q[3:7]
-    p = Mb @ quasi_velocities(q, v)
-    lin = rotate(a, p[:3])
-    return lin, cross(q[:3], lin) + rotate(a, p[3:6])
+    p = quasi_velocities(np.broadcast_to(q, v.shape), v) @ Mb.T
+    lin = rotate(a, p[..., :3])
+    return lin, cross(q[:3], lin) + rotate(a, p[..., 3:6])

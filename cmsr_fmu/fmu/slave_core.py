@@ -64,6 +64,7 @@ from typing import Any
 
 import numpy as np
 
+from .. import compiled
 from .. import config as config_mod
 from .. import variables as variables_mod
 from ..simulation import InputError, NewtonDivergence, Simulation
@@ -291,6 +292,8 @@ class CMSRSlaveCore:
         if messages:
             raise ParameterError(messages)
         sim = self._new_simulation(self._values)
+        if self._sim is None:  # the first model of this instance: say which kernels run it
+            self._report(compiled.status())
         self._sim, self._sim_parameters, self._sim_inputs = sim, self._parameter_values(), self._input_values()
         self._outputs_valid = False
         return sim

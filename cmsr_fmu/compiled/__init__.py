@@ -1,0 +1,146 @@
+"""The compiled hot path (numba) and how it is found, cached and switched off.
+
+:func:`load` returns the module of compiled kernels (:mod:`cmsr_fmu.compiled.kernels`), or
+None when the reference numpy kernels must run: numba not installed (logged once), or
+``CMSR_FMU_COMPILED=0`` in the environment (tests and debugging).  Both paths give the same
+results to round-off (tests/test_compiled.py).
+
+Compiled code is kept in the user cache (:func:`cmsr_fmu.cache.cache_dir`), in a folder named
+by the digest of the compiled sources (this folder's files and the reference modules whose
+constants they read): an FMU is extracted to a new folder at every start, and numba's own cache
+is keyed by the source file's folder, so it would compile again each time.  The digest also
+invalidates the whole cache when any compiled source changes (numba does not track the
+functions a cached function calls).  The first compilation on a machine is logged with its
+duration.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import logging
+import os
+import time
+from pathlib import Path
+from types import ModuleType
+
+# kinds of compiled force and constraint items (dispatched in kernels._force / kernels._constraint)
+BASE, NODE_BODIES, BACKBONE_INERTIA, BACKBONE_ELASTIC, CABLES = range(5)
+UNIT_NORM, ROOT_CLAMP, FIXED_POSE = range(3)
+
+LOGGER = logging.getLogger("cmsr_fmu")
+ENV_VAR = "CMSR_FMU_COMPILED"
+_HERE = Path(__file__).resolve().parent
+_state: dict = {}
+
+
+def _sources() -> list[Path]:
+    """Every file whose content the compiled code depends on."""
+    package = _HERE.parent
+    return sorted(_HERE.glob("*.py")) + [package / "components" / "backbone.py", package / "derivatives.py"]
+
+
+def source_digest() -> str:
+    digest = hashlib.sha256()
+    for path in _sources():
+        digest.update(path.name.encode())
+        digest.update(path.read_bytes())
+    return digest.hexdigest()[:20]
+
+
+def _install_locator() -> None:
+    """Put the cache of this folder's numba functions in the user cache, under the source digest."""
+    from numba.core import caching
+
+    from .. import cache
+
+    digest = source_digest()
+    folder = cache.cache_dir("numba") / digest
+
+    class Locator(caching._SourceFileBackedLocatorMixin, caching._CacheLocator):
+        def __init__(self, py_func, py_file):
+            self._py_file = py_file
+            self._lineno = py_func.__code__.co_firstlineno
+
+        def get_cache_path(self):
+            return str(folder)
+
+        def get_source_stamp(self):  # the content, not the file's time (new at every FMU extraction)
+            return digest
+
+        @classmethod
+        def from_function(cls, py_func, py_file):
+            if Path(py_file).resolve().parent != _HERE:
+                return None
+            return super().from_function(py_func, py_file)
+
+    caching.CacheImpl._locator_classes.insert(0, Locator)
+    _state["cache_folder"] = folder
+
+
+def load() -> ModuleType | None:
+    """The compiled kernels, loaded (and compiled on first use on this machine) once per
+    process; None selects the reference path."""
+    if _switched_off():
+        return None
+    if "module" in _state:
+        return _state["module"]
+    try:
+        import numba  # noqa: F401
+    except ImportError:
+        _state["module"] = None
+        _state["status"] = "numba is not installed: cmsr-fmu runs its reference numpy kernels (slower, same results)"
+        LOGGER.info(_state["status"])
+        return None
+    try:
+        _install_locator()
+    except OSError as exc:  # no private cache folder: compile in memory for this process
+        LOGGER.info("compiled kernels not cached (%s)", exc)
+    start = time.perf_counter()
+    from . import kernels as module
+
+    compiled = _warm_up(module)
+    where = _state.get("cache_folder", "memory only")
+    if compiled:
+        _state["status"] = (f"compiled the cmsr-fmu kernels in {time.perf_counter() - start:.1f} s (first run on "
+                            f"this machine; cached in {where})")
+        LOGGER.info(_state["status"])
+    else:
+        _state["status"] = f"compiled kernels loaded from {where} in {time.perf_counter() - start:.2f} s"
+    _state["module"] = module
+    return module
+
+
+def status() -> str:
+    """What :func:`load` did in this process, for logs: compiled (with the duration), loaded from
+    the cache, reference path (numba missing or switched off)."""
+    if _switched_off():
+        return f"{ENV_VAR}=0: cmsr-fmu runs its reference numpy kernels"
+    load()
+    return _state["status"]
+
+
+def _switched_off() -> bool:
+    return os.environ.get(ENV_VAR, "1").strip().lower() in ("0", "false", "no", "off")
+
+
+def _warm_up(module: ModuleType) -> bool:
+    """Call every driver once with the argument types the system uses, so that compilation (or
+    loading from the cache) happens here and not in the first step; True if anything compiled."""
+    import numpy as np
+
+    q = np.linspace(0.1, 1.6, 16)  # a generic state (no zero length or norm)
+    dofs = np.arange(16, dtype=np.int64)[None, :]
+    params = np.ones((1, 4))
+    which = np.zeros(1, dtype=np.int64)
+    module.add_group_residual(module.CABLES, q, q, q, dofs[:, :14], params, np.zeros(16))
+    module.group_jacobians(module.CABLES, q, q, q, dofs[:, :14], params, which, np.zeros((1, 1, 14, 14)))
+    phi, jac = np.zeros((1, 1)), np.zeros((1, 1, 4))
+    module.group_constraints(module.UNIT_NORM, q, dofs[:, :4], params, phi, jac)
+    module.group_constraint_derivatives(module.UNIT_NORM, q, dofs[:, :4], params, phi, True, np.zeros((1, 4, 4)))
+    module.group_constraint_derivatives(module.UNIT_NORM, q, dofs[:, :4], params, np.zeros((1, 4)), False,
+                                        np.zeros((1, 1, 4)))
+    module.add_block_product(dofs[:, :1], dofs[:, :4], jac, np.zeros((16, 2)), True, np.zeros((16, 2)))
+    module.add_group_momentum(module.NODE_BODIES, q, np.ones((2, 16)), dofs[:, :7], params, np.zeros((2, 6)))
+    drivers = (module.add_group_momentum, module.add_block_product, module.add_group_residual,
+               module.group_jacobians, module.group_constraints, module.group_constraint_derivatives)
+    return any(sum(d.stats.cache_misses.values()) for d in drivers)

@@ -1,0 +1,204 @@
+"""The compiled kernels (cmsr_fmu/compiled) against the reference numpy kernels.
+
+Every force and constraint group of three systems (the paper case, the fixed-base cantilever,
+a free base with cables and one array) is evaluated both ways on random states near the
+initial configuration: residual contributions, their exact tangents (complex step inside the
+compiled loops vs complex step of the numpy kernels), constraint values and Jacobians, the
+multiplier-weighted constraint Hessian and the velocity Jacobian ``Z``.  Tolerance 1e-12 of
+each array's largest entry: the same formulas in another order of operations differ by round-off
+(~1e-15 relative per operation, a few hundred operations), while any error in a formula shows
+at O(1).  The backbone's element kernels are checked one by one in test_compiled_backbone.py.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+pytest.importorskip("numba")
+
+from cmsr_fmu import compiled, config  # noqa: E402
+from cmsr_fmu.simulation import Simulation  # noqa: E402
+from cmsr_fmu.system import CMSRSystem, _kernel_jacobians, _spread  # noqa: E402
+
+from .conftest import MODELS  # noqa: E402
+
+TOL = 1e-12
+CASES = {
+    "paper": ("paper_case.toml", {}),
+    "cantilever": ("cantilever_arm.toml", {}),
+    "free base, one array, cables": ("paper_case.toml", {"array.count": 1, "arm.count": 1, "arm.modules": 2,
+                                                         "arm.cables_per_module": 3}),
+}
+
+
+@pytest.fixture(scope="module", params=list(CASES))
+def system(request):
+    model, overrides = CASES[request.param]
+    s = CMSRSystem(config.load(MODELS / model, overrides))
+    assert s.kernels is not None
+    return s
+
+
+def random_state(s: CMSRSystem, seed: int):
+    rng = np.random.default_rng(seed)
+    q = s.initial_positions() + 0.02 * rng.standard_normal(s.n_q)
+    v, dv = rng.standard_normal(s.n_q), rng.standard_normal(s.n_q)
+    lam = rng.standard_normal(s.n_c)
+    u = s.make_inputs(tensions=rng.uniform(0.0, 5.0, (s.n_arms, s.cfg.cables_per_arm)),
+                      base_force=rng.standard_normal(3), base_torque=rng.standard_normal(3))
+    return q, v, dv, lam, u
+
+
+def assert_close(compiled_value, reference, what):
+    scale = max(np.max(np.abs(reference)), 1e-300)
+    err = np.max(np.abs(compiled_value - reference))
+    assert err <= TOL * scale, f"{what}: compiled differs from the reference by {err:.3e} (scale {scale:.3e})"
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_force_groups_match_reference(system, seed):
+    s = system
+    q, v, dv, lam, u = random_state(s, seed)
+    for g in s.groups:
+        if g.compiled_kind is None:
+            continue
+        local = [q[g.dofs], v[g.dofs], dv[g.dofs]]
+        reference = np.bincount(g.dofs.ravel(), weights=g.kernel(*local, *g.params(u)).ravel(), minlength=s.n_q)
+        value = np.zeros(s.n_q)
+        s.kernels.add_group_residual(g.compiled_kind, q, v, dv, g.dofs, g.packed(u), value)
+        assert_close(value, reference, f"{g.name} residual")
+        which = [0] + [1] * g.uses_v + [2] * g.uses_dv
+        ref_jac = _kernel_jacobians(g.kernel, local, _spread(g.params(u)), which)
+        jac = np.empty((len(which),) + g.dofs.shape + g.dofs.shape[1:])
+        s.kernels.group_jacobians(g.compiled_kind, q, v, dv, g.dofs, g.packed(u), np.array(which), jac)
+        for k, j, r in zip(which, jac, ref_jac, strict=True):
+            assert_close(j, r, f"{g.name} d/d{['q', 'v', 'dv'][k]}")
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_constraint_groups_match_reference(system, seed):
+    s = system
+    q, v, _, lam, _ = random_state(s, seed)
+    reference_system = s.kernels
+    try:
+        s.kernels = None  # the reference path of the same system
+        ref = [(s._constraint_values(c, q), s._constraint_derivative(c, q, lam[c.rows], True),
+                s._constraint_derivative(c, q, v[c.dofs], False)) for c in s.constraint_groups]
+    finally:
+        s.kernels = reference_system
+    for c, ((phi_r, jac_r), hess_r, z_r) in zip(s.constraint_groups, ref, strict=True):
+        phi, jac = s._constraint_values(c, q)
+        assert_close(phi, phi_r, f"{c.name} value")
+        assert_close(jac, jac_r, f"{c.name} Jacobian")
+        assert_close(s._constraint_derivative(c, q, lam[c.rows], True), hess_r, f"{c.name} weighted Hessian")
+        assert_close(s._constraint_derivative(c, q, v[c.dofs], False), z_r, f"{c.name} velocity Jacobian")
+
+
+def test_system_matrices_match_reference(system):
+    """The assembled residual, iteration matrices and constraint terms of both paths."""
+    s = system
+    q, v, dv, lam, u = random_state(s, 3)
+    compiled_values = (s.residual(q, v, dv, u), *(m.toarray() for m in s.iteration_matrices(q, v, dv, lam, u)),
+                       s.constraint(q), s.constraint_jacobian(q).toarray(),
+                       s.constraint_velocity_jacobian(q, v).toarray())
+    kern, s.kernels = s.kernels, None
+    try:
+        reference = (s.residual(q, v, dv, u), *(m.toarray() for m in s.iteration_matrices(q, v, dv, lam, u)),
+                     s.constraint(q), s.constraint_jacobian(q).toarray(),
+                     s.constraint_velocity_jacobian(q, v).toarray())
+    finally:
+        s.kernels = kern
+    names = ("residual", "M", "C_t", "K_t", "constraint", "constraint Jacobian", "Z")
+    for name, c, r in zip(names, compiled_values, reference, strict=True):
+        assert_close(c, r, name)
+
+
+def test_momentum_and_constraint_products_match_reference(system):
+    """The momentum of several velocity fields at once (the projection's locked inertia) and the
+    products with ``Φ_q`` and ``Φ_qᵀ`` that the Newton iteration forms."""
+    s = system
+    q, v, _, lam, _ = random_state(s, 4)
+    fields = np.random.default_rng(5).standard_normal((7, s.n_q))
+    _, Pq = s.constraint_terms(q)
+    compiled_values = (s.momentum_vector(q, fields), s.momentum_vector(q, v), Pq @ v,
+                       Pq.T @ np.column_stack([lam, 2.0 * lam]))
+    kern, s.kernels = s.kernels, None
+    try:
+        _, Pq = s.constraint_terms(q)
+        reference = (s.momentum_vector(q, fields), s.momentum_vector(q, v), Pq @ v,
+                     Pq.T @ np.column_stack([lam, 2.0 * lam]))
+    finally:
+        s.kernels = kern
+    assert compiled_values[1].shape == (6,)
+    for name, c, r in zip(("momentum of 7 fields", "momentum", "Φ_q v", "Φ_qᵀ Λ"), compiled_values, reference,
+                          strict=True):
+        assert c.shape == r.shape
+        assert_close(c, r, name)
+
+
+def test_simulation_same_both_ways(monkeypatch):
+    """0.1 s of the paper case with a cable pull: the two paths follow the same trajectory (the
+    Newton iterations see round-off-level differences, far below the stop rule's 1e-13)."""
+    cfg = config.load(MODELS / "paper_case.toml")
+    runs = {}
+    for flag in ("1", "0"):
+        monkeypatch.setenv(compiled.ENV_VAR, flag)
+        sim = Simulation(cfg)
+        assert (sim.system.kernels is None) == (flag == "0")
+        sim.set_inputs(tensions=np.full((sim.system.n_arms, cfg.cables_per_arm), 2.0))
+        sim.advance(0.1)
+        runs[flag] = sim.state.q
+    scale = np.max(np.abs(runs["0"]))
+    assert np.max(np.abs(runs["1"] - runs["0"])) <= 1e-10 * scale
+
+
+def test_without_numba_the_reference_path_runs_and_says_so(monkeypatch, caplog):
+    monkeypatch.setitem(sys.modules, "numba", None)  # import numba -> ImportError
+    monkeypatch.setattr(compiled, "_state", {})
+    with caplog.at_level(logging.INFO, logger="cmsr_fmu"):
+        assert compiled.load() is None
+    assert "numba is not installed" in caplog.text and "reference" in caplog.text
+    s = CMSRSystem(config.load(MODELS / "cantilever_arm.toml"))
+    assert s.kernels is None
+    q = s.initial_positions()
+    assert np.all(np.isfinite(s.residual(q, q * 0, q * 0, s.make_inputs())))
+
+
+PROBE = """
+import logging, sys
+logging.basicConfig(level=logging.INFO, format="%(message)s")
+from cmsr_fmu import compiled
+kern = compiled.load()
+print("HITS", sum(kern.group_jacobians.stats.cache_hits.values()), compiled.__file__)
+"""
+
+
+def test_compiled_code_cached_across_processes_and_package_folders(tmp_path):
+    """A second process loads the compiled code from the user cache, also when the package sits in
+    another folder (an FMU is extracted to a new folder at every start); the first logs the
+    compilation with its duration."""
+    env = {**os.environ, "CMSR_FMU_CACHE": str(tmp_path / "cache")}
+    env.pop(compiled.ENV_VAR, None)
+    package = Path(compiled.__file__).resolve().parent.parent
+    copies = []
+    for k in range(2):
+        root = tmp_path / f"extract{k}"
+        shutil.copytree(package, root / "cmsr_fmu", ignore=shutil.ignore_patterns("__pycache__"))
+        copies.append(root)
+    outputs = [subprocess.run([sys.executable, "-c", PROBE], cwd=root, env={**env, "PYTHONPATH": str(root)},
+                              capture_output=True, text=True, timeout=600) for root in copies]
+    for out, root in zip(outputs, copies, strict=True):
+        assert out.returncode == 0, out.stderr
+        assert str(root) in out.stdout  # the copy was the one imported
+    assert "compiled the cmsr-fmu kernels in" in outputs[0].stderr
+    assert "HITS 0" in outputs[0].stdout
+    assert "compiled the cmsr-fmu kernels" not in outputs[1].stderr
+    assert "HITS 0" not in outputs[1].stdout
