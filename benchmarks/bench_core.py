@@ -1,5 +1,7 @@
 """Core benchmark: time per step, Newton iterations per step and real-time factor of the direct
-Python API for the cantilever and the paper case, and the scaling with the element count.
+Python API for the cantilever and the paper case, with the compiled kernels and with the
+reference numpy kernels (``CMSR_FMU_COMPILED=0``), runs of the two interleaved; and the scaling
+with the element count.
 
     python benchmarks/bench_core.py [--stop-time T] [--scaling 1,2,4,8] [--json core.json]
 
@@ -24,7 +26,8 @@ from cmsr_fmu.simulation import Simulation
 MODELS = Path(__file__).resolve().parent.parent / "models"
 
 
-def measure(model: str, stop_time: float, repeats: int, overrides=None):
+def measure(model: str, stop_time: float, repeats: int, overrides=None, compiled: bool = True):
+    os.environ["CMSR_FMU_COMPILED"] = "1" if compiled else "0"
     times, iters = [], []
     for _ in range(repeats):
         sim = Simulation(config.load(MODELS / model, overrides or {}))
@@ -41,7 +44,26 @@ def measure(model: str, stop_time: float, repeats: int, overrides=None):
         iters.append(np.mean(it))
     wall = statistics.median(times)
     return {"wall": wall, "per_step_ms": 1e3 * wall / steps, "iterations": statistics.median(iters),
-            "rtf": stop_time / wall, "n_q": sim.system.n_q, "n_el": len(sim.system.element_lengths)}
+            "rtf": stop_time / wall, "n_q": sim.system.n_q, "n_el": len(sim.system.element_lengths),
+            "spread_ms": [1e3 * min(times) / steps, 1e3 * max(times) / steps], "repeats": repeats}
+
+
+def measure_both(model: str, stop_time: float, repeats: int) -> dict:
+    """Compiled and reference kernels, one run of each in turn (so a change of the machine's load
+    hits both); the compiled figures with ``reference`` = the numpy path's."""
+    runs = {True: [], False: []}
+    for _ in range(repeats):
+        for flag in (True, False):
+            runs[flag].append(measure(model, stop_time, 1, compiled=flag))
+    out = {}
+    for flag, rs in runs.items():
+        ms = [r["per_step_ms"] for r in rs]
+        out[flag] = dict(rs[0], per_step_ms=statistics.median(ms), spread_ms=[min(ms), max(ms)], repeats=repeats,
+                         iterations=statistics.median(r["iterations"] for r in rs),
+                         rtf=statistics.median(r["rtf"] for r in rs), wall=statistics.median(r["wall"] for r in rs))
+    out[True]["reference"] = out[False]
+    out[True]["speedup"] = out[False]["per_step_ms"] / out[True]["per_step_ms"]
+    return out[True]
 
 
 PROFILED = {  # where a step's time goes: function name -> label
@@ -84,13 +106,15 @@ def main(argv=None) -> int:
                f"Python {platform.python_version()}, numpy {np.__version__}")
     print(f"# cmsr-fmu core benchmark  ({machine})")
     print(f"# simulated {args.stop_time} s per run, median of {args.repeats}, h = 5 ms\n")
-    print(f"{'case':<28}{'n_q':>6}{'elements':>10}{'ms/step':>10}{'Newton it/step':>16}{'real-time x':>13}")
+    print(f"{'case':<28}{'n_q':>6}{'elements':>10}{'ms/step':>10}{'Newton it/step':>16}{'real-time x':>13}"
+          f"{'reference ms/step':>19}{'speed-up':>10}")
     figures = {"machine": machine, "date": time.strftime("%Y-%m-%d"), "stop_time_s": args.stop_time,
                "repeats": args.repeats, "cases": {}, "scaling": []}
     for label, model in (("cantilever (16 el.)", "cantilever_arm.toml"), ("paper case (1x)", "paper_case.toml")):
-        r = measure(model, args.stop_time, args.repeats)
+        r = measure_both(model, args.stop_time, args.repeats)
         figures["cases"][label] = r
-        print(f"{label:<28}{r['n_q']:>6}{r['n_el']:>10}{r['per_step_ms']:>10.3f}{r['iterations']:>16.2f}{r['rtf']:>13.2f}")
+        print(f"{label:<28}{r['n_q']:>6}{r['n_el']:>10}{r['per_step_ms']:>10.3f}{r['iterations']:>16.2f}"
+              f"{r['rtf']:>13.2f}{r['reference']['per_step_ms']:>19.3f}{r['speedup']:>10.2f}")
     print("\n# scaling: paper case with k elements per disk interval")
     print(f"{'k':<6}{'elements':>10}{'n_q':>8}{'ms/step':>10}{'Newton it/step':>16}{'ratio':>8}")
     base = None

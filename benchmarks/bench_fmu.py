@@ -26,6 +26,7 @@ import argparse
 import json
 import os
 import platform
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -107,11 +108,32 @@ def run_api(stop_time: float, comm_step: float) -> dict:
             "end": {n: float(out[n]) for n in COMPARED}}
 
 
-def in_subprocess(func: str, *args) -> dict:
+def start(fmu: str, comm_step: float) -> dict:
+    """An FMU start in this (fresh) process: instantiate to the end of the first doStep."""
+    import fmpy
+    from fmpy.fmi2 import FMU2Slave
+
+    md = fmpy.read_model_description(fmu)
+    folder = fmpy.extract(fmu)
+    t = time.perf_counter()
+    slave = FMU2Slave(guid=md.guid, unzipDirectory=folder, modelIdentifier=md.coSimulation.modelIdentifier,
+                      instanceName="start")
+    slave.instantiate()
+    slave.setupExperiment(startTime=0.0)
+    slave.enterInitializationMode()
+    slave.exitInitializationMode()
+    slave.doStep(currentCommunicationPoint=0.0, communicationStepSize=comm_step)
+    wall = time.perf_counter() - t
+    slave.terminate()
+    slave.freeInstance()
+    return {"start_s": wall}
+
+
+def in_subprocess(func: str, *args, env=None) -> dict:
     code = f"import json, sys; sys.path.insert(0, {str(ROOT / 'benchmarks')!r}); import bench_fmu; " \
            f"print(json.dumps(bench_fmu.{func}(*{args!r})))"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True,
-                         env={**os.environ, **ONE_THREAD}).stdout
+                         env={**os.environ, **ONE_THREAD, **(env or {})}).stdout
     return json.loads(out.strip().splitlines()[-1])
 
 
@@ -128,6 +150,9 @@ def main(argv=None) -> int:
         t = time.perf_counter()
         fmu = build_fmu(MODEL, Path(tmp) / "CMSR.fmu")
         build_s = time.perf_counter() - t
+        # starts with an empty user cache (a new machine: kernels compiled, plate solved), then warm
+        cache = {"CMSR_FMU_CACHE": str(Path(tmp) / "user-cache")}
+        starts = [in_subprocess("start", str(fmu), args.comm_step, env=cache)["start_s"] for _ in range(3)]
         fmu_run = in_subprocess("run_fmu", str(fmu), args.stop_time, args.comm_step)
     api = in_subprocess("run_api", args.stop_time, args.comm_step)
     n_comm = round(args.stop_time / args.comm_step)
@@ -139,6 +164,7 @@ def main(argv=None) -> int:
                    f"Python {platform.python_version()}",
         "date": time.strftime("%Y-%m-%d"), "stop_time_s": args.stop_time, "comm_step_s": args.comm_step,
         "build_s": build_s, "fmu": fmu_run, "api": api,
+        "first_start_s": starts[0], "warm_start_s": statistics.median(starts[1:]),
         "fmu_real_time_factor": args.stop_time / fmu_run["wall_s"],
         "simulate_fmu_real_time_factor": args.stop_time / fmu_run["simulate_fmu_wall_s"],
         "api_real_time_factor": args.stop_time / api["wall_s"],
@@ -153,6 +179,8 @@ def main(argv=None) -> int:
           f"communication step {args.comm_step:g} s; {figures['machine']}")
     print(f"build {build_s:.1f} s; {api['steps']} internal steps of {api['solver_step_s'] * 1e3:g} ms, "
           f"n_q = {api['n_q']}, n_c = {api['n_c']}")
+    print(f"FMU start (instantiate to the end of the first doStep, fresh process): {starts[0]:.1f} s with an empty "
+          f"user cache (compilation), {figures['warm_start_s']:.2f} s warm")
     print(f"fmpy.simulate_fmu end to end: {fmu_run['simulate_fmu_wall_s']:.2f} s "
           f"({figures['simulate_fmu_real_time_factor']:.2f} x real time); FMU2Slave load + initialization "
           f"{fmu_run['load_init_wall_s']:.2f} s; below: the doStep loop only")

@@ -137,47 +137,29 @@ def render(results: Path) -> str:
                   [[k, r["n_q"], r["n_el"], r["per_step_ms"], r["iterations"], r["rtf"]]
                    for k, r in core["cases"].items()]), ""]
 
-    # --- before / after
-    before_path = results / "core_before.json"
-    before = json.loads(before_path.read_text()) if before_path.is_file() else None
-    if before is not None and before.get("host") != core.get("host"):
-        out += ["## Before / after", "",
-                "`core_before.json` (the code before the first round of performance work, commit 236fbbe) was "
-                f"measured on another machine ({before.get('host') or 'not recorded'}), so no ratio is given "
-                "here: check out that commit and run `benchmarks/bench_core.py` on this machine to compare.", ""]
-    elif before is not None:
-        rows_ba = []
-        for label, r in core["cases"].items():
-            b = before["cases"].get(label)
-            if b:
-                rows_ba.append([label, b["per_step_ms"], b["iterations"], r["per_step_ms"], r["iterations"],
-                                b["per_step_ms"] / r["per_step_ms"]])
-        out += ["## Before / after", "",
-                "`bench_core.py` on the code before the first round of performance work (`core_before.json`, "
-                "commit 236fbbe) and now, same machine, same settings of the model files.  Between the two: "
-                "faster kernels (base residual, batched complex-step tangents, no elastic-force derivatives "
-                "for the mass and damping matrices, fewer constraint products, edge modes cached), then the "
-                "solver work of issue 11, which costs time on purpose: the Newton stop rule per coordinate "
-                "group relative to 1e-13 (about one more iteration per step than the former absolute 1e-8, "
-                "which let the Newton error accumulate past the discretization error), the momentum "
-                "projection after every step (six momentum evaluations for the locked inertia and one for "
-                "the velocity: about a fifth of a paper-case step) and input-jump restarts.  Speed may not be "
-                "bought back by loosening those (issue 11).", "",
-                table(["case", "before ms/step", "before it/step", "now ms/step", "now it/step", "speed-up"],
-                      rows_ba), ""]
+    # --- compiled vs reference
+    out += ["## 4. Compiled kernels against the reference numpy kernels", "",
+            "The same cases with `CMSR_FMU_COMPILED=0` (the reference numpy kernels, which also run when numba is "
+            "not installed), one run of each path in turn so that a change of the machine's load hits both "
+            f"(`benchmarks/bench_core.py`, {core['stop_time_s']:g} s per run, median and range of the runs).", "",
+            table(["case", "compiled ms/step", "range", "reference ms/step", "range", "speed-up"],
+                  [[k, r["per_step_ms"], "{:.2f}-{:.2f}".format(*r["spread_ms"]), r["reference"]["per_step_ms"],
+                    "{:.2f}-{:.2f}".format(*r["reference"]["spread_ms"]), r["speedup"]]
+                   for k, r in core["cases"].items() if "reference" in r]), ""]
 
     # --- profile
     if core.get("profile"):
         out += ["## Where the time goes", "",
-                "cProfile of paper-case steps (`bench_core.py`), shares of the stepping time:", "",
+                "cProfile of compiled paper-case steps (`bench_core.py`), shares of the stepping time:", "",
                 table(["part", "share [%]"], [[k, 100.0 * v] for k, v in core["profile"].items()]), "",
-                "At the paper case's 20 elements every part is small dense numpy work: the cost is the "
-                "number of numpy calls (about 1-5 us each, some hundred per Newton iteration), not "
-                "arithmetic; from about 80 elements on the per-element arithmetic of the rod kernels and "
-                "of their complex-step tangents dominates and the cost grows linearly (table 3).  Levers "
-                "not taken yet: compiled (numba) force kernels and analytic tangents instead of the "
-                "complex step; both need a second implementation of every kernel next to the reference "
-                "one, and the FMU host would need numba.", ""]
+                "Every force and constraint group is one compiled call per Newton iteration (residual, "
+                "constraints and their products with vectors), and the momentum projection's seven momentum "
+                "evaluations are one call; their tangents are complex steps inside the compiled loops.  What "
+                "is left is Python around them: the Newton matrix is assembled and stacked with scipy.sparse "
+                "(about 1.5 ms of sparse-matrix bookkeeping per factorization at 20 elements, more than the "
+                "LU itself) and the iteration's vector algebra is a few dozen numpy calls.  The next step "
+                "(issue 12, items 3 and 5) is the whole Newton iteration in compiled code with the matrix "
+                "scattered into a fixed sparsity pattern.", ""]
 
     # --- targets
     ratio4 = next((r["ratio"] for r in sc if r["k"] == 4), float("nan"))
@@ -207,21 +189,19 @@ def render(results: Path) -> str:
                  "runs; `examples/fmu_overhead.py` measures it interleaved)"],
                 ["peak RSS <= 300 MB", f"{fmu['fmu']['peak_rss_mb']:.0f} MB",
                  verdict(fmu["fmu"]["peak_rss_mb"] <= 300)]]
+    if "warm_start_s" in fmu:
+        targets += [["warm FMU start (instantiate to the end of the first doStep) <= 1 s",
+                     f"{fmu['warm_start_s']:.2f} s", verdict(fmu["warm_start_s"] <= 1.0)],
+                    ["first FMU start on a new machine (empty user cache: kernels compiled) <= 60 s",
+                     f"{fmu['first_start_s']:.1f} s", verdict(fmu["first_start_s"] <= 60.0)]]
     out += ["## Targets (issues 5 and 12)", "", table(["target", "measured", "verdict"], targets), ""]
     api = fmu["api"]
     budget_ms = 1e3 * api["solver_step_s"] / 50.0
-    exudyn = (f"Exudyn's compiled C++ beam is {by['cmsr-fmu']['wall_median'] / by['Exudyn']['wall_median']:.0f}x "
-              "ahead on the shared beam" if {"cmsr-fmu", "Exudyn"} <= set(by) else "")
     out += ["What limits the missed ones: 50x real time with the paper's 5 ms step leaves "
             f"{budget_ms:.2f} ms per internal step; the Python API spends {fmu['ms_per_internal_step_api']:.2f} ms "
-            f"({api['iterations_per_step']:.2f} Newton iterations, each a residual evaluation of a few hundred "
-            "numpy calls, plus the occasional re-formed matrix), i.e. "
-            f"{fmu['ms_per_internal_step_api'] / budget_ms:.0f}x over budget; {exudyn}.  No tuning of the "
-            "Python kernels closes a gap of that size; "
-            "it needs compiled kernels (numba or C) with analytic tangents, a second implementation of every "
-            "force kernel verified against the reference one.  Of the FMU overhead, the cmsr-fmu Python layer "
-            "of doStep and getReal is about 0.2 ms per doStep under cProfile (less without it); the rest is "
-            "pythonfmu's C++/Python boundary and FMPy's ctypes calls.", ""]
+            f"({api['iterations_per_step']:.2f} Newton iterations per step), i.e. "
+            f"{fmu['ms_per_internal_step_api'] / budget_ms:.0f}x over budget, nearly all of it the Python and "
+            "scipy.sparse work around the compiled kernels (previous section).", ""]
     return "\n".join(out)
 
 

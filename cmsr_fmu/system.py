@@ -491,7 +491,10 @@ class CMSRSystem:
             if (kern := self._compiled(g)) is not None:
                 n, n_loc = g.dofs.shape
                 jacobians = np.empty((len(which), n, n_loc, n_loc))
-                kern.group_jacobians(g.compiled_kind, q, v, dv, g.dofs, g.packed(u), np.array(which), jacobians)
+                try:
+                    kern.group_jacobians(g.compiled_kind, q, v, dv, g.dofs, g.packed(u), np.array(which), jacobians)
+                except ZeroDivisionError:  # a degenerate iterate (a zero length): non-finite, as numpy gives
+                    jacobians[:] = np.nan
             else:
                 jacobians = _kernel_jacobians(g.kernel, [q[g.dofs], v[g.dofs], dv[g.dofs]], _spread(g.params(u)),
                                               which)

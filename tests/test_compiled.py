@@ -202,3 +202,19 @@ def test_compiled_code_cached_across_processes_and_package_folders(tmp_path):
     assert "HITS 0" in outputs[0].stdout
     assert "compiled the cmsr-fmu kernels" not in outputs[1].stderr
     assert "HITS 0" not in outputs[1].stdout
+
+
+def test_degenerate_state_gives_non_finite_tangents_not_an_exception():
+    """Two disks on top of each other (a cable segment of zero length, only at a diverging
+    iterate): both paths return non-finite matrices, which the integrator reports as a Newton
+    failure and retries with a smaller step; numba's complex division would raise instead."""
+    model, overrides = CASES["free base, one array, cables"]
+    s = CMSRSystem(config.load(MODELS / model, overrides))
+    q, v, dv, lam, u = random_state(s, 6)
+    i, j = s.cable_segment_nodes[0]
+    q[s.node_dofs[j, :7]] = q[s.node_dofs[i, :7]]
+    for kernels in (s.kernels, None):
+        s.kernels = kernels
+        with np.errstate(all="ignore"):
+            _, _, K = s.iteration_matrices(q, v, dv, lam, u)
+        assert not np.all(np.isfinite(K.data))
