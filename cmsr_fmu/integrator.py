@@ -13,6 +13,8 @@ The integrator works on any *system* object providing
   ``constraint_terms(q) -> (Φ, Φ_q)`` with ``Φ_q`` any operator supporting ``@`` and ``.T @``,
 - ``iteration_matrices(q, v, dv, lam, u) -> (M, C_t, K_t)``: sparse ``∂r/∂dv``, ``∂r/∂v`` and
   ``∂(r + Φ_qᵀ λ)/∂q`` (the constraint Hessian weighted by ``λ`` included),
+- optionally ``iteration_blocks(q, v, dv, lam, u)`` and ``assemble(blocks, shape)``: the same
+  matrices and ``Φ_q``, ``Z`` as local blocks, and their sparse assembly (faster Newton matrices),
 - ``constraint_velocity_jacobian(q, v) -> sparse (n_c, n_q)``: ``Z = ∂(Φ_q v)/∂q``.
 
 Index-3 generalized-α with ``ρ∞ = 1`` (``α_m = α_f = 1/2``, the trapezoidal rule) is only
@@ -26,7 +28,9 @@ constraints are imposed, with a second multiplier ``μ`` entering only the posit
 which is second order in all variables and stable for every ``ρ∞ ∈ [0, 1]``.  Newton solves
 for ``[Δq, β h² Δλ, Δμ]`` with ``Δv = γ' (Δq - Φ_qᵀ Δμ + r1)`` eliminated (the curvature term
 ``∂(Φ_qᵀ μ)/∂q`` is left out of the matrix: ``μ`` is O(h³) and the iteration stays exact at its
-fixed point).
+fixed point), and with ``w = Φ_qᵀ Δμ`` as a fourth, auxiliary unknown: the matrix is then a sum of
+the local blocks of the kernels, without the products ``(γ' C + β' M) Φ_qᵀ`` and ``Φ_q Φ_qᵀ`` that
+eliminating ``w`` creates (and which cost more than the factorization).
 
 ``u`` is the system's input record, held constant over a step.  A step is a pure function of
 the previous :class:`GAState`: on failure it raises :class:`NewtonDivergence` and the caller
@@ -125,6 +129,7 @@ class GeneralizedAlpha:
         groups = getattr(system, "coordinate_groups", None)
         self._groups = [np.arange(system.n_q)] if groups is None else [np.asarray(g) for g in groups.values() if len(g)]
         self._lu = None
+        self._shifts: dict = {}  # index arrays of the Newton matrix's blocks (_shifted)
         self.jacobian_point: tuple | None = None  # (q, v, dv, lam, h, u) of the current matrix
         self.last_info = StepInfo()
 
@@ -176,7 +181,7 @@ class GeneralizedAlpha:
         if self._lu is None or not np.isclose(self.jacobian_point[4], h, rtol=1e-6, atol=0.0):
             self._factorize(state.q, state.v, state.dv, state.lam, h, u_new)
         bh2 = p.beta * h * h
-        sol = self._lu.solve(np.concatenate([bh2 * load_jump, np.zeros(2 * sys_.n_c)]))
+        sol = self._lu.solve(np.concatenate([bh2 * load_jump, np.zeros(2 * sys_.n_c + sys_.n_q)]))
         jump = (1.0 - p.alpha_m) / ((1.0 - p.alpha_f) * bh2) * sol[: sys_.n_q]
         momentum = state.momentum
         if momentum is not None:  # the momentum's recurrences restart from the new external rate
@@ -214,19 +219,15 @@ class GeneralizedAlpha:
     # ----- iteration matrix -----
     def _factorize(self, q, v, dv, lam, h, u) -> None:
         """Scaled Newton matrix of the stabilized index-2 (GGL) form, unknowns
-        ``[Δq, β h² Δλ, Δμ]``; rows: dynamics x β h², position constraints, velocity
-        constraints / γ' (see the module docstring)."""
-        p = self.par
-        M, C, K = self.system.iteration_matrices(q, v, dv, lam, u)
-        Pq = self.system.constraint_jacobian(q)
-        Z = self.system.constraint_velocity_jacobian(q, v)
-        gamma_p = p.gamma / (p.beta * h)
-        c_m = (1.0 - p.alpha_m) / (1.0 - p.alpha_f)
-        damping_mass = c_m * M + (p.gamma * h) * C
-        top = damping_mass + (p.beta * h * h) * K
-        S = sp.bmat([[top, Pq.T, -damping_mass @ Pq.T],
-                     [Pq, None, None],
-                     [Pq + Z / gamma_p, None, -(Pq @ Pq.T)]], format="csc")
+        ``[Δq, β h² Δλ, Δμ, w]``; rows: dynamics x β h², position constraints, velocity
+        constraints / γ', ``w = Φ_qᵀ Δμ`` (see the module docstring)."""
+        p, sys_ = self.par, self.system
+        coefficients = ((1.0 - p.alpha_m) / (1.0 - p.alpha_f), p.gamma * h, p.beta * h * h, p.gamma / (p.beta * h))
+        if hasattr(sys_, "iteration_blocks"):
+            S, damping_mass = self._newton_matrix_from_blocks(sys_.iteration_blocks(q, v, dv, lam, u), *coefficients)
+        else:
+            S, damping_mass = _newton_matrix(*sys_.iteration_matrices(q, v, dv, lam, u), sys_.constraint_jacobian(q),
+                                             sys_.constraint_velocity_jacobian(q, v), *coefficients)
         try:
             self._lu = spla.splu(S)
         except RuntimeError as exc:  # scipy: "Factor is exactly singular"
@@ -234,6 +235,41 @@ class GeneralizedAlpha:
             raise NewtonDivergence(float(np.nan), 0, float(np.nan), f"singular iteration matrix ({exc})") from None
         self._damping_mass = damping_mass
         self.jacobian_point = (q.copy(), v.copy(), dv.copy(), lam.copy(), float(h), u)
+
+    def _newton_matrix_from_blocks(self, blocks, c_m, gamma_h, beta_h2, gamma_p):
+        """:func:`_newton_matrix` assembled from the system's local blocks in one pass (the system
+        keeps the sparsity pattern of a block structure, so no sparse-matrix algebra is left)."""
+        sys_ = self.system
+        n_q, n_c = sys_.n_q, sys_.n_c
+        lam0, mu0, w0 = n_q, n_q + n_c, n_q + 2 * n_c  # first unknown of β h² Δλ, Δμ, w
+        force, constraints = blocks
+        out, damping = [], []
+        for dofs, K_e, C_e, M_e in force:
+            D_e = sum(c * x for c, x in ((c_m, M_e), (gamma_h, C_e)) if x is not None)
+            out.append((dofs, dofs, beta_h2 * K_e + D_e))
+            if M_e is not None or C_e is not None:
+                damping.append((dofs, dofs, D_e))
+                out.append((dofs, self._shifted(dofs, w0), -D_e))
+        for rows, dofs, P_e, Z_e in constraints:
+            PT = np.swapaxes(P_e, 1, 2)
+            out += [(self._shifted(rows, lam0), dofs, P_e), (dofs, self._shifted(rows, lam0), PT),
+                    (self._shifted(rows, mu0), dofs, P_e + Z_e / gamma_p),
+                    (self._shifted(rows, mu0), self._shifted(dofs, w0), -P_e),
+                    (self._shifted(dofs, w0), self._shifted(rows, mu0), -PT)]
+        if ("w", w0) not in self._shifts:
+            self._shifts["w", w0] = (None, np.arange(w0, w0 + n_q)[:, None])
+        w = self._shifts["w", w0][1]
+        out.append((w, w, np.ones((n_q, 1, 1))))  # the w rows: w - Φ_qᵀ Δμ = 0
+        n = w0 + n_q
+        return sp.csc_matrix(sys_.assemble(out, (n, n))), sys_.assemble(damping, (n_q, n_q))
+
+    def _shifted(self, index: np.ndarray, offset: int) -> np.ndarray:
+        """``index + offset``, the same array object every time (the system keys its sparsity
+        patterns by the index arrays)."""
+        key = (id(index), offset)
+        if key not in self._shifts:
+            self._shifts[key] = (index, index + offset)  # the original kept alive: its id stays unique
+        return self._shifts[key][1]
 
     def restore_jacobian(self, point: tuple | None) -> None:
         """Re-form the iteration matrix at a recorded point (state restore)."""
@@ -303,9 +339,9 @@ class GeneralizedAlpha:
             r2 = sys_.residual(q, v, dv, u) + Pq_lam
             r4, Pq_r1 = (Pq @ np.column_stack([v, r1])).T
             c_mat = self._damping_mass  # γ' C + β' M, scaled by β h²
-            rhs = -np.concatenate([bh2 * r2 + c_mat @ r1, r3, (r4 + gamma_p * Pq_r1) / gamma_p])
+            rhs = -np.concatenate([bh2 * r2 + c_mat @ r1, r3, (r4 + gamma_p * Pq_r1) / gamma_p, np.zeros(n_q)])
             sol = self._lu.solve(rhs)
-            dq, dmu = sol[:n_q], sol[n_q + n_c:]
+            dq, dmu = sol[:n_q], sol[n_q + n_c:n_q + 2 * n_c]
             norm = float(np.max(np.abs(dq))) if n_q else 0.0
             if not np.isfinite(norm) or not np.all(np.isfinite(sol)):
                 raise NewtonDivergence(t1, it, norm, "non-finite correction")
@@ -335,3 +371,22 @@ class GeneralizedAlpha:
         self.last_info = info
         v, momentum = self._project_momentum(state, q, v, u, h)
         return GAState(t=t1, q=q, v=v, dv=dv, a=a1, lam=lam, momentum=momentum)
+
+
+def _newton_matrix(M, C, K, Pq, Z, c_m, gamma_h, beta_h2, gamma_p) -> tuple[sp.csc_matrix, sp.spmatrix]:
+    """The scaled GGL Newton matrix over ``[Δq, β h² Δλ, Δμ, w = Φ_qᵀ Δμ]`` from sparse matrices,
+    with ``c_m = (1 - α_m)/(1 - α_f)``, ``γ h``, ``β h²`` and ``γ' = γ/(β h)``, and its damping-mass
+    block ``D = c_m M + γ h C``::
+
+        [[D + β h² K, Φ_qᵀ, 0,     -D],
+         [Φ_q,        0,    0,      0],
+         [Φ_q + Z/γ', 0,    0,   -Φ_q],
+         [0,          0,   -Φ_qᵀ,   I]]
+    """
+    damping_mass = c_m * M + gamma_h * C
+    identity = sp.identity(M.shape[0], format="csr")
+    S = sp.bmat([[damping_mass + beta_h2 * K, Pq.T, None, -damping_mass],
+                 [Pq, None, None, None],
+                 [Pq + Z / gamma_p, None, None, -Pq],
+                 [None, None, -Pq.T, identity]], format="csc")
+    return S, damping_mass

@@ -84,12 +84,12 @@ class BlockOperator:
     form the products."""
 
     def __init__(self, blocks, shape, assemble, transposed=False, kernels=None):
-        self.blocks, self.shape, self._assemble, self._transposed = blocks, shape, assemble, transposed
+        self.blocks, self.shape, self.assemble, self._transposed = blocks, shape, assemble, transposed
         self._kernels = kernels
 
     @property
     def T(self) -> BlockOperator:
-        return BlockOperator(self.blocks, self.shape[::-1], self._assemble, not self._transposed, self._kernels)
+        return BlockOperator(self.blocks, self.shape[::-1], self.assemble, not self._transposed, self._kernels)
 
     def __matmul__(self, x: np.ndarray) -> np.ndarray:
         """Product with a vector ``(n,)`` or with the columns of ``(n, k)`` in one pass."""
@@ -111,7 +111,7 @@ class BlockOperator:
         return out.reshape(self.shape[0], k) if x.ndim == 2 else out
 
     def tocsr(self) -> sp.csr_matrix:
-        m = self._assemble(self.blocks, self.shape[::-1] if self._transposed else self.shape)
+        m = self.assemble(self.blocks, self.shape[::-1] if self._transposed else self.shape)
         return m.T.tocsr() if self._transposed else m
 
     def toarray(self) -> np.ndarray:
@@ -463,7 +463,7 @@ class CMSRSystem:
             r += np.bincount(g.dofs.ravel(), weights=loc.ravel(), minlength=self.n_q)
         return r
 
-    def _assemble(self, blocks: list[tuple[np.ndarray, np.ndarray, np.ndarray]], shape) -> sp.csr_matrix:
+    def assemble(self, blocks: list[tuple[np.ndarray, np.ndarray, np.ndarray]], shape) -> sp.csr_matrix:
         """Sparse matrix from dense local blocks ``(rows (N, m), cols (N, n), data (N, m, n))``.
         The scatter pattern depends only on the index tables, so it is computed once per
         distinct block structure and reused (duplicates summed by ``bincount``)."""
@@ -481,13 +481,15 @@ class CMSRSystem:
         data = np.bincount(slot, weights=np.concatenate([d.ravel() for _, _, d in blocks]), minlength=nnz)
         return sp.csr_matrix((data, indices, indptr), shape=shape)
 
-    def iteration_matrices(self, q, v, dv, lam, u: Inputs):
-        """``(M, C_t, K_t)`` sparse, exact (complex step of the kernels)."""
-        Mb, Cb, Kb = [], [], []
+    def iteration_blocks(self, q, v, dv, lam, u: Inputs):
+        """The local blocks of the iteration matrices (integrator protocol, optional): ``force``, a list
+        of ``(dofs, K_e, C_e, M_e)`` (``∂r/∂q`` with the λ-weighted constraint Hessian, ``∂r/∂v``,
+        ``∂r/∂dv``, each ``(N, n, n)`` or None), and ``constraints``, a list of
+        ``(rows, dofs, Φ_q,e, Z_e)``; exact (complex step of the kernels)."""
+        force, constraints = [], []
         q, v, dv, lam = (np.ascontiguousarray(x, dtype=float) for x in (q, v, dv, lam))
         for g in self.groups:
-            targets = [(0, Kb)] + [(1, Cb)] * g.uses_v + [(2, Mb)] * g.uses_dv
-            which = [k for k, _ in targets]
+            which = [0] + [1] * g.uses_v + [2] * g.uses_dv
             if (kern := self._compiled(g)) is not None:
                 n, n_loc = g.dofs.shape
                 jacobians = np.empty((len(which), n, n_loc, n_loc))
@@ -498,12 +500,20 @@ class CMSRSystem:
             else:
                 jacobians = _kernel_jacobians(g.kernel, [q[g.dofs], v[g.dofs], dv[g.dofs]], _spread(g.params(u)),
                                               which)
-            for (_, out), jac in zip(targets, jacobians, strict=True):
-                out.append((g.dofs, g.dofs, jac))
+            by_argument = dict(zip(which, jacobians, strict=True))
+            force.append((g.dofs, by_argument[0], by_argument.get(1), by_argument.get(2)))
         for c in self.constraint_groups:  # multiplier-weighted constraint Hessian (geometric stiffness)
-            Kb.append((c.dofs, c.dofs, self._constraint_derivative(c, q, lam[c.rows], transpose=True)))
+            force.append((c.dofs, self._constraint_derivative(c, q, lam[c.rows], transpose=True), None, None))
+            constraints.append((c.rows, c.dofs, self._constraint_values(c, q)[1],
+                                self._constraint_derivative(c, q, v[c.dofs], transpose=False)))
+        return force, constraints
+
+    def iteration_matrices(self, q, v, dv, lam, u: Inputs):
+        """``(M, C_t, K_t)`` sparse, exact (complex step of the kernels)."""
+        force, _ = self.iteration_blocks(q, v, dv, lam, u)
         shape = (self.n_q, self.n_q)
-        return self._assemble(Mb, shape), self._assemble(Cb, shape), self._assemble(Kb, shape)
+        return tuple(self.assemble([(dofs, dofs, b[k]) for dofs, *b in force if b[k] is not None], shape)
+                     for k in (2, 1, 0))
 
     def _constraint_values(self, c: ConstraintGroup, q) -> tuple[np.ndarray, np.ndarray]:
         """``Φ`` (N, m) and ``Φ_q`` (N, m, n_loc) of one constraint group."""
@@ -536,7 +546,7 @@ class CMSRSystem:
             value, jac = self._constraint_values(c, q)
             phi[c.rows] = value
             blocks.append((c.rows, c.dofs, jac))
-        return phi, BlockOperator(blocks, (self.n_c, self.n_q), self._assemble, kernels=self.kernels)
+        return phi, BlockOperator(blocks, (self.n_c, self.n_q), self.assemble, kernels=self.kernels)
 
     def constraint_jacobian(self, q) -> sp.csr_matrix:
         return self.constraint_terms(q)[1].tocsr()
@@ -545,7 +555,7 @@ class CMSRSystem:
         """``Z = ∂(Φ_q v)/∂q`` (n_c, n_q)."""
         blocks = [(c.rows, c.dofs, self._constraint_derivative(c, q, v[c.dofs], transpose=False))
                   for c in self.constraint_groups]
-        return self._assemble(blocks, (self.n_c, self.n_q))
+        return self.assemble(blocks, (self.n_c, self.n_q))
 
     # ----- initial conditions (model.md §3, paper Fig. 7) ---------------------------------
     def initial_positions(self) -> np.ndarray:

@@ -84,7 +84,7 @@ def test_build_script_writes_an_fmi3_fmu_under_its_own_build_id(tmp_path):
     assert "binaries/linux64/CMSR.so is missing" in build.check_fmu(out, ident, fmi_version=2)
     with zipfile.ZipFile(out) as z:
         names = set(z.namelist())
-    bundled = {n.split("/", 2)[2] for n in names if n.startswith(f"resources/cmsr_fmu_{ident}/")}
+    bundled = {n.split("/", 2)[2] for n in names if n.startswith(f"resources/cmsr_fmu_{build.code_id(3)}/")}
     assert bundled == {str(p.relative_to(build.PACKAGE_DIR)) for p in build.runtime_sources(3)}
     assert {"fmu/slave3.py", "fmu/slave_core.py", "fmu/state_format.py"} <= bundled and "fmu/slave.py" not in bundled
     assert "binaries/x86_64-linux/CMSR.so" in names and not any(n.startswith("binaries/linux64/") for n in names)
@@ -146,7 +146,8 @@ def test_fmpy_simulate_from_the_command_line(tmp_path):
 def test_no_use_after_free_in_pythonfmu3_teardown(tmp_path):
     # pythonfmu3's binary has pythonfmu 0.7's static shared_ptr reset after its destructor ran
     # (without the slave's atexit guard valgrind shows invalid reads in finalizePythonInterpreter)
-    env = dict(os.environ, PYTHONMALLOC="malloc")
+    # the reference kernels: this checks the teardown, and numba's LLVM compiler under valgrind takes hours
+    env = dict(os.environ, PYTHONMALLOC="malloc", CMSR_FMU_COMPILED="0")
     p = subprocess.run(["valgrind", "--num-callers=8", sys.executable, "-m", "fmpy", "simulate", str(fmu3()),
                         "--stop-time", "0.02", "--output-file", str(tmp_path / "o.csv")],
                        capture_output=True, text=True, timeout=900, env=env)

@@ -51,15 +51,20 @@ def test_build_script_writes_an_fmu_and_rejects_a_bad_model(tmp_path):
     assert failed.returncode == 2 and "arm.backbone.E = -1.0: must be > 0" in failed.stderr
 
 
-def test_fmu_bundles_the_package_and_the_model_under_unique_names():
+def test_fmu_bundles_the_package_under_its_code_id_and_the_entry_script_under_its_build_id():
+    """Two models of one code: the same bundled package (one cache of compiled kernels), their own
+    entry scripts (pythonfmu imports the slave module by name)."""
     import zipfile
 
-    names = zipfile.ZipFile(built_fmu(PAPER)).namelist()
-    package = {n.split("/")[1] for n in names if n.startswith("resources/cmsr_fmu_")}
-    assert len(package) == 1 and "resources/model.toml" in names and "documentation/variables.md" in names
-    other = {n.split("/")[1] for n in zipfile.ZipFile(built_fmu(CANTILEVER)).namelist()
-             if n.startswith("resources/cmsr_fmu_")}
-    assert package != other
+    from cmsr_fmu.fmu import build
+
+    listings = {model: zipfile.ZipFile(built_fmu(model)).namelist() for model in (PAPER, CANTILEVER)}
+    for model, names in listings.items():
+        packages = {n.split("/")[1] for n in names if n.startswith("resources/cmsr_fmu_")}
+        assert packages == {f"cmsr_fmu_{build.code_id()}"}
+        assert f"resources/cmsr_{build.build_id(model)}.py" in names
+        assert "resources/model.toml" in names and "documentation/variables.md" in names
+    assert build.build_id(PAPER) != build.build_id(CANTILEVER)
 
 
 def test_fmpy_info_and_simulate_from_the_command_line(tmp_path):
@@ -80,7 +85,8 @@ def test_no_use_after_free_in_pythonfmu_teardown(tmp_path):
     # pythonfmu 0.7's binary resets a static shared_ptr after its destructor ran; whether the heap
     # corruption aborts the process depends on memory layout (it did in a fresh venv), so check
     # deterministically with valgrind that the slave's atexit guard removes the invalid access.
-    env = dict(os.environ, PYTHONMALLOC="malloc")
+    # the reference kernels: this checks the teardown, and numba's LLVM compiler under valgrind takes hours
+    env = dict(os.environ, PYTHONMALLOC="malloc", CMSR_FMU_COMPILED="0")
     p = subprocess.run(["valgrind", "--num-callers=8", sys.executable, "-m", "fmpy", "simulate",
                         str(built_fmu(CANTILEVER)), "--stop-time", "0.02", "--output-file", str(tmp_path / "o.csv")],
                        capture_output=True, text=True, timeout=900, env=env)
@@ -230,7 +236,8 @@ def test_two_instances_with_different_parameters_are_independent():
     alone.free()
 
 
-def test_two_fmus_from_different_model_files_run_their_own_code_in_one_process():
+def test_two_fmus_from_different_model_files_run_their_own_models_in_one_process():
+    """They share the bundled package (one code) and each reads its own model from its resources."""
     paper, cantilever = Driver(built_fmu(PAPER), "paper", QUIET), Driver(built_fmu(CANTILEVER), "cantilever")
     sims = {"paper": Simulation(config.load(PAPER, {"arm.initial_tip_velocity": [0.0, 0.0, 0.0]})),
             "cantilever": Simulation(config.load(CANTILEVER))}
@@ -240,8 +247,6 @@ def test_two_fmus_from_different_model_files_run_their_own_code_in_one_process()
             d.step(0.02)
             sims[name].advance(0.02 * k)
             np.testing.assert_allclose(d.output_vector(), sims[name].output_vector(), rtol=1e-12, atol=1e-12)
-    packages = {m for m in sys.modules if m.startswith("cmsr_fmu_") and "." not in m}
-    assert len(packages) >= 2  # one bundled copy per FMU
     paper.free()
     cantilever.free()
 

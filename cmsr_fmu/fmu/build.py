@@ -1,17 +1,20 @@
 """Build ``CMSR.fmu`` from a model file: FMI 2.0 with pythonfmu 0.7 (the default) or FMI 3.0 with pythonfmu3.
 
 The FMU's ``resources/`` holds the modules of the ``cmsr_fmu`` package the slave runs
-(:func:`runtime_sources`: no CLI, plots or studies) renamed ``cmsr_fmu_<build id>`` (absolute
-imports rewritten), the model file as ``model.toml``, the generated entry script
+(:func:`runtime_sources`: no CLI, plots or studies) renamed ``cmsr_fmu_<code id>`` (absolute
+imports rewritten; :func:`code_id` is the build id without the model, so FMUs of the same code share
+one module name and one cache of compiled kernels), the model file as ``model.toml``, the generated entry script
 ``cmsr_<build id>.py`` (class ``CMSR``) and pythonfmu's own Python files; ``documentation/``
 has ``index.html`` (summary and variable table), ``variables.md`` and ``licenses/``;
 ``model.png`` (FMI 3.0: ``terminalsAndIcons/icon.png``) is the robot in its initial
 configuration; for FMI 2.0 ``binaries/linux64/CMSR.so`` is the native-host loader
 (:func:`native_loader`).  The build id is a digest of the package sources, the model file, the
 FMI version and the installed pythonfmu (or pythonfmu3) version, so FMUs built from different
-model files, code or FMI versions get different module names: pythonfmu imports the slave module
-by name and reuses ``sys.modules`` entries, so two different FMUs in one process would otherwise
-share the first one's code.  The host needs only Python with numpy and scipy.
+model files, code or FMI versions get different entry-script names: pythonfmu imports the slave
+module by name and reuses ``sys.modules`` entries, so two different FMUs in one process would
+otherwise share the first one's class.  Two FMUs of one code do share the bundled package: it is
+the same code, and every instance reads its model from its own ``resources/``.  The host needs
+Python with numpy and scipy, and numba for the compiled kernels (else the reference kernels run).
 
 The build runs in a fresh Python process.  Once an FMU has been loaded in a process, its
 ``resources/`` folder is on ``sys.path`` and ``import pythonfmu`` finds the copy bundled there,
@@ -114,13 +117,23 @@ def _check_fmi_version(fmi_version: int) -> None:
 def build_id_of(model_text: bytes, fmi_version: int = 2) -> str:
     """Digest of the package sources, the model file's bytes, the FMI version and the version of
     its exporter, pythonfmu or pythonfmu3 (10 hex digits)."""
+    digest = _code_digest(fmi_version)
+    digest.update(model_text)
+    return digest.hexdigest()[:10]
+
+
+def code_id(fmi_version: int = 2) -> str:
+    """:func:`build_id_of` without the model: names the bundled package (10 hex digits)."""
+    return _code_digest(fmi_version).hexdigest()[:10]
+
+
+def _code_digest(fmi_version: int):
     _check_fmi_version(fmi_version)
     exporter = _pythonfmu_version() if fmi_version == 2 else f"FMI 3.0, pythonfmu3 {_pythonfmu3_version()}"
     digest = hashlib.sha256(exporter.encode())
     for path in _sources():
         digest.update(str(path.relative_to(PACKAGE_DIR)).encode() + b"\0" + path.read_bytes() + b"\0")
-    digest.update(model_text)
-    return digest.hexdigest()[:10]
+    return digest
 
 
 def build_id(model_file: str | Path, fmi_version: int = 2) -> str:
@@ -231,7 +244,7 @@ def _build_in_this_process(config: str | Path, output: str | Path, fmi_version: 
     config, output = Path(config), Path(output)
     cfg = config_mod.load(config)
     ident = build_id(config, fmi_version)
-    package = f"cmsr_fmu_{ident}"
+    package = f"cmsr_fmu_{code_id(fmi_version)}"
     script_name = f"cmsr_{ident}"
     output.parent.mkdir(parents=True, exist_ok=True)
     with tempfile.TemporaryDirectory(prefix="cmsr_fmu_build_") as tmp:

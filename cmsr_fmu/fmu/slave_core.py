@@ -138,7 +138,7 @@ def guard_pythonfmu_teardown(resources: str | None, binaries: Sequence[str]) -> 
 class CMSRSlaveCore:
     """The CMSR co-simulation slave without its FMI version (see the module docstring)."""
 
-    build_id = "dev"  # set by the generated FMU script: the bundled package is cmsr_fmu_<build_id>
+    build_id = "dev"  # set by the generated FMU script (code, model, FMI version and exporter)
     package_version = "dev"  # cmsr-fmu's version, set by the generated FMU script
     # set by each adapter:
     fmi_version = ""  # "2.0" | "3.0"
