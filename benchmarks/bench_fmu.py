@@ -153,8 +153,11 @@ def main(argv=None) -> int:
         # starts with an empty user cache (a new machine: kernels compiled, plate solved), then warm
         cache = {"CMSR_FMU_CACHE": str(Path(tmp) / "user-cache")}
         starts = [in_subprocess("start", str(fmu), args.comm_step, env=cache)["start_s"] for _ in range(3)]
-        fmu_run = in_subprocess("run_fmu", str(fmu), args.stop_time, args.comm_step)
-    api = in_subprocess("run_api", args.stop_time, args.comm_step)
+        # the timed runs with the compiled code in that (now warm) cache: no compilation in them (nor in
+        # their peak memory: compiling takes about 150 MB)
+        in_subprocess("run_api", args.comm_step, args.comm_step, env=cache)
+        fmu_run = in_subprocess("run_fmu", str(fmu), args.stop_time, args.comm_step, env=cache)
+        api = in_subprocess("run_api", args.stop_time, args.comm_step, env=cache)
     n_comm = round(args.stop_time / args.comm_step)
     overhead = (fmu_run["wall_s"] - api["wall_s"]) / n_comm
     mismatch = max(abs(fmu_run["end"][n] - api["end"][n]) for n in COMPARED)

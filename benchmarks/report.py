@@ -154,12 +154,12 @@ def render(results: Path) -> str:
                 table(["part", "share [%]"], [[k, 100.0 * v] for k, v in core["profile"].items()]), "",
                 "Every force and constraint group is one compiled call per Newton iteration (residual, "
                 "constraints and their products with vectors), and the momentum projection's seven momentum "
-                "evaluations are one call; their tangents are complex steps inside the compiled loops.  What "
-                "is left is Python around them: the Newton matrix is assembled and stacked with scipy.sparse "
-                "(about 1.5 ms of sparse-matrix bookkeeping per factorization at 20 elements, more than the "
-                "LU itself) and the iteration's vector algebra is a few dozen numpy calls.  The next step "
-                "(issue 12, items 3 and 5) is the whole Newton iteration in compiled code with the matrix "
-                "scattered into a fixed sparsity pattern.", ""]
+                "evaluations are one call; their tangents are complex steps inside the compiled loops, and the "
+                "Newton matrix is assembled from their local blocks in one pass into a cached sparsity pattern "
+                "(the auxiliary unknown w = Phi_q^T dmu keeps it free of sparse products), then factorized by "
+                "SuperLU.  What is left is Python around them: the iteration's vector algebra, the stop rule "
+                "and the calls, a few dozen numpy operations per iteration.  The next step (issue 12, item 3) "
+                "is the whole Newton iteration in compiled code.", ""]
 
     # --- targets
     ratio4 = next((r["ratio"] for r in sc if r["k"] == 4), float("nan"))

@@ -6,7 +6,7 @@ None when the reference numpy kernels must run: numba not installed (logged once
 results to round-off (tests/test_compiled.py).
 
 Compiled code is kept in the user cache (:func:`cmsr_fmu.cache.cache_dir`), in a folder named
-by the package's import name (an FMU's copy is renamed after its build id) and the digest of the
+by the package's import name (an FMU's copy is renamed after its code id) and the digest of the
 compiled sources (this folder's files and the reference modules whose
 constants they read): an FMU is extracted to a new folder at every start, and numba's own cache
 is keyed by the source file's folder, so it would compile again each time.  The digest also
@@ -56,7 +56,7 @@ def _install_locator() -> None:
 
     digest = source_digest()
     # cached code refers to its modules by name: the package's import name is part of the key (an FMU
-    # bundles this package renamed after its build id, and must not import an installed cmsr_fmu)
+    # bundles this package renamed after its code id, and must not import an installed cmsr_fmu)
     folder = cache.cache_dir("numba") / f"{__name__.split('.')[0]}-{digest}"
 
     class Locator(caching._SourceFileBackedLocatorMixin, caching._CacheLocator):
