@@ -130,6 +130,7 @@ class GeneralizedAlpha:
         self._groups = [np.arange(system.n_q)] if groups is None else [np.asarray(g) for g in groups.values() if len(g)]
         self._lu = None
         self._shifts: dict = {}  # index arrays of the Newton matrix's blocks (_shifted)
+        self._coordinates = np.arange(system.n_q)[:, None]  # one row per coordinate (the w rows)
         self.jacobian_point: tuple | None = None  # (q, v, dv, lam, h, u) of the current matrix
         self.last_info = StepInfo()
 
@@ -256,9 +257,7 @@ class GeneralizedAlpha:
                     (self._shifted(rows, mu0), dofs, P_e + Z_e / gamma_p),
                     (self._shifted(rows, mu0), self._shifted(dofs, w0), -P_e),
                     (self._shifted(dofs, w0), self._shifted(rows, mu0), -PT)]
-        if ("w", w0) not in self._shifts:
-            self._shifts["w", w0] = (None, np.arange(w0, w0 + n_q)[:, None])
-        w = self._shifts["w", w0][1]
+        w = self._shifted(self._coordinates, w0)
         out.append((w, w, np.ones((n_q, 1, 1))))  # the w rows: w - Φ_qᵀ Δμ = 0
         n = w0 + n_q
         return sp.csc_matrix(sys_.assemble(out, (n, n))), sys_.assemble(damping, (n_q, n_q))

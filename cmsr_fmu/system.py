@@ -84,12 +84,12 @@ class BlockOperator:
     form the products."""
 
     def __init__(self, blocks, shape, assemble, transposed=False, kernels=None):
-        self.blocks, self.shape, self.assemble, self._transposed = blocks, shape, assemble, transposed
+        self.blocks, self.shape, self._assemble, self._transposed = blocks, shape, assemble, transposed
         self._kernels = kernels
 
     @property
     def T(self) -> BlockOperator:
-        return BlockOperator(self.blocks, self.shape[::-1], self.assemble, not self._transposed, self._kernels)
+        return BlockOperator(self.blocks, self.shape[::-1], self._assemble, not self._transposed, self._kernels)
 
     def __matmul__(self, x: np.ndarray) -> np.ndarray:
         """Product with a vector ``(n,)`` or with the columns of ``(n, k)`` in one pass."""
@@ -111,7 +111,7 @@ class BlockOperator:
         return out.reshape(self.shape[0], k) if x.ndim == 2 else out
 
     def tocsr(self) -> sp.csr_matrix:
-        m = self.assemble(self.blocks, self.shape[::-1] if self._transposed else self.shape)
+        m = self._assemble(self.blocks, self.shape[::-1] if self._transposed else self.shape)
         return m.T.tocsr() if self._transposed else m
 
     def toarray(self) -> np.ndarray:
@@ -486,7 +486,15 @@ class CMSRSystem:
         of ``(dofs, K_e, C_e, M_e)`` (``∂r/∂q`` with the λ-weighted constraint Hessian, ``∂r/∂v``,
         ``∂r/∂dv``, each ``(N, n, n)`` or None), and ``constraints``, a list of
         ``(rows, dofs, Φ_q,e, Z_e)``; exact (complex step of the kernels)."""
-        force, constraints = [], []
+        q, v = (np.ascontiguousarray(x, dtype=float) for x in (q, v))
+        constraints = [(c.rows, c.dofs, self._constraint_values(c, q)[1],
+                        self._constraint_derivative(c, q, v[c.dofs], transpose=False))
+                       for c in self.constraint_groups]
+        return self._force_blocks(q, v, dv, lam, u), constraints
+
+    def _force_blocks(self, q, v, dv, lam, u: Inputs) -> list[tuple]:
+        """The ``force`` half of :meth:`iteration_blocks`."""
+        force = []
         q, v, dv, lam = (np.ascontiguousarray(x, dtype=float) for x in (q, v, dv, lam))
         for g in self.groups:
             which = [0] + [1] * g.uses_v + [2] * g.uses_dv
@@ -504,13 +512,11 @@ class CMSRSystem:
             force.append((g.dofs, by_argument[0], by_argument.get(1), by_argument.get(2)))
         for c in self.constraint_groups:  # multiplier-weighted constraint Hessian (geometric stiffness)
             force.append((c.dofs, self._constraint_derivative(c, q, lam[c.rows], transpose=True), None, None))
-            constraints.append((c.rows, c.dofs, self._constraint_values(c, q)[1],
-                                self._constraint_derivative(c, q, v[c.dofs], transpose=False)))
-        return force, constraints
+        return force
 
     def iteration_matrices(self, q, v, dv, lam, u: Inputs):
         """``(M, C_t, K_t)`` sparse, exact (complex step of the kernels)."""
-        force, _ = self.iteration_blocks(q, v, dv, lam, u)
+        force = self._force_blocks(q, v, dv, lam, u)
         shape = (self.n_q, self.n_q)
         return tuple(self.assemble([(dofs, dofs, b[k]) for dofs, *b in force if b[k] is not None], shape)
                      for k in (2, 1, 0))
