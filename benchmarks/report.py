@@ -1,11 +1,14 @@
-"""Run the benchmarks and write docs/performance.md from their figures (issue 5).
+"""Run the benchmarks and write docs/performance.md and the measured blocks of other pages.
 
-    python benchmarks/report.py [--results benchmarks/results] [--skip-run] [--out docs/performance.md]
+    python benchmarks/report.py [--results benchmarks/results] [--skip-run] [--only RESULT.json ...]
+                                [--out docs/performance.md]
 
-Runs ``bench_peers.py``, ``bench_fmu.py`` and ``bench_core.py`` one after the other (each on one
-BLAS thread, nothing else should run on the machine meanwhile), keeps their JSON in
-``--results`` and renders the page: the tables, the targets of issue 5 with the measured value
-and a verdict, the machine and the date.  ``--skip-run`` only re-renders from existing JSON.
+Runs every command of :data:`RUNS` one after the other (each on one BLAS thread, nothing else
+should run on the machine meanwhile; ``--only`` picks some), keeps their JSON in ``--results``
+and renders docs/performance.md (the tables, the targets with the measured value and a verdict,
+the machine and the dates) and the blocks of :data:`BLOCKS` in docs/fmu.md and
+docs/reliability.md.  ``--skip-run`` only re-renders from existing JSON.
+``tests/test_docs_generated.py`` checks that the committed pages are these renderings.
 """
 
 from __future__ import annotations
@@ -13,49 +16,50 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import platform
 import subprocess
 import sys
 import time
 from pathlib import Path
 
+from cmsr_fmu.host import machine
+
 HERE = Path(__file__).resolve().parent
 ROOT = HERE.parent
 ONE_THREAD = {v: "1" for v in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")}
-RUNS = {  # result file -> command line
-    "peers.json": ["bench_peers.py", "--repeats", "5"],
-    "fmu.json": ["bench_fmu.py", "--stop-time", "40", "--comm-step", "0.01"],
-    "core.json": ["bench_core.py", "--stop-time", "4", "--repeats", "3", "--scaling", "1,2,4,8"],
+MODELS = ROOT / "models"
+RUNS = {  # result file -> command line (script relative to the repository)
+    "peers.json": ["benchmarks/bench_peers.py", "--repeats", "5"],
+    "fmu.json": ["benchmarks/bench_fmu.py", "--stop-time", "40", "--comm-step", "0.01"],
+    "core.json": ["benchmarks/bench_core.py", "--stop-time", "4", "--repeats", "3", "--scaling", "1,2,4,8"],
+    "fmu_overhead.json": ["examples/fmu_overhead.py", "--model", str(MODELS / "paper_case.toml"),
+                          "--model", str(MODELS / "cantilever_arm.toml"), "--steps", "400"],
+    # docs/reliability.md: the 500 s soaks and the order of their error over the first 10 s
+    "soak_moderate.json": ["benchmarks/soak.py", "--moderate", "--quiet"],
+    "soak_calibrated.json": ["benchmarks/soak.py", "--quiet"],
+    "soak_10s_h5ms.json": ["benchmarks/soak.py", "--quiet", "--steps", "2000", "--sample-every", "1"],
+    "soak_10s_h2.5ms.json": ["benchmarks/soak.py", "--quiet", "--steps", "4000", "--sample-every", "2",
+                             "--set", "solver.step=0.0025"],
 }
 
 
-def run_all(results: Path) -> None:
+def run_all(results: Path, only: list[str] | None = None) -> None:
     results.mkdir(parents=True, exist_ok=True)
     for name, cmd in RUNS.items():
+        if only and name not in only:
+            continue
         print(f"[report] running {' '.join(cmd)}", flush=True)
-        subprocess.run([sys.executable, str(HERE / cmd[0]), *cmd[1:], "--json", str(results / name)], check=True,
+        subprocess.run([sys.executable, str(ROOT / cmd[0]), *cmd[1:], "--json", str(results / name)], check=True,
                        env={**os.environ, **ONE_THREAD})
         record_host(results / name)
 
 
 def record_host(path: Path) -> None:
-    """Add the machine (CPU model included) to a result file: figures compare only on one machine."""
+    """Add the machine (CPU model included) and the date to a result file: figures compare only on
+    one machine, and a page says when they were measured."""
     data = json.loads(path.read_text())
     data["host"] = machine()
+    data.setdefault("date", time.strftime("%Y-%m-%d"))
     path.write_text(json.dumps(data, indent=1) + "\n")
-
-
-def machine() -> str:
-    cpu = platform.processor() or platform.machine()
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    system = f"{platform.system()} {platform.release()}"
-    return f"{cpu}, {os.cpu_count()} cores, {system}, Python {platform.python_version()}"
 
 
 def table(header: list[str], rows: list[list]) -> str:
@@ -74,8 +78,11 @@ def render(results: Path) -> str:
     peers = json.loads((results / "peers.json").read_text())
     fmu = json.loads((results / "fmu.json").read_text())
     core = json.loads((results / "core.json").read_text())
+    overhead = json.loads((results / "fmu_overhead.json").read_text())
+    paper_overhead = next(r for r in overhead["rows"] if r["model"] == "paper_case.toml")
+    dates = ", ".join(sorted({str(r["date"])[:10] for r in (peers, fmu, core)}))
     out = ["# Performance", "",
-           f"Generated by `python benchmarks/report.py` on {time.strftime('%Y-%m-%d')}; machine: {machine()}. "
+           f"Generated by `python benchmarks/report.py` from the results of {dates}; machine: {core['host']}. "
            "Every figure is measured on one core (one BLAS thread) with nothing else running; "
            "the ratios come from the same run.  Re-run the script to refresh this page.", ""]
 
@@ -117,8 +124,9 @@ def render(results: Path) -> str:
                    ["Python API (same steps and outputs)", api["wall_s"], fmu["api_real_time_factor"],
                     fmu["ms_per_internal_step_api"], api["iterations_per_step"], api["peak_rss_mb"]]]), "",
             f"{api['steps']} internal steps of {1e3 * api['solver_step_s']:g} ms; n_q = {api['n_q']}, "
-            f"n_c = {api['n_c']}.  FMU overhead {fmu['overhead_ms_per_dostep']:.3f} ms per doStep "
-            f"({fmu['overhead_percent']:.1f} % of the step cost).  The API run steps to the doStep loop's "
+            f"n_c = {api['n_c']}.  FMU overhead from these two sequential runs {fmu['overhead_ms_per_dostep']:.3f} ms "
+            f"per doStep ({fmu['overhead_percent']:.1f} % of the step cost; the interleaved measurement is in the "
+            "targets below).  The API run steps to the doStep loop's "
             f"communication points float for float: their end states differ by {fmu['fmu_api_end_mismatch']:.1e}.  "
             f"fmpy.simulate_fmu's end state differs from them by {fmu['simulate_fmu_api_end_mismatch']:.1e}: "
             "its communication points differ by ulps, a round-off difference can flip a modified-Newton decision, "
@@ -183,10 +191,9 @@ def render(results: Path) -> str:
     targets += [["paper case through the FMU >= 50x real time", f"{fmu['fmu_real_time_factor']:.2f}x",
                  verdict(fmu["fmu_real_time_factor"] >= 50)],
                 ["4x elements <= 4.5x time per step", f"{ratio4:.2f}x", verdict(ratio4 <= 4.5)],
-                ["FMU overhead <= 5 % of the step cost", f"{fmu['overhead_percent']:.1f} %",
-                 verdict(fmu["overhead_percent"] <= 5) if fmu["overhead_percent"] >= 0 else
-                 "not measured: the API run was the slower one (the machine's load changed between the two "
-                 "runs; `examples/fmu_overhead.py` measures it interleaved)"],
+                ["FMU overhead <= 5 % of the step cost (paper case, interleaved: `examples/fmu_overhead.py`, "
+                 f"{overhead['date']})", f"{paper_overhead['overhead_percent']:.1f} %",
+                 verdict(paper_overhead["overhead_percent"] <= 5)],
                 ["peak RSS <= 300 MB", f"{fmu['fmu']['peak_rss_mb']:.0f} MB",
                  verdict(fmu["fmu"]["peak_rss_mb"] <= 300)]]
     if "warm_start_s" in fmu:
@@ -205,16 +212,114 @@ def render(results: Path) -> str:
     return "\n".join(out)
 
 
+# ----- generated blocks of other pages ----------------------------------------------------------
+def render_overhead(results: Path) -> str:
+    """docs/fmu.md, "Cost": the FMU's per-doStep overhead, interleaved with the direct API."""
+    o = json.loads((results / "fmu_overhead.json").read_text())
+    rows = [[r["model"], f"{r['fmu_ms']:.2f}", f"{r['direct_ms']:.2f}", f"{r['overhead_ms']:.2f}",
+             f"{r['overhead_percent']:.1f} %", f"{r['output_difference']:.1e}"] for r in o["rows"]]
+    steps = o["rows"][0]
+    return (f"Measured {o['date']} ({o['host']}, one thread, {steps['steps']} steps of "
+            f"{1e3 * steps['step_s']:g} ms, `python benchmarks/report.py --only fmu_overhead.json`):\n\n"
+            + table(["model", "FMU [ms/step]", "direct API [ms/step]", "overhead [ms]", "share",
+                     "outputs differ by"], rows) + "\n")
+
+
+def _soak_column(f: dict) -> list[str]:
+    fail = f.get("newton_divergence")
+    return [
+        f"{f['energy_error']:.2e} (first half {f['energy_error_first_half']:.1e}, second half "
+        f"{f['energy_error_second_half']:.1e})",
+        f"{f['energy_trend']:.1e}", f"{f['linear_momentum_drift']:.1e}", f"{f['angular_momentum_drift']:.1e}",
+        f"{f['quaternion_norm_error']:.1e} (outputs), {f['node_quaternion_norm_error']:.1e} (every node)",
+        "none" if f["quaternion_min_consecutive_dot"] > 0 else "**flipped**",
+        f"{f['rss_after_first_steps_MB']:.1f} -> {f['rss_end_MB']:.1f} MB ({100 * f['rss_growth']:+.1f} %)",
+        f"{f['wall_s']:.0f} s ({f['wall_per_step_ms']:.2f} ms per step, {f['newton_iterations_per_step']:.2f} "
+        "Newton iterations)",
+        (f"**stopped at {f['simulated_time_s']:g} s**: " + fail) if fail else
+        f"completed {f['simulated_time_s']:g} s",
+    ]
+
+
+def render_soak(results: Path) -> str:
+    """docs/reliability.md, "Long runs": the two 500 s soaks and the step-size order over 10 s."""
+    sys.path.insert(0, str(HERE))
+    import soak
+
+    runs = {k: json.loads((results / f"soak_{k}.json").read_text())
+            for k in ("moderate", "calibrated", "10s_h5ms", "10s_h2.5ms")}
+    m, c = runs["moderate"], runs["calibrated"]
+    names = ["relative energy error, max", "energy trend over the run", "linear momentum drift",
+             "angular momentum drift", "quaternion norms, max \\| \\|a\\| - 1 \\|", "output quaternion sign flips",
+             "RSS after 1000 steps -> end", "wall time", "run"]
+    limits = [f"< {soak.LIMITS[k]:g}" for k in ("energy_error", "energy_trend", "linear_momentum_drift",
+                                                "angular_momentum_drift", "quaternion_norm_error")]
+    limits += ["none", f"within {100 * soak.LIMITS['rss_growth']:g} %", "", "no divergence"]
+    cols = [_soak_column(m), _soak_column(c)]
+    verdicts = ["**every limit met**" if not soak.violations(f) else "limits **not met**: "
+                + "; ".join(soak.violations(f)) for f in (m, c)]
+    rows = [[n, lim, a, b] for n, lim, a, b in zip(names, limits, *cols, strict=True)]
+    rows.append(["verdict", "", *verdicts])
+    h5, h25 = runs["10s_h5ms"], runs["10s_h2.5ms"]
+    order = [["relative energy error, max", f"{h5['energy_error']:.2e}", f"{h25['energy_error']:.2e}",
+              f"{h5['energy_error'] / h25['energy_error']:.2f}"]]
+    order += [[name, f"{h5[key]:.1e}", f"{h25[key]:.1e}", "(round-off: the momentum projection)"]
+              for name, key in (("linear momentum drift", "linear_momentum_drift"),
+                                ("angular momentum drift", "angular_momentum_drift"))]
+    return (f"Measured {m['date']} ({m['host']}, `python benchmarks/report.py --only soak_moderate.json "
+            "--only soak_calibrated.json --only soak_10s_h5ms.json --only soak_10s_h2.5ms.json`):\n\n"
+            + table(["", "limit", f"moderate ({m['initial_tip_velocity'][2]:g} m/s)",
+                     f"calibrated ({c['initial_tip_velocity'][2]:g} m/s)"], rows)
+            + "\n\nThe first 10 s of the calibrated case at two step sizes (second order: the energy error falls by "
+            "about 4 when the step halves):\n\n"
+            + table(["", f"h = {1e3 * h5['step_s']:g} ms", f"h = {1e3 * h25['step_s']:g} ms", "ratio"], order)
+            + "\n")
+
+
+BLOCKS = {  # (page, block name) -> renderer; a block sits between BEGIN/END markers on the page
+    ("docs/fmu.md", "fmu-overhead"): render_overhead,
+    ("docs/reliability.md", "soak"): render_soak,
+}
+
+
+def markers(name: str) -> tuple[str, str]:
+    return (f"<!-- BEGIN generated by benchmarks/report.py: {name} -->",
+            f"<!-- END generated: {name} -->")
+
+
+def replace_block(text: str, name: str, body: str) -> str:
+    """``text`` with the block ``name`` replaced by ``body`` (markers kept)."""
+    begin, end = markers(name)
+    i, j = text.index(begin) + len(begin), text.index(end)
+    return text[:i] + "\n" + body + text[j:]
+
+
+def block(text: str, name: str) -> str:
+    """The current body of block ``name`` in ``text``."""
+    begin, end = markers(name)
+    return text[text.index(begin) + len(begin) + 1:text.index(end)]
+
+
+def write_blocks(results: Path, root: Path = ROOT) -> None:
+    for (page, name), render_block in BLOCKS.items():
+        path = root / page
+        path.write_text(replace_block(path.read_text(), name, render_block(results)))
+        print(f"wrote {page} ({name})")
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--results", type=Path, default=HERE / "results")
     ap.add_argument("--skip-run", action="store_true", help="render from existing JSON only")
+    ap.add_argument("--only", action="append", choices=sorted(RUNS), default=None, metavar="RESULT.json",
+                    help="run only this benchmark (repeatable), then render every page")
     ap.add_argument("--out", type=Path, default=ROOT / "docs" / "performance.md")
     args = ap.parse_args(argv)
     if not args.skip_run:
-        run_all(args.results)
+        run_all(args.results, args.only)
     args.out.write_text(render(args.results))
     print(f"wrote {args.out}")
+    write_blocks(args.results)
     return 0
 
 

@@ -17,8 +17,9 @@ writes as JSON:
 
 Limits the issue asks for: energy error < 1e-4 without trend, momentum drift < 1e-6,
 quaternion norms 1 ± 1e-10, RSS growth < 5 %; ``--check`` exits 1 when one is violated.
-The figures of the last run are in docs/reliability.md.  ``tests/test_reliability_long.py``
-runs :func:`soak` for 10⁴ steps at the moderate excitation (marked slow).
+The figures of the last runs are in docs/reliability.md (rendered by ``benchmarks/report.py``).
+``tests/test_reliability_long.py`` runs :func:`soak` for 10⁴ steps at the moderate excitation
+(marked slow).
 """
 
 from __future__ import annotations
@@ -44,7 +45,7 @@ from cmsr_fmu.simulation import Simulation  # noqa: E402
 MODEL = Path(__file__).resolve().parent.parent / "models" / "paper_case.toml"
 CONSERVATIVE = {"solver.rho_inf": 1.0, "array.damping_ratio": 0.0}
 # a quarter of the model file's calibrated case (a) tip velocity (1.89 m/s): at the calibrated value
-# the O(h²) error of generalized-α at h = 5 ms alone exceeds the momentum limit (docs/reliability.md)
+# energy reaches the unresolved axial modes within 500 s and the energy limit is missed (docs/reliability.md)
 MODERATE = {"arm.initial_tip_velocity": [0.0, 0.0, 0.4725]}
 LIMITS = {"energy_error": 1e-4, "energy_trend": 1e-4, "linear_momentum_drift": 1e-6, "angular_momentum_drift": 1e-6,
           "quaternion_norm_error": 1e-10, "rss_growth": 0.05}

@@ -1,6 +1,7 @@
 """Per-doStep cost of CMSR.fmu in FMPy against the direct Python API, same steps and outputs.
 
-    python examples/fmu_overhead.py [--model models/paper_case.toml] [--steps 200] [--step 0.005]
+    python examples/fmu_overhead.py [--model models/paper_case.toml ...] [--steps 200] [--step 0.005]
+                                    [--json overhead.json]
 
 (``arm[1].cable[1].tension`` = 0.2 N on both sides.)
 
@@ -12,6 +13,7 @@ pythonfmu's C wrapper, value-reference lists) plus the slave's own bookkeeping.
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 import tempfile
 import time
@@ -70,17 +72,26 @@ def measure(model: Path, fmu: Path, steps: int = 200, step: float = 0.005,
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--model", default=str(HERE.parent / "models" / "paper_case.toml"))
+    parser.add_argument("--model", action="append", default=None,
+                        help="model file; repeat for several (default: models/paper_case.toml)")
     parser.add_argument("--steps", type=int, default=200)
     parser.add_argument("--step", type=float, default=0.005, help="communication step in s")
+    parser.add_argument("--json", type=Path, default=None, help="also write the figures to this JSON file")
     args = parser.parse_args(argv)
     from cmsr_fmu.fmu.build import build_fmu
 
-    with tempfile.TemporaryDirectory() as tmp:
-        fmu = build_fmu(args.model, Path(tmp) / "CMSR.fmu")
-        r = measure(Path(args.model), fmu, args.steps, args.step)
-    print(f"per step: FMU {1e3 * r['fmu']:.3f} ms, direct API {1e3 * r['direct']:.3f} ms, "
-          f"overhead {1e3 * r['overhead']:.3f} ms ({100 * r['overhead'] / r['direct']:.1f} %)")
+    rows = []
+    for model in args.model or [str(HERE.parent / "models" / "paper_case.toml")]:
+        with tempfile.TemporaryDirectory() as tmp:
+            r = measure(Path(model), build_fmu(model, Path(tmp) / "CMSR.fmu"), args.steps, args.step)
+        rows.append({"model": Path(model).name, "steps": args.steps, "step_s": args.step,
+                     "fmu_ms": 1e3 * r["fmu"], "direct_ms": 1e3 * r["direct"], "overhead_ms": 1e3 * r["overhead"],
+                     "overhead_percent": 100 * r["overhead"] / r["direct"], "output_difference": r["difference"]})
+        print(f"{rows[-1]['model']}: per step FMU {rows[-1]['fmu_ms']:.3f} ms, direct API "
+              f"{rows[-1]['direct_ms']:.3f} ms, overhead {rows[-1]['overhead_ms']:.3f} ms "
+              f"({rows[-1]['overhead_percent']:.1f} %)")
+    if args.json is not None:
+        args.json.write_text(json.dumps({"date": time.strftime("%Y-%m-%d"), "rows": rows}, indent=1) + "\n")
     return 0
 
 

@@ -112,6 +112,11 @@ def test_paper_rejects_a_bad_sweep_and_writes_the_figures(tmp_path, capsys):
     assert main(["paper", "--out", str(tmp_path), "--quick", "--quiet", "--sweep", "45e6,120e6"]) == 0
     written = {p.name for p in tmp_path.iterdir()}
     assert {"fig14_edge_vibration.png", "fig19_tension_50N.csv", "table4.md", "summary.json"} <= written
+    # the results page renders only a full reproduction, and its path is checked before any run
+    assert main(["paper", str(tmp_path), "--quick", "--report", str(tmp_path / "page.md")]) == 2
+    assert "--report renders the full reproduction" in capsys.readouterr().err
+    assert main(["paper", str(tmp_path), "--report", str(tmp_path / "page.txt")]) == 2
+    assert "--report" in capsys.readouterr().err and not (tmp_path / "page.txt").exists()
 
 
 # ----- paths checked before any work, real output formats, time-varying inputs ------------------------

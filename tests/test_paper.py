@@ -123,6 +123,41 @@ def test_quick_values_are_physical(quick_run):
     assert np.corrcoef(f14["edge_mm@45MPa"], f14["edge_linear_mm@45MPa"])[0, 1] > 0.8
 
 
+def test_quick_summary_checks_of_the_explanation(quick_run):
+    """The numbers docs/paper_reproduction.md uses to explain the differences, on the quick run:
+    the linear model is linear in the excitation (exactly), and the mirror-symmetric cases stay
+    mirrored (to round-off over 1 s)."""
+    _, s = quick_run
+    xs = s["excitation_scaling_mm"]
+    for E in ("45MPa", "120MPa"):
+        assert xs[E]["linear"] == pytest.approx(xs["scale"] * s["edge_amplitude_mm"][E]["linear"], rel=1e-9)
+    assert s["motion"]["case a"]["tips_mirror_error_m"] < 1e-9
+    assert s["motion"]["case b"]["tips_mirror_error_m"] < 1e-9
+    assert s["motion"]["case b"]["base_z_max_abs_m"] < 1e-9  # case (b) moves along x only
+
+
+def test_cable_bend_matches_the_chord_moment_arm(quick_run):
+    """Module 1 under 50 N on one cable bends as an arc of curvature T a / (E I), with the moment
+    arm a the routing radius r plus the mean sag of the straight cable chord between holes:
+    a = r + (2/3)(R - r)(1 - cos(phi/2)), R = L/theta, phi = theta / (disk intervals) (parabolic
+    sag; axial shortening T/EA ~ 1e-3 and the non-uniform curvature within an interval are left
+    out, together about 0.2 %: the tolerance is 0.5 %)."""
+    _, s = quick_run
+    cfg = paper.load({"arm.backbone.E": paper.E_MAIN})
+    d, L, E = cfg.arm.backbone.diameter, cfg.arm.module_length, cfg.arm.backbone.E
+    EI = E * np.pi * d**4 / 64
+    n = cfg.arm.disks_per_module + 1
+    rows = s["routing_radius_sweep"]
+    assert len(rows) >= 3
+    for row in rows:
+        r = 1e-3 * row["radius_mm"]
+        theta = paper.TENSION_50N * r * L / EI
+        for _ in range(100):  # fixed point of theta = T a(theta) L / EI
+            R = L / theta
+            theta = paper.TENSION_50N * (r + 2 / 3 * (R - r) * (1 - np.cos(theta / (2 * n)))) * L / EI
+        assert row["module1_bend_deg"] == pytest.approx(np.degrees(theta), rel=5e-3), row
+
+
 # ----- regression pins of our model (not references) -------------------------------------------------
 # Values of this code's own output that no independent source gives; they only flag a change of the
 # model to be explained in docs/paper_reproduction.md, and are kept apart from the tests above.

@@ -342,8 +342,17 @@ def cmd_paper(args) -> int:
                                           "comma-separated")
     if args.out_flag is not None:
         args.out_dir = args.out_flag
+    if args.report is not None:
+        if args.quick or sweep is not None:
+            raise UsageError("--report renders the full reproduction: not with --quick or --sweep")
+        check_output("--report", args.report, (".md",))
     summary = paper.reproduce(args.out_dir, quick=args.quick, progress=not args.quiet, sweep_E=sweep,
                               cache_dir=args.cache)
+    if args.report is not None:
+        from ..studies import paper_report
+
+        Path(args.report).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.report).write_text(paper_report.render(summary))
     print(json.dumps({"edge_amplitude_mm": summary["edge_amplitude_mm"], "total_wall_s": summary["total_wall_s"],
                       "out_dir": str(args.out_dir)}, indent=2, default=float))
     return EXIT_OK
@@ -446,5 +455,7 @@ def register(sub) -> None:
                    help="backbone moduli of the Fig. 17/18 sweep in Pa (default: 12 values from 30 to 150 MPa)")
     p.add_argument("--cache", default=None, metavar="DIR",
                    help="keep each simulation's result in DIR and reuse it (an interrupted run resumes)")
+    p.add_argument("--report", default=None, metavar="PAGE.md",
+                   help="also render the results page (docs/paper_reproduction.md) from the summary")
     p.add_argument("--quiet", action="store_true", help="no progress messages")
     p.set_defaults(execute=cmd_paper)

@@ -29,9 +29,11 @@ import numpy as np
 import scipy.linalg as sla
 
 from .. import config as config_mod
-from ..analysis import linear
+from ..analysis import beating, linear
 from ..config import ModelConfig
+from ..host import machine
 from ..plots import COLORS, DPI, style
+from ..rotations import axis_e1
 from ..simulation import Simulation, SimulationResult
 from ..system import CMSRSystem
 
@@ -55,6 +57,10 @@ SWEEP_E = (30e6, 36e6, 40e6, 42e6, 45e6, 46.5e6, 47e6, 48e6, 50e6, 52e6, 56e6, 6
 QUICK_STOP = 1.0  # s, simulated time per run with quick=True
 QUICK_SWEEP_E = (45e6, 60e6, 120e6)
 E_MAIN, E_STIFF = 45e6, 120e6
+# checks of the explanation in docs/paper_reproduction.md (not figures of the paper):
+EXCITATION_SCALE = 0.25  # case (a) at a quarter of the initial tip velocity: linear and cubic scaling
+ROUTING_RADII = (0.030, 0.0375, 0.045, 0.0525, 0.060)  # m, the 50 N frequencies versus the routing radius
+TOLERANCES_50N = (1e-9, 1e-11)  # Newton tolerances of two more 50 N runs: the beating run's sensitivity
 
 #: every file ``reproduce`` writes (stem -> what it shows); each figure has ``stem.png`` and ``stem.csv``
 FIGURES = {
@@ -169,6 +175,47 @@ def edge_amplitude(result: SimulationResult, window: float = WINDOW) -> float:
     """max |array[1].edge.middle| (m) over ``0 <= t <= window``."""
     e = result["array[1].edge.middle"]
     return float(np.abs(e[result.time <= window + 1e-9]).max())
+
+
+def dominant_frequency(time: np.ndarray, signal: np.ndarray, f_max: float = 2.0) -> float:
+    """Frequency (Hz) of the largest peak of the Hann-windowed, mean-removed spectrum below
+    ``f_max``, zero-padded 16x and refined by a parabola through the peak's three bins."""
+    x = (signal - signal.mean()) * np.hanning(signal.size)
+    n = 16 * signal.size
+    spec = np.abs(np.fft.rfft(x, n))
+    f = np.fft.rfftfreq(n, time[1] - time[0])
+    spec[(f <= 0.0) | (f > f_max)] = 0.0
+    if not spec.any():  # a constant signal has no oscillation frequency
+        return float("nan")
+    k = int(np.argmax(spec))
+    a, b, c = np.log(spec[k - 1:k + 2] + 1e-300)
+    return float(f[k] + 0.5 * (a - c) / (a - 2 * b + c) * (f[1] - f[0]))
+
+
+def rotation_angle_about(res: SimulationResult, axis: str) -> np.ndarray:
+    """Continuous (unwrapped) base rotation angle (rad) about the inertial ``axis`` (x/y/z), for a
+    rotation mostly about that axis: ``2 atan2(a_axis, a0)``."""
+    a0 = res["base.quaternion.a0"]
+    ak = res[f"base.quaternion.a{'xyz'.index(axis) + 1}"]
+    return 2.0 * np.unwrap(np.arctan2(ak, a0))
+
+
+def tips_mirror_error(res: SimulationResult, *, opposite: bool) -> float:
+    """max over time of |tip 2 - mirror(tip 1)| (m): arms at +-y move alike (case a: tip 2 is tip 1
+    mirrored in y) or oppositely (case b: mirrored in y and z, about the x axis)."""
+    t1 = np.column_stack([res[f"arm[1].tip.position.{c}"] for c in "xyz"])
+    t2 = np.column_stack([res[f"arm[2].tip.position.{c}"] for c in "xyz"])
+    mirror = np.array([1.0, -1.0, -1.0 if opposite else 1.0])
+    return float(np.linalg.norm(t2 - t1 * mirror, axis=1).max())
+
+
+def module_bend_deg(point: linear.OperatingPoint, arm: int = 0, module: int = 0) -> float:
+    """Angle (degrees) between the backbone tangent at the start and at the end of ``module``."""
+    s = point.system
+    ends = (0, *s.layout.module_end_nodes)
+    a = [point.q[s.node_dofs[s.node(arm, ends[m])][3:7]] for m in (module, module + 1)]
+    t0, t1 = (axis_e1(x) / np.linalg.norm(axis_e1(x)) for x in a)
+    return float(np.degrees(np.arccos(np.clip(t0 @ t1, -1.0, 1.0))))
 
 
 # ----- output helpers ----------------------------------------------------------------------------
@@ -320,13 +367,15 @@ class _Study:
         stop = QUICK_STOP if quick else WINDOW
         sweep = tuple(sweep_E) if sweep_E is not None else (QUICK_SWEEP_E if quick else SWEEP_E)
         self.sweep = tuple(sorted(set(sweep) | {E_MAIN, E_STIFF}))
-        # the sweep (with 45/120 MPa), case b, 50 N
-        self.run = _Runner(stop, progress, cache_dir, total=len(self.sweep) + 2)
+        # the sweep (with 45/120 MPa), case b, 50 N at three tolerances, the two reduced excitations
+        self.run = _Runner(stop, progress, cache_dir, total=len(self.sweep) + 2 + len(TOLERANCES_50N) + 2)
         self.base_cfg = load()
         self.cfg = {E: config_mod.with_overrides(self.base_cfg, {"arm.backbone.E": float(E)}) for E in self.sweep}
         self.summary: dict = {"quick": quick, "window_s": stop, "model": str(model_path()),
                               "initial_tip_velocity": list(self.base_cfg.arm.initial_tip_velocity),
                               "routing_radius_m": self.base_cfg.arm.routing_radius,
+                              "array_mesh": [self.base_cfg.array.elements_span, self.base_cfg.array.elements_chord],
+                              "array_modes": self.base_cfg.array.n_modes,
                               "tension_50N": {"cable_index": TENSION_50N_CABLE, "tension_N": TENSION_50N}}
 
     def save(self, fig, stem: str, cols) -> None:
@@ -364,6 +413,19 @@ class _Study:
         self.save(fig, "fig12_case_b_base", cols)
         fig, cols = _tips_figure(plt, rb, "Fig. 13", n_arms)
         self.save(fig, "fig13_case_b_tips", cols)
+        pitch, roll = rotation_angle_about(ra, "y"), rotation_angle_about(rb, "x")
+        self.summary["motion"] = {
+            "case a": {"base_z_final_m": float(ra["base.position.z"][-1]),
+                       "base_x_range_m": [float(ra["base.position.x"].min()), float(ra["base.position.x"].max())],
+                       "base_pitch_max_deg": float(np.degrees(np.abs(pitch).max())),
+                       "base_pitch_final_deg": float(np.degrees(pitch[-1])),
+                       "tip_x_range_m": [float(ra["arm[1].tip.position.x"].min()),
+                                         float(ra["arm[1].tip.position.x"].max())],
+                       "tips_mirror_error_m": tips_mirror_error(ra, opposite=False)},
+            "case b": {"base_x_final_m": float(rb["base.position.x"][-1]),
+                       "base_z_max_abs_m": float(np.abs(rb["base.position.z"]).max()),
+                       "base_roll_max_deg": float(np.degrees(np.abs(roll).max())),
+                       "tips_mirror_error_m": tips_mirror_error(rb, opposite=True)}}
         return ra
 
     def edge_vibration(self, ra: SimulationResult) -> SimulationResult:
@@ -384,7 +446,27 @@ class _Study:
         ax[1].set_xlabel("t (s)")
         self.save(fig, "fig14_edge_vibration", cols)
         self.summary["edge_amplitude_mm"] = {_mpa(E): {"nonlinear": a[0], "linear": a[1]} for E, a in amps.items()}
+        self.summary["dominant_frequency_hz"] = {_mpa(E): {
+            "edge": dominant_frequency(res.time, res["array[1].edge.middle"]),
+            "base_pitch_rate": dominant_frequency(res.time, res["base.angular_velocity.y"])}
+            for E, res in ((E_MAIN, ra), (E_STIFF, rs))}
+        v0 = prepared_simulation(self.cfg[E_MAIN]).state.v
+        pairs = [p for p in beating.predict(modal(self.cfg[E_MAIN]), v0) if p.edge_amplitude is not None]
+        self.summary["beating_predictor_mm_45MPa"] = 1e3 * max((abs(p.edge_amplitude) for p in pairs), default=0.0)
         return rs
+
+    def excitation_scaling(self) -> None:
+        """Case (a) at 45 and 120 MPa with the initial tip velocity scaled by :data:`EXCITATION_SCALE`:
+        a linear response scales with it, a cubic (superharmonic) one with its cube."""
+        v = np.asarray(self.base_cfg.arm.initial_tip_velocity) * EXCITATION_SCALE
+        out = {"scale": EXCITATION_SCALE, "initial_tip_velocity": v.tolist()}
+        for E in (E_MAIN, E_STIFF):
+            cfg = config_mod.with_overrides(self.cfg[E], {"arm.initial_tip_velocity": v.tolist()})
+            res = self.run(f"case a, {_mpa(E)}, excitation x{EXCITATION_SCALE:g}", cfg)
+            lin = self.run.linear(f"{_mpa(E)}, excitation x{EXCITATION_SCALE:g}", cfg, res.time)
+            out[_mpa(E)] = {"nonlinear": 1e3 * edge_amplitude(res, self.run.stop),
+                            "linear": float(1e3 * np.abs(lin).max())}
+        self.summary["excitation_scaling_mm"] = out
 
     def energies(self, ra: SimulationResult, rs: SimulationResult) -> None:
         """Figs. 15 and 16: energies of base, arrays, arms and total, and the arrays' share."""
@@ -478,10 +560,30 @@ class _Study:
         ax[1].set_xlabel("t (s)")
         self.save(fig, "fig19_tension_50N", cols)
         cases["equilibrium_tip_position_m"] = self.a50.point.q[self.a50.point.system.tip_dofs(0)[:3]].tolist()
+        cases["module1_bend_deg"] = module_bend_deg(self.a50.point)
+        by_tol = {f"{self.base_cfg.solver.tolerance:g}": cases["50 N"]["amplitude_mm"]}
+        for tol in TOLERANCES_50N:
+            cfg = config_mod.with_overrides(self.cfg[E_MAIN], {"solver.tolerance": tol})
+            by_tol[f"{tol:g}"] = 1e3 * edge_amplitude(self.run(f"case a, {_mpa(E_MAIN)}, 50 N, tolerance {tol:g}",
+                                                               cfg, self.T50), self.run.stop)
+        cases["amplitude_mm_by_newton_tolerance"] = by_tol
+
+    def routing_radius_sweep(self, quick: bool) -> None:
+        """The 50 N equilibrium's first two arm frequencies and module 1 bend versus the cable
+        routing radius (the paper does not print the radius)."""
+        rows = []
+        for radius in (ROUTING_RADII[::2] if quick else ROUTING_RADII):
+            cfg = config_mod.with_overrides(self.cfg[E_MAIN], {"arm.routing_radius": radius})
+            a = modal(cfg, tension_table(cfg))
+            rows.append({"radius_mm": 1e3 * radius, "arm_hz": frequencies(cfg, analysis=a)["arms"],
+                         "module1_bend_deg": module_bend_deg(a.point)})
+        self.summary["routing_radius_sweep"] = rows
 
     def finish(self) -> dict:
         self.summary["timings_s"] = {r.label: r.wall for r in self.run.runs.values() if isinstance(r, _Run)}
         self.summary["total_wall_s"] = time.perf_counter() - self.t_start
+        self.summary["date"] = time.strftime("%Y-%m-%d", time.gmtime())
+        self.summary["host"] = machine()
         (self.out / "summary.json").write_text(json.dumps(self.summary, indent=2, default=float) + "\n")
         return self.summary
 
@@ -498,4 +600,6 @@ def reproduce(out_dir: str | Path, *, quick: bool = False, progress: bool = True
         study.energies(case_a, stiff)
         study.modulus_sweep()
         study.tension_case(case_a)
+        study.excitation_scaling()
+        study.routing_radius_sweep(quick)
         return study.finish()
