@@ -33,6 +33,7 @@ RUNS = {  # result file -> command line (script relative to the repository)
     "core.json": ["benchmarks/bench_core.py", "--stop-time", "4", "--repeats", "3", "--scaling", "1,2,4,8"],
     "fmu_overhead.json": ["examples/fmu_overhead.py", "--model", str(MODELS / "paper_case.toml"),
                           "--model", str(MODELS / "cantilever_arm.toml"), "--steps", "400"],
+    "sweep_workers.json": ["benchmarks/bench_sweep.py"],  # docs/cli/sweep.md: one worker against two
     # docs/reliability.md: the 500 s soaks and the order of their error over the first 10 s
     "soak_moderate.json": ["benchmarks/soak.py", "--moderate", "--quiet"],
     "soak_calibrated.json": ["benchmarks/soak.py", "--quiet"],
@@ -276,7 +277,27 @@ def render_soak(results: Path) -> str:
             + "\n")
 
 
+def render_sweep_timings(results: Path) -> str:
+    """docs/cli/sweep.md: the worked example's wall times (from its CSV) and one worker against two."""
+    import csv
+
+    with (ROOT / "docs" / "figures" / "sweep_fig18.csv").open() as f:
+        walls = [float(r["wall_s"]) for r in csv.DictReader(f)]
+    w = json.loads((results / "sweep_workers.json").read_text())
+    rows = [[f"`--workers {r['workers']}`", f"{r['wall_s']:.1f} s", f"{r['point_wall_sum_s']:.1f} s",
+             f"{r['load_average_before']:.2f}"] for r in w["runs"]]
+    one, two = (r["wall_s"] for r in w["runs"])
+    return (f"The worked example's {len(walls)} points took {sum(walls) / 60:.0f} min of worker time in all, "
+            f"{min(walls) / 60:.1f} to {max(walls) / 60:.1f} min per point (the CSV's `wall_s`).\n\n"
+            f"One worker against two (`python benchmarks/bench_sweep.py`: the same sweep with "
+            f"{w['runs'][0]['points']} points of {w['stop_time_s']:g} s, measured {w['date']} on {w['host']}):\n\n"
+            + table(["run", "wall time", "sum of the per-point times", "load average before"], rows)
+            + f"\n\nTwo workers took {one / two:.2f}x less wall time than one; the results are "
+            + ("the same bits" if w["same_results"] else "**not** the same bits") + " either way.\n")
+
+
 BLOCKS = {  # (page, block name) -> renderer; a block sits between BEGIN/END markers on the page
+    ("docs/cli/sweep.md", "sweep-timings"): render_sweep_timings,
     ("docs/fmu.md", "fmu-overhead"): render_overhead,
     ("docs/reliability.md", "soak"): render_soak,
 }

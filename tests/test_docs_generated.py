@@ -72,7 +72,8 @@ def test_performance_page_is_the_rendering_of_the_results():
     assert page == report.render(RESULTS), "docs/performance.md is stale: `python benchmarks/report.py --skip-run`"
 
 
-@pytest.mark.parametrize("page,name", [("docs/fmu.md", "fmu-overhead"), ("docs/reliability.md", "soak")])
+@pytest.mark.parametrize("page,name", [("docs/fmu.md", "fmu-overhead"), ("docs/reliability.md", "soak"),
+                                       ("docs/cli/sweep.md", "sweep-timings")])
 def test_measured_blocks_are_the_rendering_of_the_results(page, name):
     report = report_module()
     text = (ROOT / page).read_text()
@@ -87,6 +88,19 @@ def test_solver_block_is_the_rendering_of_the_convergence_results():
     data = json.loads((RESULTS / "convergence.json").read_text())
     assert body == "\n" + conv.render(data) + "\n", (
         "docs/solver.md is stale: `python benchmarks/convergence.py --skip-run`")
+
+
+def test_testing_page_is_the_rendering_of_the_mutation_results():
+    spec = importlib.util.spec_from_file_location("cmsr_mutation", ROOT / "tools" / "mutation.py")
+    mutation = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mutation)
+    text = mutation.PAGE.read_text()
+    body = text[text.index(mutation.BEGIN) + len(mutation.BEGIN):text.index(mutation.END)]
+    results = json.loads(mutation.RESULTS.read_text()) if mutation.RESULTS.is_file() else {}
+    assert body == "\n" + mutation.render(results, mutation.reasons()), (
+        "docs/testing.md is stale: `python tools/mutation.py report`")
+    assert set(mutation.reasons()) <= {m for r in results.values() for m in r["outcomes"]}, (
+        "tests/mutation_survivors.toml names a mutant that no stored run has")
 
 
 def test_replace_block_keeps_the_markers_and_the_rest():

@@ -302,7 +302,8 @@ class CMSRSlaveCore:
     def setup_experiment(self, start_time: float, stop_time: float | None = None, tolerance: float | None = None):
         start = float(start_time)
         if not math.isfinite(start) or abs(start) > 1e15:
-            exc = ParameterError([f"{self._fmi('SetupExperiment')}: startTime = {start!r} must be a finite time"])
+            exc = ParameterError([f"{self._fmi('SetupExperiment')}: startTime = {start!r} must be a finite time "
+                                  "within +-1e15 s (beyond it a time step rounds away: t + h == t)"])
             self._report(exc.messages[0], Status.error)
             self._raise_fatal(exc)
         self._start_time = start

@@ -1,0 +1,190 @@
+"""Mutation testing of the physics modules with mutmut (issue 17.2).
+
+    python tools/mutation.py run MODULE [MODULE ...] [--children 2]
+    python tools/mutation.py report
+
+``run`` copies the repository's tracked files to ``build/mutation/`` (git-ignored), configures
+mutmut there to mutate MODULE (a path such as ``cmsr_fmu/rotations.py``), runs it and stores
+every mutant's outcome, and the diff of each one that is not killed, in
+``benchmarks/results/mutation.json`` (one entry per module, replacing that module's previous
+entry).  ``report`` renders the score table and the surviving mutants into docs/testing.md,
+with the reason each survives from ``tests/mutation_survivors.toml``.
+
+What counts (issue 17.2):
+
+- The tests are the physics tests of :data:`PHYSICS_TESTS`, run on the reference numpy kernels
+  (``CMSR_FMU_COMPILED=0``): the compiled-versus-reference comparisons of
+  ``tests/test_compiled*.py`` would kill every changed number of a reference kernel without
+  saying anything about the physics, and the FMU, CLI and documentation tests check the layers
+  above.  mutmut first runs these tests unmutated and stops if one fails, so a mutant counts as
+  killed only by a test that passes without it.
+- killed: a test failed (or the run exceeded mutmut's time limit: a mutant that hangs the
+  solver is caught too); survived: every test covering the function passed; no tests: no test
+  of the selection calls the function.
+- score = killed / (mutants - equivalent), where an equivalent mutant is one whose survivor
+  entry in ``tests/mutation_survivors.toml`` starts with ``equivalent:`` and says why.
+"""
+
+from __future__ import annotations
+
+import argparse
+import hashlib
+import json
+import os
+import shutil
+import subprocess
+import sys
+import time
+import tomllib
+from collections import Counter
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+SCRATCH = ROOT / "build" / "mutation"
+RESULTS = ROOT / "benchmarks" / "results" / "mutation.json"
+SURVIVORS = ROOT / "tests" / "mutation_survivors.toml"
+PAGE = ROOT / "docs" / "testing.md"
+MODULES = ("cmsr_fmu/rotations.py", "cmsr_fmu/constraints.py", "cmsr_fmu/components/bodies.py",
+           "cmsr_fmu/components/cables.py", "cmsr_fmu/components/base.py", "cmsr_fmu/components/backbone.py",
+           "cmsr_fmu/plate.py", "cmsr_fmu/system.py", "cmsr_fmu/integrator.py")
+PHYSICS_TESTS = (
+    "tests/test_rotations.py", "tests/test_rigid_body.py", "tests/test_backbone.py", "tests/test_backbone_physics.py",
+    "tests/test_cables.py", "tests/test_physics_checks.py", "tests/test_plate.py", "tests/test_integrator.py",
+    "tests/test_solver.py", "tests/test_dynamics.py", "tests/test_simulation.py", "tests/test_linear.py",
+    "tests/test_statespace.py", "tests/test_beating.py", "tests/test_layout.py",
+)
+KILLED = ("killed", "timeout")
+BEGIN, END = "<!-- mutation:begin -->", "<!-- mutation:end -->"
+
+
+def source_digest(module: str) -> str:
+    return hashlib.sha256((ROOT / module).read_bytes()).hexdigest()[:12]
+
+
+def prepare(modules: list[str]) -> Path:
+    """A fresh copy of the tracked files with mutmut configured for ``modules``."""
+    if SCRATCH.exists():
+        shutil.rmtree(SCRATCH)
+    files = subprocess.run(["git", "ls-files"], cwd=ROOT, check=True, capture_output=True, text=True).stdout.split()
+    for name in files:
+        target = SCRATCH / name
+        target.parent.mkdir(parents=True, exist_ok=True)
+        shutil.copy2(ROOT / name, target)
+    config = {
+        "source_paths": ["cmsr_fmu"], "only_mutate": list(modules), "also_copy": ["models/"],
+        "pytest_add_cli_args": ["-n", "0", "-p", "no:cacheprovider", "-m", "not slow"],
+        "pytest_add_cli_args_test_selection": list(PHYSICS_TESTS),
+    }
+    with (SCRATCH / "pyproject.toml").open("a") as f:
+        f.write("\n[tool.mutmut]\n" + "".join(f"{k} = {json.dumps(v)}\n" for k, v in config.items()))
+    return SCRATCH
+
+
+def outcomes(scratch: Path, module: str) -> dict[str, str]:
+    """``{mutant: status}`` from mutmut's record of ``module``."""
+    from mutmut.stats import status_by_exit_code
+
+    meta = json.loads((scratch / "mutants" / f"{module}.meta").read_text())
+    return {name: status_by_exit_code[code] for name, code in sorted(meta["exit_code_by_key"].items())}
+
+
+def diff(scratch: Path, mutant: str, env: dict) -> str:
+    out = subprocess.run([sys.executable, "-m", "mutmut", "show", mutant], cwd=scratch, env=env, check=True,
+                         capture_output=True, text=True).stdout
+    lines = [ln for ln in out.splitlines() if ln.startswith(("+", "-")) and not ln.startswith(("+++", "---"))]
+    return "\n".join(lines)
+
+
+def run(modules: list[str], children: int) -> None:
+    """One mutmut run over ``modules`` (the test statistics are collected once); the outcomes of
+    each module replace its previous entry in :data:`RESULTS`."""
+    unknown = [m for m in modules if m not in MODULES]
+    if unknown:
+        raise SystemExit(f"{', '.join(unknown)}: not under mutation testing (one of {', '.join(MODULES)})")
+    results = json.loads(RESULTS.read_text()) if RESULTS.is_file() else {}
+    commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, check=True, capture_output=True,
+                            text=True).stdout.strip()
+    scratch = prepare(modules)
+    cache = scratch / "cache"  # a private user cache: compiled code and plate modes of this copy only
+    env = {**os.environ, "CMSR_FMU_COMPILED": "0", "OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1",
+           "XDG_CACHE_HOME": str(cache), "CMSR_FMU_CACHE": str(cache / "cmsr-fmu")}
+    start = time.time()
+    print(f"[mutation] {', '.join(modules)}: mutmut run in {scratch}", flush=True)
+    code = subprocess.run([sys.executable, "-m", "mutmut", "run", "--max-children", str(children)], cwd=scratch,
+                          env=env).returncode
+    if code != 0:
+        raise SystemExit(f"mutmut run failed (exit {code})")
+    wall = time.time() - start
+    for module in modules:
+        status = outcomes(scratch, module)
+        results[module] = {
+            "date": time.strftime("%Y-%m-%d"), "commit": commit, "source_sha256": source_digest(module),
+            "run_wall_s": wall, "run_modules": list(modules), "tests": list(PHYSICS_TESTS), "outcomes": status,
+            "diffs": {m: diff(scratch, m, env) for m, s in status.items() if s not in KILLED},
+        }
+        print(f"[mutation] {module}: {dict(Counter(status.values()))}", flush=True)
+    RESULTS.write_text(json.dumps(results, indent=1, sort_keys=True) + "\n")
+    print(f"[mutation] {wall:.0f} s", flush=True)
+
+
+def reasons() -> dict[str, str]:
+    return tomllib.loads(SURVIVORS.read_text()) if SURVIVORS.is_file() else {}
+
+
+def render(results: dict, why: dict[str, str]) -> str:
+    rows, details = [], []
+    total = Counter()
+    for module in MODULES:
+        if module not in results:
+            rows.append(f"| `{module}` | not run yet | | | | | |")
+            continue
+        r = results[module]
+        status = r["outcomes"]
+        counts = Counter(status.values())
+        killed = sum(counts[s] for s in KILLED)
+        equivalent = sum(1 for m, s in status.items() if s not in KILLED and why.get(m, "").startswith("equivalent:"))
+        scored = len(status) - equivalent
+        score = 100.0 * killed / scored if scored else 100.0
+        fresh = "yes" if r["source_sha256"] == source_digest(module) else "**no: re-run**"
+        rows.append(f"| `{module}` | {len(status)} | {killed} | {counts['survived']} | {counts['no tests']} "
+                    f"| {equivalent} | {score:.1f} % | {r['date']}, {r['commit']}; current source: {fresh} |")
+        total.update(mutants=len(status), killed=killed, equivalent=equivalent)
+        for m, s in status.items():
+            if s in KILLED:
+                continue
+            reason = why.get(m, "**no reason recorded yet**")
+            details.append(f"- `{m}` ({s}): {reason}\n\n  ```diff\n" + "\n".join(
+                f"  {ln}" for ln in r["diffs"].get(m, "").splitlines()) + "\n  ```\n")
+    scored = total["mutants"] - total["equivalent"]
+    overall = f"{100.0 * total['killed'] / scored:.1f} %" if scored else "n/a"
+    lines = ["| module | mutants | killed | survived | no tests | equivalent | score | measured |",
+             "|---|---|---|---|---|---|---|---|", *rows,
+             f"| all measured | {total['mutants']} | {total['killed']} | | | {total['equivalent']} | {overall} | |",
+             "", "Mutants not killed, with the reason each survives:", "", *(details or ["- none"])]
+    return "\n".join(lines) + "\n"
+
+
+def report() -> None:
+    results = json.loads(RESULTS.read_text()) if RESULTS.is_file() else {}
+    text = PAGE.read_text()
+    i, j = text.index(BEGIN) + len(BEGIN), text.index(END)
+    PAGE.write_text(text[:i] + "\n" + render(results, reasons()) + text[j:])
+    print(f"wrote {PAGE.relative_to(ROOT)}")
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    sub = ap.add_subparsers(dest="command", required=True)
+    p = sub.add_parser("run", help="mutate MODULE(s) and store the outcomes")
+    p.add_argument("modules", nargs="+", metavar="MODULE")
+    p.add_argument("--children", type=int, default=os.cpu_count() or 2, help="parallel mutants (default: cores)")
+    sub.add_parser("report", help="render docs/testing.md from the stored outcomes")
+    args = ap.parse_args(argv)
+    if args.command == "run":
+        run(args.modules, args.children)
+    report()
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
