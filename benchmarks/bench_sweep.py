@@ -49,15 +49,17 @@ def main(argv: list[str] | None = None) -> int:
     with tempfile.TemporaryDirectory() as tmp:
         runs = [sweep(w, args.points, args.stop_time, Path(tmp) / f"w{w}.csv") for w in (1, 2)]
         metrics = []
-        for w in (1, 2):
+        for w in (1, 2):  # rows in point order (workers finish in any order), every column but the timing
             with (Path(tmp) / f"w{w}.csv").open() as f:
-                metrics.append([{k: v for k, v in r.items() if k != "wall_s"} for r in csv.DictReader(f)])
+                rows = sorted(csv.DictReader(f), key=lambda r: int(r["point"]))
+            metrics.append([{k: v for k, v in r.items() if k != "wall_s"} for r in rows])
+    differ = sorted({k for a, b in zip(*metrics, strict=True) for k in a if a[k] != b[k]})
     data = {"date": time.strftime("%Y-%m-%d"), "cores": os.cpu_count(), "stop_time_s": args.stop_time,
-            "runs": runs, "same_results": metrics[0] == metrics[1]}
+            "runs": runs, "same_results": not differ, "columns_that_differ": differ}
     for r in runs:
         print(f"--workers {r['workers']}: {r['wall_s']:.1f} s wall ({r['points']} points, per-point sum "
               f"{r['point_wall_sum_s']:.1f} s, load average before {r['load_average_before']:.2f})")
-    print(f"same results with 1 and 2 workers: {data['same_results']}")
+    print(f"same results with 1 and 2 workers: {data['same_results']} (differing columns: {differ or 'none'})")
     if args.json is not None:
         args.json.write_text(json.dumps(data, indent=1) + "\n")
     return 0

@@ -57,3 +57,21 @@ def test_cable_bends_module_with_moment_T_rho(tension):
     # cable forces are internal: the held base carries no reaction
     assert np.abs(eq.base_reaction_force).max() < 1e-10
     assert np.abs(eq.base_reaction_torque).max() < 1e-10
+
+
+def test_holes_lie_in_the_disk_plane_and_a_segment_spans_two_holes():
+    """A routing hole is a point of the disk's plane (normal: the backbone axis e1) at the routing
+    radius and angle; a cable segment is the straight line between the same hole of two disks.
+    Two disks s apart along x, the second turned by beta about y: the hole at +z is at (0, 0, r)
+    and at (s + r sin(beta), 0, r cos(beta))."""
+    from cmsr_fmu.components import cables
+
+    r, alpha = 0.03, 0.7
+    h = cables.hole_offset(r, alpha)
+    assert h[0] == 0.0 and np.linalg.norm(h) == pytest.approx(r, rel=1e-15)
+    assert np.arctan2(h[2], h[1]) == pytest.approx(alpha, rel=1e-15)
+    s, beta = 0.05, 0.4
+    top = cables.hole_offset(r, 0.5 * np.pi)
+    q = np.concatenate([[0.0, 0.0, 0.0], [1.0, 0.0, 0.0, 0.0], [s, 0.0, 0.0], quat_from_rotvec([0.0, beta, 0.0])])
+    expected = np.hypot(s + r * np.sin(beta), r * np.cos(beta) - r)
+    assert cables.segment_length(q, top) == pytest.approx(expected, rel=1e-14)

@@ -89,3 +89,80 @@ def test_matrix_free_products_equal_matrices():
     assert np.abs(rot.G_times(a, b) - np.einsum("nij,nj->ni", G, b)).max() < TOL * 10
     assert np.abs(rot.G_transpose_times(a, y) - np.einsum("nji,nj->ni", G, y)).max() < TOL * 10
     assert np.abs(rot.rotate(a, y) - np.einsum("nij,nj->ni", rot.rotation_matrix(a), y)).max() < 1e-13
+
+
+# ----- the corners of the domain (found by mutation testing, docs/testing.md) ------------------------
+def test_products_keep_any_batch_shape():
+    """One quaternion, a batch and a batch of batches give the same per-quaternion results."""
+    p, q = unit_quats(6), unit_quats(6)
+    for shape in ((6,), (2, 3)):
+        P, Q = p.reshape(*shape, 4), q.reshape(*shape, 4)
+        L, R = rot.left_product_matrix(P), rot.right_product_matrix(Q)
+        assert L.shape == R.shape == (*shape, 4, 4)
+        assert np.allclose(np.einsum("...ij,...j->...i", L, Q), rot.quat_mul(P, Q), atol=TOL)
+        assert np.allclose(np.einsum("...ij,...j->...i", R, P), rot.quat_mul(P, Q), atol=TOL)
+    assert np.allclose(rot.left_product_matrix(p[0]) @ q[0], rot.quat_mul(p[0], q[0]), atol=TOL)
+    assert np.allclose(rot.right_product_matrix(q[0]) @ p[0], rot.quat_mul(p[0], q[0]), atol=TOL)
+
+
+def test_complex_arguments_keep_their_imaginary_parts():
+    """The matrix-free products are used inside complex-step derivatives: a complex argument (in
+    either position) must give the complex product, not its real part."""
+    a, b, y = RNG.normal(size=(5, 4)), RNG.normal(size=(5, 4)), RNG.normal(size=(5, 3))
+    da, dy = RNG.normal(size=(5, 4)), RNG.normal(size=(5, 3))
+    eps = 1e-30
+    G = rot.G_matrix(a)
+    # d/da of G(a)^T y, d/dy of G(a)^T y, d/da of G(a) b and of a ⊗ b (all linear in each argument)
+    assert np.allclose(rot.G_transpose_times(a + 1j * eps * da, y).imag / eps,
+                       np.einsum("nji,nj->ni", rot.G_matrix(da), y), atol=1e-13)
+    assert np.allclose(rot.G_transpose_times(a, y + 1j * eps * dy).imag / eps,
+                       np.einsum("nji,nj->ni", G, dy), atol=1e-13)
+    assert np.allclose(rot.G_times(a + 1j * eps * da, b).imag / eps, rot.G_times(da, b), atol=1e-13)
+    assert np.allclose(rot.quat_mul(a, b + 1j * eps * da).imag / eps, rot.quat_mul(a, da), atol=1e-13)
+    assert np.allclose(rot.cross(y[:, :3], y + 1j * eps * dy).imag / eps, np.cross(y, dy), atol=1e-13)
+    assert np.allclose(rot.skew(y + 1j * eps * dy).imag / eps, rot.skew(dy), atol=1e-13)
+
+
+@pytest.mark.parametrize("angle", [1e-9, 5e-9, 9.9e-9, 1.01e-8])
+def test_rotvec_series_is_exact_to_round_off_where_it_switches(angle):
+    """Below 1e-8 rad sin(x/2)/x is evaluated by its series; on both sides of the switch it must
+    equal the Taylor value 1/2 - x²/48 + x⁴/3840 (exact to 1e-33 here) to an ulp or two."""
+    axis = np.array([2.0, -1.0, 2.0]) / 3.0
+    phi = angle * axis
+    q = rot.quat_from_rotvec(phi)
+    k = 0.5 - angle**2 / 48.0 + angle**4 / 3840.0
+    assert np.allclose(q[1:] / phi, k, rtol=4e-16, atol=0.0)
+    assert q[0] == pytest.approx(np.cos(0.5 * angle), rel=1e-16)
+
+
+@pytest.mark.parametrize("axis", [(0, 1, 1), (1, 0, 1), (1, 1, 0), (1, 1, 1), (1, 0, 0), (0, 0, 1),
+                                  (0.3, -0.9, 0.3)])
+@pytest.mark.parametrize("angle", [np.pi, np.pi - 1e-7, 0.5 * np.pi])
+def test_quaternion_from_matrix_at_half_turns(axis, angle):
+    """Shepperd's method picks the largest of trace and diagonal: at half turns about axes in the
+    coordinate planes the trace and one diagonal entry are -1, and any other pivot divides by ~0."""
+    n = np.asarray(axis, float) / np.linalg.norm(axis)
+    a = rot.quat_from_rotvec(angle * n)
+    b = rot.quat_from_matrix(rot.rotation_matrix(a))
+    assert np.all(np.isfinite(b))
+    assert min(np.abs(b - a).max(), np.abs(b + a).max()) < 1e-12
+    assert b[0] >= 0.0
+
+
+def _one_zero_component():
+    """Unit quaternions with one component 0 and the others +-1/sqrt(3): for each, one of
+    Shepperd's four pivots is 0, and the trace or an off-diagonal entry ties the largest diagonal."""
+    out = []
+    for zero in range(4):
+        for signs in np.ndindex(2, 2, 2):
+            a = np.insert(np.where(np.array(signs) == 0, 1.0, -1.0), zero, 0.0) / np.sqrt(3.0)
+            out.append(a)
+    return np.array(out)
+
+
+def test_quaternion_from_matrix_with_a_zero_component():
+    a = _one_zero_component()
+    b = rot.quat_from_matrix(rot.rotation_matrix(a))
+    assert np.all(np.isfinite(b))
+    assert np.abs(np.abs(np.einsum("ni,ni->n", a, b)) - 1.0).max() < 1e-14  # the same rotation, +-a
+    assert np.abs(rot.rotation_matrix(b) - rot.rotation_matrix(a)).max() < 1e-14

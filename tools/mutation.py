@@ -1,6 +1,7 @@
 """Mutation testing of the physics modules with mutmut (issue 17.2).
 
     python tools/mutation.py run MODULE [MODULE ...] [--children 2]
+    python tools/mutation.py recheck MODULE --tests TEST_FILE [...]
     python tools/mutation.py report
 
 ``run`` copies the repository's tracked files to ``build/mutation/`` (git-ignored), configures
@@ -8,7 +9,8 @@ mutmut there to mutate MODULE (a path such as ``cmsr_fmu/rotations.py``), runs i
 every mutant's outcome, and the diff of each one that is not killed, in
 ``benchmarks/results/mutation.json`` (one entry per module, replacing that module's previous
 entry).  ``report`` renders the score table and the surviving mutants into docs/testing.md,
-with the reason each survives from ``tests/mutation_survivors.toml``.
+with the reason each survives from ``tests/mutation_survivors.toml``.  ``recheck`` runs tests
+added for survivors against them in the run's mutated copy, without a whole new run.
 
 What counts (issue 17.2):
 
@@ -80,6 +82,15 @@ def prepare(modules: list[str]) -> Path:
     return SCRATCH
 
 
+def environment() -> dict[str, str]:
+    """The reference kernels, one thread, and a private user cache (compiled code, plate modes)."""
+    cache = SCRATCH / "cache"
+    env = {**os.environ, "CMSR_FMU_COMPILED": "0", "OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1",
+           "XDG_CACHE_HOME": str(cache), "CMSR_FMU_CACHE": str(cache / "cmsr-fmu")}
+    env.pop("MUTANT_UNDER_TEST", None)
+    return env
+
+
 def outcomes(scratch: Path, module: str) -> dict[str, str]:
     """``{mutant: status}`` from mutmut's record of ``module``."""
     from mutmut.stats import status_by_exit_code
@@ -101,30 +112,66 @@ def run(modules: list[str], children: int) -> None:
     unknown = [m for m in modules if m not in MODULES]
     if unknown:
         raise SystemExit(f"{', '.join(unknown)}: not under mutation testing (one of {', '.join(MODULES)})")
-    results = json.loads(RESULTS.read_text()) if RESULTS.is_file() else {}
-    commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, check=True, capture_output=True,
-                            text=True).stdout.strip()
     scratch = prepare(modules)
-    cache = scratch / "cache"  # a private user cache: compiled code and plate modes of this copy only
-    env = {**os.environ, "CMSR_FMU_COMPILED": "0", "OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1",
-           "XDG_CACHE_HOME": str(cache), "CMSR_FMU_CACHE": str(cache / "cmsr-fmu")}
+    env = environment()
     start = time.time()
     print(f"[mutation] {', '.join(modules)}: mutmut run in {scratch}", flush=True)
     code = subprocess.run([sys.executable, "-m", "mutmut", "run", "--max-children", str(children)], cwd=scratch,
                           env=env).returncode
     if code != 0:
-        raise SystemExit(f"mutmut run failed (exit {code})")
-    wall = time.time() - start
+        raise SystemExit(f"mutmut run failed (exit {code}); `collect` stores what it checked")
+    collect(modules, time.time() - start)
+
+
+def collect(modules: list[str], wall: float | None = None) -> None:
+    """Store the outcomes of ``modules`` from the mutated copy of the last run (also of a run
+    stopped early: its unchecked mutants are stored as "not checked")."""
+    results = json.loads(RESULTS.read_text()) if RESULTS.is_file() else {}
+    commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, check=True, capture_output=True,
+                            text=True).stdout.strip()
+    env = environment()
     for module in modules:
-        status = outcomes(scratch, module)
+        status = outcomes(SCRATCH, module)
         results[module] = {
             "date": time.strftime("%Y-%m-%d"), "commit": commit, "source_sha256": source_digest(module),
-            "run_wall_s": wall, "run_modules": list(modules), "tests": list(PHYSICS_TESTS), "outcomes": status,
-            "diffs": {m: diff(scratch, m, env) for m, s in status.items() if s not in KILLED},
+            "run_wall_s": wall, "tests": list(PHYSICS_TESTS), "outcomes": status,
+            "diffs": {m: diff(SCRATCH, m, env) for m, s in status.items() if s not in KILLED + ("not checked",)},
         }
         print(f"[mutation] {module}: {dict(Counter(status.values()))}", flush=True)
     RESULTS.write_text(json.dumps(results, indent=1, sort_keys=True) + "\n")
-    print(f"[mutation] {wall:.0f} s", flush=True)
+
+
+def recheck(module: str, tests: list[str], unchecked: bool = False) -> None:
+    """Run ``tests`` (test files added or changed since the run) against every mutant of
+    ``module`` the run did not kill (with ``unchecked`` also those it did not reach), in the run's
+    own mutated copy (``build/mutation``, which must
+    be the copy of that run, with the module's source unchanged since).  The tests must pass
+    unmutated; a mutant they fail on is recorded as killed, with the tests that killed it."""
+    results = json.loads(RESULTS.read_text())
+    entry = results[module]
+    if entry["source_sha256"] != source_digest(module):
+        raise SystemExit(f"{module} changed since its run: run it again")
+    mutants_dir = SCRATCH / "mutants"
+    if not (mutants_dir / f"{module}.meta").is_file():
+        raise SystemExit(f"{mutants_dir} does not hold the run of {module}: run it again")
+    shutil.copytree(ROOT / "tests", mutants_dir / "tests", dirs_exist_ok=True)
+    env = environment()
+    command = [sys.executable, "-m", "pytest", "-x", "-q", "-n", "0", "-p", "no:cacheprovider", "-m", "not slow",
+               *tests]
+    if subprocess.run(command, cwd=mutants_dir, env=env, capture_output=True).returncode != 0:
+        raise SystemExit(f"{', '.join(tests)} fail without a mutant: fix them first")
+    rechecked = entry.setdefault("rechecked", {})
+    for name, status in list(entry["outcomes"].items()):
+        if status in KILLED or (status == "not checked" and not unchecked):
+            continue
+        code = subprocess.run(command, cwd=mutants_dir, env={**env, "MUTANT_UNDER_TEST": name},
+                              capture_output=True).returncode
+        if code not in (0, 5):
+            entry["outcomes"][name] = "killed"
+            entry["diffs"].pop(name, None)
+            rechecked[name] = list(tests)
+            print(f"[mutation] killed {name}", flush=True)
+    RESULTS.write_text(json.dumps(results, indent=1, sort_keys=True) + "\n")
 
 
 def reasons() -> dict[str, str]:
@@ -143,21 +190,23 @@ def render(results: dict, why: dict[str, str]) -> str:
         counts = Counter(status.values())
         killed = sum(counts[s] for s in KILLED)
         equivalent = sum(1 for m, s in status.items() if s not in KILLED and why.get(m, "").startswith("equivalent:"))
-        scored = len(status) - equivalent
-        score = 100.0 * killed / scored if scored else 100.0
+        checked = len(status) - counts["not checked"]
+        scored = checked - equivalent
+        score = f"{100.0 * killed / scored:.1f} %" if scored else "n/a"
         fresh = "yes" if r["source_sha256"] == source_digest(module) else "**no: re-run**"
-        rows.append(f"| `{module}` | {len(status)} | {killed} | {counts['survived']} | {counts['no tests']} "
-                    f"| {equivalent} | {score:.1f} % | {r['date']}, {r['commit']}; current source: {fresh} |")
-        total.update(mutants=len(status), killed=killed, equivalent=equivalent)
+        done = f"{checked}" if checked == len(status) else f"{checked} of {len(status)} (run stopped early)"
+        rows.append(f"| `{module}` | {done} | {killed} | {counts['survived']} | {counts['no tests']} "
+                    f"| {equivalent} | {score} | {r['date']}, {r['commit']}; current source: {fresh} |")
+        total.update(mutants=checked, killed=killed, equivalent=equivalent)
         for m, s in status.items():
-            if s in KILLED:
+            if s in KILLED or s == "not checked":
                 continue
             reason = why.get(m, "**no reason recorded yet**")
             details.append(f"- `{m}` ({s}): {reason}\n\n  ```diff\n" + "\n".join(
                 f"  {ln}" for ln in r["diffs"].get(m, "").splitlines()) + "\n  ```\n")
     scored = total["mutants"] - total["equivalent"]
     overall = f"{100.0 * total['killed'] / scored:.1f} %" if scored else "n/a"
-    lines = ["| module | mutants | killed | survived | no tests | equivalent | score | measured |",
+    lines = ["| module | mutants checked | killed | survived | no tests | equivalent | score | measured |",
              "|---|---|---|---|---|---|---|---|", *rows,
              f"| all measured | {total['mutants']} | {total['killed']} | | | {total['equivalent']} | {overall} | |",
              "", "Mutants not killed, with the reason each survives:", "", *(details or ["- none"])]
@@ -178,10 +227,21 @@ def main(argv: list[str] | None = None) -> int:
     p = sub.add_parser("run", help="mutate MODULE(s) and store the outcomes")
     p.add_argument("modules", nargs="+", metavar="MODULE")
     p.add_argument("--children", type=int, default=os.cpu_count() or 2, help="parallel mutants (default: cores)")
+    p = sub.add_parser("collect", help="store the outcomes of the last (or a stopped) run")
+    p.add_argument("modules", nargs="+", metavar="MODULE")
+    p = sub.add_parser("recheck", help="run new tests against the mutants a stored run did not kill")
+    p.add_argument("module", metavar="MODULE")
+    p.add_argument("--tests", nargs="+", required=True, metavar="TEST_FILE")
+    p.add_argument("--unchecked", action="store_true",
+                   help="also run them against the mutants a stopped run did not reach")
     sub.add_parser("report", help="render docs/testing.md from the stored outcomes")
     args = ap.parse_args(argv)
     if args.command == "run":
         run(args.modules, args.children)
+    elif args.command == "collect":
+        collect(args.modules)
+    elif args.command == "recheck":
+        recheck(args.module, args.tests, args.unchecked)
     report()
     return 0
 
