@@ -158,19 +158,25 @@ def recheck(module: str, tests: list[str], unchecked: bool = False) -> None:
     env = environment()
     command = [sys.executable, "-m", "pytest", "-x", "-q", "-n", "0", "-p", "no:cacheprovider", "-m", "not slow",
                *tests]
+    start = time.perf_counter()
     if subprocess.run(command, cwd=mutants_dir, env=env, capture_output=True).returncode != 0:
         raise SystemExit(f"{', '.join(tests)} fail without a mutant: fix them first")
+    limit = max(60.0, 10.0 * (time.perf_counter() - start))  # as mutmut: a mutant that hangs the tests is caught
     rechecked = entry.setdefault("rechecked", {})
     for name, status in list(entry["outcomes"].items()):
         if status in KILLED or (status == "not checked" and not unchecked):
             continue
-        code = subprocess.run(command, cwd=mutants_dir, env={**env, "MUTANT_UNDER_TEST": name},
-                              capture_output=True).returncode
-        if code not in (0, 5):
-            entry["outcomes"][name] = "killed"
+        try:
+            code = subprocess.run(command, cwd=mutants_dir, env={**env, "MUTANT_UNDER_TEST": name},
+                                  capture_output=True, timeout=limit).returncode
+            outcome = "killed" if code not in (0, 5) else None
+        except subprocess.TimeoutExpired:
+            outcome = "timeout"
+        if outcome is not None:
+            entry["outcomes"][name] = outcome
             entry["diffs"].pop(name, None)
             rechecked[name] = list(tests)
-            print(f"[mutation] killed {name}", flush=True)
+            print(f"[mutation] {outcome} {name}", flush=True)
     RESULTS.write_text(json.dumps(results, indent=1, sort_keys=True) + "\n")
 
 
