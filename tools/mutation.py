@@ -176,8 +176,8 @@ def recheck(module: str, tests: list[str], unchecked: bool = False) -> None:
             entry["outcomes"][name] = outcome
             entry["diffs"].pop(name, None)
             rechecked[name] = list(tests)
+            RESULTS.write_text(json.dumps(results, indent=1, sort_keys=True) + "\n")  # a stopped recheck keeps it
             print(f"[mutation] {outcome} {name}", flush=True)
-    RESULTS.write_text(json.dumps(results, indent=1, sort_keys=True) + "\n")
 
 
 def reasons() -> dict[str, str]:
