@@ -201,7 +201,8 @@ def render(results: dict, why: dict[str, str]) -> str:
         score = f"{100.0 * killed / scored:.1f} %" if scored else "n/a"
         fresh = "yes" if r["source_sha256"] == source_digest(module) else "**no: re-run**"
         done = f"{checked}" if checked == len(status) else f"{checked} of {len(status)} (run stopped early)"
-        rows.append(f"| `{module}` | {done} | {killed} | {counts['survived']} | {counts['no tests']} "
+        killed_text = f"{killed} ({counts['timeout']} by the time limit)" if counts["timeout"] else f"{killed}"
+        rows.append(f"| `{module}` | {done} | {killed_text} | {counts['survived']} | {counts['no tests']} "
                     f"| {equivalent} | {score} | {r['date']}, {r['commit']}; current source: {fresh} |")
         total.update(mutants=checked, killed=killed, equivalent=equivalent)
         for m, s in status.items():
