@@ -38,7 +38,7 @@ HERE = Path(__file__).resolve().parent
 ROOT = HERE.parent
 sys.path.insert(0, str(ROOT))
 
-from cmsr_fmu import config  # noqa: E402
+from cmsr_fmu import config, pages  # noqa: E402
 from cmsr_fmu.simulation import Simulation  # noqa: E402
 from cmsr_fmu.system import CMSRSystem  # noqa: E402
 from tests.test_solver import (  # noqa: E402
@@ -222,9 +222,7 @@ def render(data: dict) -> str:
 
 
 def write_doc(data: dict) -> None:
-    text = DOC.read_text()
-    start, end = text.index(BEGIN) + len(BEGIN), text.index(END)
-    DOC.write_text(text[:start] + "\n" + render(data) + "\n" + text[end:])
+    DOC.write_text(pages.replace_block(DOC.read_text(), BEGIN, END, render(data) + "\n"))
 
 
 def main(argv=None) -> int:

@@ -21,6 +21,7 @@ import sys
 import time
 from pathlib import Path
 
+from cmsr_fmu import pages
 from cmsr_fmu.host import machine
 
 HERE = Path(__file__).resolve().parent
@@ -308,23 +309,10 @@ def markers(name: str) -> tuple[str, str]:
             f"<!-- END generated: {name} -->")
 
 
-def replace_block(text: str, name: str, body: str) -> str:
-    """``text`` with the block ``name`` replaced by ``body`` (markers kept)."""
-    begin, end = markers(name)
-    i, j = text.index(begin) + len(begin), text.index(end)
-    return text[:i] + "\n" + body + text[j:]
-
-
-def block(text: str, name: str) -> str:
-    """The current body of block ``name`` in ``text``."""
-    begin, end = markers(name)
-    return text[text.index(begin) + len(begin) + 1:text.index(end)]
-
-
 def write_blocks(results: Path, root: Path = ROOT) -> None:
     for (page, name), render_block in BLOCKS.items():
         path = root / page
-        path.write_text(replace_block(path.read_text(), name, render_block(results)))
+        path.write_text(pages.replace_block(path.read_text(), *markers(name), render_block(results)))
         print(f"wrote {page} ({name})")
 
 

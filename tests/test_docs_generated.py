@@ -21,6 +21,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from cmsr_fmu import pages
 from cmsr_fmu.studies import paper, paper_report
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -53,9 +54,8 @@ def test_paper_page_is_the_rendering_of_the_summary(summary):
 
 def test_every_paper_figure_is_on_the_page_and_in_the_folder(summary):
     page = paper_report.render(summary)
-    assert set(paper_report.FIGURE_TITLES) == set(paper.FIGURES)
     for stem in paper.FIGURES:
-        assert f"(figures/{stem}.png)" in page
+        assert f"![{paper_report.figure_title(stem)}](figures/{stem}.png)" in page
         assert (ROOT / "docs" / "figures" / f"{stem}.png").is_file()
         assert (ROOT / "docs" / "figures" / f"{stem}.csv").is_file()
 
@@ -77,16 +77,15 @@ def test_performance_page_is_the_rendering_of_the_results():
 def test_measured_blocks_are_the_rendering_of_the_results(page, name):
     report = report_module()
     text = (ROOT / page).read_text()
-    assert report.block(text, name) == report.BLOCKS[(page, name)](RESULTS), (
+    assert pages.block(text, *report.markers(name)) == report.BLOCKS[(page, name)](RESULTS), (
         f"{page} ({name}) is stale: `python benchmarks/report.py --skip-run`")
 
 
 def test_solver_block_is_the_rendering_of_the_convergence_results():
     conv = benchmark_module("convergence")
-    text = (ROOT / "docs" / "solver.md").read_text()
-    body = text[text.index(conv.BEGIN) + len(conv.BEGIN):text.index(conv.END)]
+    body = pages.block((ROOT / "docs" / "solver.md").read_text(), conv.BEGIN, conv.END)
     data = json.loads((RESULTS / "convergence.json").read_text())
-    assert body == "\n" + conv.render(data) + "\n", (
+    assert body == conv.render(data) + "\n", (
         "docs/solver.md is stale: `python benchmarks/convergence.py --skip-run`")
 
 
@@ -94,22 +93,20 @@ def test_testing_page_is_the_rendering_of_the_mutation_results():
     spec = importlib.util.spec_from_file_location("cmsr_mutation", ROOT / "tools" / "mutation.py")
     mutation = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mutation)
-    text = mutation.PAGE.read_text()
-    body = text[text.index(mutation.BEGIN) + len(mutation.BEGIN):text.index(mutation.END)]
+    body = pages.block(mutation.PAGE.read_text(), mutation.BEGIN, mutation.END)
     results = json.loads(mutation.RESULTS.read_text()) if mutation.RESULTS.is_file() else {}
-    assert body == "\n" + mutation.render(results, mutation.reasons()), (
+    assert body == mutation.render(results, mutation.reasons()), (
         "docs/testing.md is stale: `python tools/mutation.py report`")
     assert set(mutation.reasons()) <= {m for r in results.values() for m in r["outcomes"]}, (
         "tests/mutation_survivors.toml names a mutant that no stored run has")
 
 
 def test_replace_block_keeps_the_markers_and_the_rest():
-    report = report_module()
-    begin, end = report.markers("x")
+    begin, end = report_module().markers("x")
     text = f"before\n{begin}\nold figures\n{end}\nafter\n"
-    new = report.replace_block(text, "x", "new figures\n")
+    new = pages.replace_block(text, begin, end, "new figures\n")
     assert new == f"before\n{begin}\nnew figures\n{end}\nafter\n"
-    assert report.block(new, "x") == "new figures\n"
+    assert pages.block(new, begin, end) == "new figures\n"
 
 
 # ----- the renderer's rules --------------------------------------------------------------------------

@@ -36,7 +36,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from cmsr_fmu import config
+from cmsr_fmu import config, pages
 from cmsr_fmu.cli import main as cli_main
 from cmsr_fmu.simulation import InputError, NewtonDivergence, Simulation
 
@@ -638,10 +638,8 @@ def markdown() -> str:
 
 def write(path: Path) -> None:
     """Replace the table between ``<!-- matrix:begin -->`` and ``<!-- matrix:end -->`` in ``path``."""
-    text = path.read_text()
-    begin, end = "<!-- matrix:begin -->", "<!-- matrix:end -->"
-    start, stop = text.index(begin) + len(begin), text.index(end)
-    path.write_text(text[:start] + "\n" + markdown() + "\n" + text[stop:])
+    path.write_text(pages.replace_block(path.read_text(), "<!-- matrix:begin -->", "<!-- matrix:end -->",
+                                        markdown() + "\n"))
 
 
 if __name__ == "__main__":

@@ -41,6 +41,8 @@ import tomllib
 from collections import Counter
 from pathlib import Path
 
+from cmsr_fmu import pages
+
 ROOT = Path(__file__).resolve().parent.parent
 SCRATCH = ROOT / "build" / "mutation"
 RESULTS = ROOT / "benchmarks" / "results" / "mutation.json"
@@ -144,9 +146,9 @@ def collect(modules: list[str], wall: float | None = None) -> None:
 def recheck(module: str, tests: list[str], unchecked: bool = False) -> None:
     """Run ``tests`` (test files added or changed since the run) against every mutant of
     ``module`` the run did not kill (with ``unchecked`` also those it did not reach), in the run's
-    own mutated copy (``build/mutation``, which must
-    be the copy of that run, with the module's source unchanged since).  The tests must pass
-    unmutated; a mutant they fail on is recorded as killed, with the tests that killed it."""
+    own mutated copy (``build/mutation``: the copy of that run, with the module's source unchanged
+    since).  The tests must pass unmutated; a mutant they fail on, or run past the time limit
+    with, is recorded as killed, with the tests that killed it."""
     results = json.loads(RESULTS.read_text())
     entry = results[module]
     if entry["source_sha256"] != source_digest(module):
@@ -222,9 +224,7 @@ def render(results: dict, why: dict[str, str]) -> str:
 
 def report() -> None:
     results = json.loads(RESULTS.read_text()) if RESULTS.is_file() else {}
-    text = PAGE.read_text()
-    i, j = text.index(BEGIN) + len(BEGIN), text.index(END)
-    PAGE.write_text(text[:i] + "\n" + render(results, reasons()) + text[j:])
+    PAGE.write_text(pages.replace_block(PAGE.read_text(), BEGIN, END, render(results, reasons())))
     print(f"wrote {PAGE.relative_to(ROOT)}")
 
 

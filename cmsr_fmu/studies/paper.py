@@ -383,7 +383,8 @@ class _Study:
 
     def table4(self) -> None:
         """The frequencies (Table 4 and the printed ones), also at the 50 N equilibrium."""
-        self.freqs = {E: frequencies(self.cfg[E]) for E in self.sweep}
+        self.analyses = {E: modal(self.cfg[E]) for E in self.sweep}  # also the beating predictor's at 45 MPa
+        self.freqs = {E: frequencies(self.cfg[E], analysis=a) for E, a in self.analyses.items()}
         self.T50 = tension_table(self.cfg[E_MAIN])
         self.a50 = modal(self.cfg[E_MAIN], self.T50)
         self.summary["frequencies_hz"] = {_mpa(E): self.freqs[E] for E in self.sweep}
@@ -451,7 +452,7 @@ class _Study:
             "base_pitch_rate": dominant_frequency(res.time, res["base.angular_velocity.y"])}
             for E, res in ((E_MAIN, ra), (E_STIFF, rs))}
         v0 = prepared_simulation(self.cfg[E_MAIN]).state.v
-        pairs = [p for p in beating.predict(modal(self.cfg[E_MAIN]), v0) if p.edge_amplitude is not None]
+        pairs = [p for p in beating.predict(self.analyses[E_MAIN], v0) if p.edge_amplitude is not None]
         self.summary["beating_predictor_mm_45MPa"] = 1e3 * max((abs(p.edge_amplitude) for p in pairs), default=0.0)
         return rs
 

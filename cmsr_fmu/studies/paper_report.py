@@ -15,12 +15,6 @@ import numpy as np
 
 from . import paper
 
-FIGURE_TITLES = {  # stem -> the paper's figure number
-    "fig09_case_a_base": "Fig. 9", "fig10_case_a_tips": "Fig. 10", "fig12_case_b_base": "Fig. 12",
-    "fig13_case_b_tips": "Fig. 13", "fig14_edge_vibration": "Fig. 14", "fig15_energy": "Fig. 15",
-    "fig16_array_energy_share": "Fig. 16", "fig17_edge_vs_frequency": "Fig. 17",
-    "fig18_amplitude_vs_frequency": "Fig. 18", "fig19_tension_50N": "Fig. 19",
-}
 PRINTED_WINDOW_120MPA_F1 = (0.165, 0.175)  # Hz: the values that the paper's "0.17 Hz" can stand for
 NEAR_50MPA = 0.1  # relative: "near 50 MPa" read as within 10 %
 PAPER_AMPLITUDE_TOL = 0.05  # relative: a scaled linear amplitude within 5 % of the paper's 8.8 mm
@@ -32,6 +26,11 @@ def near_superharmonic(freqs: Mapping) -> bool:
     (the 3:1 resonance that a linear analysis cannot see)."""
     f_array = freqs["arrays_free_base"][0]
     return abs(3 * freqs["arms"][0] - f_array) <= SUPERHARMONIC_BAND * f_array
+
+
+def figure_title(stem: str) -> str:
+    """The paper's figure number of a figure file: ``fig09_case_a_base`` -> ``Fig. 9``."""
+    return f"Fig. {int(stem[3:5])}"
 
 
 def printed(x: float) -> float:
@@ -298,7 +297,7 @@ we report the difference.
                    f"| {r['arm_hz'][1]:.4f} |\n")
     out.append("\n## Figures\n\n")
     for stem in paper.FIGURES:
-        out.append(f"![{FIGURE_TITLES[stem]}](figures/{stem}.png)\n")
+        out.append(f"![{figure_title(stem)}](figures/{stem}.png)\n")
     out.append("""
 The 20-point sweep of `cmsr sweep` (a smaller excitation, 80 s runs; its command is in
 [cli/sweep.md](cli/sweep.md)) shows the same linear-regime shape:
