@@ -128,6 +128,9 @@ class GeneralizedAlpha:
         # coordinate groups of the stop rule (positions, rotations, strains, modal coordinates...)
         groups = getattr(system, "coordinate_groups", None)
         self._groups = [np.arange(system.n_q)] if groups is None else [np.asarray(g) for g in groups.values() if len(g)]
+        self._group_of = np.full(system.n_q, -1, dtype=np.int64)  # the stop rule's group of each coordinate
+        for k, g in enumerate(self._groups):
+            self._group_of[g] = k
         self._lu = None
         self._shifts: dict = {}  # index arrays of the Newton matrix's blocks (_shifted)
         self._coordinates = np.arange(system.n_q)[:, None]  # one row per coordinate (the w rows)
@@ -234,7 +237,7 @@ class GeneralizedAlpha:
         except RuntimeError as exc:  # scipy: "Factor is exactly singular"
             self._lu = None
             raise NewtonDivergence(float(np.nan), 0, float(np.nan), f"singular iteration matrix ({exc})") from None
-        self._damping_mass = damping_mass
+        self._damping_mass = damping_mass.tocsr()
         self.jacobian_point = (q.copy(), v.copy(), dv.copy(), lam.copy(), float(h), u)
 
     def _newton_matrix_from_blocks(self, blocks, c_m, gamma_h, beta_h2, gamma_p):
@@ -284,6 +287,15 @@ class GeneralizedAlpha:
         ``max |Δq_g| <= tolerance · max(1, max |q_g|)`` (SI units)."""
         return all(np.abs(dq[g]).max() <= self.tolerance * max(1.0, np.abs(q[g]).max()) for g in self._groups)
 
+    def _iteration(self, u, q_hat, bh2, gamma_p):
+        """The algebra of a Newton iteration: compiled when the system packs into one model
+        (cmsr_fmu/compiled/iteration.py), else the reference numpy form."""
+        packed = getattr(self.system, "packed_model", None)
+        model = packed(u) if packed is not None else None
+        if model is None:
+            return _NumpyIteration(self, u, q_hat, bh2, gamma_p)
+        return _CompiledIteration(self, model, q_hat, bh2, gamma_p)
+
     # ----- one step -----
     def step(self, state: GAState, h: float, u: Any, t_new: float | None = None) -> GAState:
         """Advance from ``state`` by ``h`` with inputs ``u``; returns the new state, stamped
@@ -310,7 +322,7 @@ class GeneralizedAlpha:
 
     def _step(self, state: GAState, h: float, u: Any, t1: float, full_newton: bool = False) -> GAState:
         p, sys_ = self.par, self.system
-        n_q, n_c = sys_.n_q, sys_.n_c
+        n_c = sys_.n_c
         bh2 = p.beta * h * h
         gamma_p = p.gamma / (p.beta * h)
         # predictor (Arnold & Brüls, Algorithm 1); μ = 0
@@ -325,7 +337,8 @@ class GeneralizedAlpha:
         stale = (self._lu is None or not np.isclose(self.jacobian_point[4], h, rtol=1e-6, atol=0.0)
                  or self.last_info.iterations > self.refresh_after)
         previous = np.inf
-        r3, Pq = sys_.constraint_terms(q)  # at the current iterate, carried from the last iteration
+        iteration = self._iteration(u, q_hat, bh2, gamma_p)
+        iteration.start(q)  # Φ and Φ_q at the current iterate, carried from the last iteration
         for it in range(1, self.max_iterations + 1):
             a1 = (v - v_hat) / (h * p.gamma)
             dv = ((1.0 - p.alpha_m) * a1 + p.alpha_m * state.a - p.alpha_f * state.dv) / (1.0 - p.alpha_f)
@@ -333,29 +346,16 @@ class GeneralizedAlpha:
                 self._factorize(q, v, dv, lam, h, u)
                 info.refactorizations += 1
                 stale = False
-            Pq_mu, Pq_lam = (Pq.T @ np.column_stack([mu, lam])).T
-            r1 = q - Pq_mu - q_hat - bh2 * a1  # GGL position relation
-            r2 = sys_.residual(q, v, dv, u) + Pq_lam
-            r4, Pq_r1 = (Pq @ np.column_stack([v, r1])).T
-            c_mat = self._damping_mass  # γ' C + β' M, scaled by β h²
-            rhs = -np.concatenate([bh2 * r2 + c_mat @ r1, r3, (r4 + gamma_p * Pq_r1) / gamma_p, np.zeros(n_q)])
-            sol = self._lu.solve(rhs)
-            dq, dmu = sol[:n_q], sol[n_q + n_c:n_q + 2 * n_c]
-            norm = float(np.max(np.abs(dq))) if n_q else 0.0
-            if not np.isfinite(norm) or not np.all(np.isfinite(sol)):
+            sol = self._lu.solve(iteration.rhs(q, v, dv, a1, lam, mu))
+            q, v, lam, mu, norm, constraint_residual, converged = iteration.update(sol, q, v, lam, mu)
+            if not np.isfinite(norm):
                 raise NewtonDivergence(t1, it, norm, "non-finite correction")
-            v = v + gamma_p * (dq - Pq.T @ dmu + r1)
-            q = q + dq
-            r3, Pq = sys_.constraint_terms(q)
-            lam = lam + sol[n_q:n_q + n_c] / bh2
-            mu = mu + dmu
             info.iterations = it
             info.correction = norm
             theta = norm / previous if it > 1 else np.inf
             # the constraints are checked at the new iterate rather than by one more iteration:
             # with a stale matrix they are off by (Φ_q - Φ_q,stale) Δq
-            constraint_residual = float(np.max(np.abs(r3))) if n_c else 0.0
-            if constraint_residual <= self.constraint_tolerance and self._converged(dq, q):
+            if constraint_residual <= self.constraint_tolerance and converged:
                 break
             if norm > 1e3 * previous and it > 2:
                 raise NewtonDivergence(t1, it, norm, "correction growing")
@@ -370,6 +370,69 @@ class GeneralizedAlpha:
         self.last_info = info
         v, momentum = self._project_momentum(state, q, v, u, h)
         return GAState(t=t1, q=q, v=v, dv=dv, a=a1, lam=lam, momentum=momentum)
+
+
+class _NumpyIteration:
+    """The reference algebra of one GGL Newton iteration over the system protocol (module
+    docstring): :meth:`rhs` forms the scaled right-hand side at an iterate, :meth:`update` applies
+    the solution and evaluates the constraints and the stop rule at the new iterate."""
+
+    def __init__(self, integrator: GeneralizedAlpha, u, q_hat, bh2, gamma_p):
+        self.integrator, self.u, self.q_hat, self.bh2, self.gamma_p = integrator, u, q_hat, bh2, gamma_p
+        self.n_q, self.n_c = integrator.system.n_q, integrator.system.n_c
+
+    def start(self, q):
+        self.r3, self.Pq = self.integrator.system.constraint_terms(q)
+
+    def rhs(self, q, v, dv, a1, lam, mu):
+        Pq, bh2, gamma_p = self.Pq, self.bh2, self.gamma_p
+        Pq_mu, Pq_lam = (Pq.T @ np.column_stack([mu, lam])).T
+        self.r1 = r1 = q - Pq_mu - self.q_hat - bh2 * a1  # GGL position relation
+        r2 = self.integrator.system.residual(q, v, dv, self.u) + Pq_lam
+        r4, Pq_r1 = (Pq @ np.column_stack([v, r1])).T
+        c_mat = self.integrator._damping_mass  # γ' C + β' M, scaled by β h²
+        return -np.concatenate([bh2 * r2 + c_mat @ r1, self.r3, (r4 + gamma_p * Pq_r1) / gamma_p, np.zeros(self.n_q)])
+
+    def update(self, sol, q, v, lam, mu):
+        n_q, n_c = self.n_q, self.n_c
+        dq, dmu = sol[:n_q], sol[n_q + n_c:n_q + 2 * n_c]
+        norm = float(np.max(np.abs(dq))) if n_q else 0.0
+        if not np.isfinite(norm) or not np.all(np.isfinite(sol)):
+            return q, v, lam, mu, np.nan, np.nan, False
+        v = v + self.gamma_p * (dq - self.Pq.T @ dmu + self.r1)
+        q = q + dq
+        self.start(q)
+        constraint_residual = float(np.max(np.abs(self.r3))) if n_c else 0.0
+        return (q, v, lam + sol[n_q:n_q + n_c] / self.bh2, mu + dmu, norm, constraint_residual,
+                self.integrator._converged(dq, q))
+
+
+class _CompiledIteration:
+    """:class:`_NumpyIteration` as two compiled calls on the system's packed model; ``q``, ``v``,
+    ``λ``, ``μ`` (the step's own arrays) are updated in place."""
+
+    def __init__(self, integrator: GeneralizedAlpha, model, q_hat, bh2, gamma_p):
+        self.integrator, self.model, self.q_hat, self.bh2, self.gamma_p = integrator, model, q_hat, bh2, gamma_p
+        self.kernels = model.kernels
+        n_q, n_c = integrator.system.n_q, integrator.system.n_c
+        self.phi, self.jac, self.r1 = np.empty(n_c), np.empty(model.jac_size), np.empty(n_q)
+        self.out = np.empty(2 * (n_q + n_c))
+        self.group_of = integrator._group_of
+
+    def start(self, q):
+        self.kernels.constraint_terms(self.model.cons, q, self.phi, self.jac)
+
+    def rhs(self, q, v, dv, a1, lam, mu):
+        d = self.integrator._damping_mass
+        self.kernels.newton_rhs(self.model.force, self.model.cons, self.jac, self.phi, q, v, dv, a1, lam, mu,
+                                self.q_hat, self.bh2, self.gamma_p, d.data, d.indices, d.indptr, self.r1, self.out)
+        return self.out
+
+    def update(self, sol, q, v, lam, mu):
+        norm, constraint_residual, converged = self.kernels.newton_update(
+            self.model.cons, self.jac, self.phi, sol, q, v, lam, mu, self.r1, self.bh2, self.gamma_p, self.group_of,
+            len(self.integrator._groups), self.integrator.tolerance)
+        return q, v, lam, mu, norm, constraint_residual, converged
 
 
 def _newton_matrix(M, C, K, Pq, Z, c_m, gamma_h, beta_h2, gamma_p) -> tuple[sp.csc_matrix, sp.spmatrix]:

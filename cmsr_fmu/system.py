@@ -76,6 +76,39 @@ class ConstraintGroup:
     packed: np.ndarray | None = None
 
 
+@dataclass(frozen=True, eq=False)
+class PackedModel:
+    """The groups as the compiled iteration takes them (cmsr_fmu/compiled/iteration.py): ``force =
+    (kind, n_loc, n_par, count, dofs, params)``, ``cons = (kind, n_loc, n_rows, n_par, count, dofs,
+    params)``, index tables and parameters flat, group after group; ``jac_size``: the number of
+    entries of all ``Φ_q`` blocks; ``kernels``: the compiled iteration module."""
+
+    force: tuple
+    cons: tuple
+    jac_size: int
+    kernels: object
+
+    @staticmethod
+    def of(groups: list[ForceGroup], constraint_groups: list[ConstraintGroup], kernels, u: Inputs) -> PackedModel:
+        def table(gs, *columns):
+            return tuple(np.array([col(g) for g in gs], dtype=np.int64) for col in columns)
+
+        flat_dofs = [_index(np.concatenate([g.dofs.ravel() for g in gs] or [np.zeros(0)]))
+                     for gs in (groups, constraint_groups)]
+        kind, n_loc, n_par, count = table(groups, lambda g: g.compiled_kind, lambda g: g.dofs.shape[1],
+                                          lambda g: g.packed(u).shape[1], lambda g: len(g.dofs))
+        force = (kind, n_loc, n_par, count, flat_dofs[0], np.zeros(0))
+        cons = table(constraint_groups, lambda c: c.compiled_kind, lambda c: c.dofs.shape[1],
+                     lambda c: c.rows.shape[1], lambda c: c.packed.shape[1], lambda c: len(c.dofs))
+        params = np.ascontiguousarray(np.concatenate([c.packed.ravel() for c in constraint_groups] or [np.zeros(0)]))
+        jac_size = int(sum(c.rows.size * c.dofs.shape[1] for c in constraint_groups))
+        return PackedModel(force, (*cons, flat_dofs[1], params), jac_size, kernels)
+
+    def with_inputs(self, groups: list[ForceGroup], u: Inputs) -> PackedModel:
+        params = np.ascontiguousarray(np.concatenate([np.ravel(g.packed(u)) for g in groups]), dtype=float)
+        return replace(self, force=(*self.force[:5], params))
+
+
 class BlockOperator:
     """A sparse matrix kept as its dense local blocks ``(rows (N, m), cols (N, n), data (N, m, n))``:
     products are scatter-adds of small batched mat-vecs, cheaper than building a CSR matrix
@@ -256,6 +289,7 @@ class CMSRSystem:
             self.groups.append(self.cables)
         self.dead_loads: list[ForceGroup] = []
         self._patterns: dict = {}
+        self._packed: PackedModel | None = None
         self.constraint_groups = self._constraint_groups()
         self.n_c = sum(g.rows.size for g in self.constraint_groups)
         self._no_inputs = self.make_inputs()
@@ -463,6 +497,16 @@ class CMSRSystem:
             r += np.bincount(g.dofs.ravel(), weights=loc.ravel(), minlength=self.n_q)
         return r
 
+    def packed_model(self, u: Inputs) -> PackedModel | None:
+        """Every force and constraint group as flat arrays for the compiled Newton iteration
+        (cmsr_fmu/compiled/iteration.py), with the parameters of inputs ``u``; None on the
+        reference path or when a group has no compiled twin (a dead load)."""
+        if self.kernels is None or any(g.compiled_kind is None for g in self.groups):
+            return None
+        if self._packed is None:
+            self._packed = PackedModel.of(self.groups, self.constraint_groups, compiled.iteration_kernels(), u)
+        return self._packed.with_inputs(self.groups, u)
+
     def assemble(self, blocks: list[tuple[np.ndarray, np.ndarray, np.ndarray]], shape) -> sp.csr_matrix:
         """Sparse matrix from dense local blocks ``(rows (N, m), cols (N, n), data (N, m, n))``.
         The scatter pattern depends only on the index tables, so it is computed once per
@@ -667,16 +711,15 @@ class CMSRSystem:
         conserved)."""
         if self.cfg.base.fixed:
             return None
+        points = np.concatenate([[0], self.node_dofs[:, 0]])[:, None] + np.arange(3)  # (n, 3) r of each body
+        quats = np.concatenate([[3], self.node_dofs[:, 3]])[:, None] + np.arange(4)  # (n, 4) a of each body
         basis = np.zeros((self.n_q, 6))
-        points = np.concatenate([[0], self.node_dofs[:, 0]])
-        quats = np.concatenate([[3], self.node_dofs[:, 3]])
-        for k in range(3):
-            basis[points + k, k] = 1.0
-        r = np.stack([q[points + k] for k in range(3)], axis=1)
-        for k in range(3):
-            basis[points[:, None] + np.arange(3), 3 + k] = np.cross(np.eye(3)[k], r)
-        a = np.stack([q[quats + k] for k in range(4)], axis=1)
-        basis[quats[:, None] + np.arange(4), 3:] = 0.5 * np.swapaxes(E_matrix(a), -1, -2)
+        basis[points, np.arange(3)] = 1.0
+        x, y, z = q[points].T
+        for k, (i, j, a, b) in enumerate(((1, 2, z, y), (2, 0, x, z), (0, 1, y, x))):  # δΩ_k e_k x r
+            basis[points[:, i], 3 + k] = -a
+            basis[points[:, j], 3 + k] = b
+        basis[quats, 3:] = 0.5 * np.swapaxes(E_matrix(q[quats]), -1, -2)
         return basis
 
     def external_momentum_rate(self, q, u: Inputs) -> np.ndarray:

@@ -25,6 +25,7 @@ import pytest
 pytest.importorskip("numba")
 
 from cmsr_fmu import compiled, config  # noqa: E402
+from cmsr_fmu.integrator import GeneralizedAlpha, _CompiledIteration, _NumpyIteration  # noqa: E402
 from cmsr_fmu.simulation import Simulation  # noqa: E402
 from cmsr_fmu.system import CMSRSystem, _kernel_jacobians, _spread  # noqa: E402
 
@@ -218,3 +219,75 @@ def test_degenerate_state_gives_non_finite_tangents_not_an_exception():
         with np.errstate(all="ignore"):
             _, _, K = s.iteration_matrices(q, v, dv, lam, u)
         assert not np.all(np.isfinite(K.data))
+
+
+def test_newton_iteration_matches_reference(system):
+    """The compiled Newton iteration (cmsr_fmu/compiled/iteration.py) against the integrator's
+    numpy algebra on the reference kernels, at a random iterate: the right-hand side, the updated
+    ``q, v, λ, μ``, the correction norm, the constraints at the new iterate and the stop rule's
+    verdict (converged for a correction far below the tolerance, not converged when one strain
+    correction exceeds it); a non-finite correction changes nothing."""
+    s = system
+    q, v, dv, lam, u = random_state(s, 6)
+    rng = np.random.default_rng(7)
+    integrator = GeneralizedAlpha(s, rho_inf=0.6, tolerance=1e-8, max_iterations=20)
+    h = 0.005
+    integrator._factorize(q, v, dv, lam, h, u)  # the damping-mass block of the right-hand side
+    bh2, gamma_p = integrator.par.beta * h * h, integrator.par.gamma / (integrator.par.beta * h)
+    a1, mu = rng.standard_normal(s.n_q), 1e-3 * rng.standard_normal(s.n_c)
+    q_hat = q + 1e-3 * rng.standard_normal(s.n_q)
+    n = 2 * (s.n_q + s.n_c)
+    big = 1e-14 * rng.standard_normal(n)
+    big[s.coordinate_groups["nodes.strain"][0] if s.n_arms else 0] = 1e-6
+    corrections = {"random": 1e-4 * rng.standard_normal(n), "tiny": 1e-14 * rng.standard_normal(n), "one large": big}
+    model = s.packed_model(u)
+    assert model is not None
+
+    def iterate(make):
+        it = make()
+        it.start(q)
+        out = {"rhs": it.rhs(q, v, dv, a1, lam, mu).copy()}
+        for name, sol in corrections.items():
+            it.start(q)
+            it.rhs(q, v, dv, a1, lam, mu)  # r1 of this iterate
+            new_q, new_v, new_lam, new_mu, norm, residual, converged = it.update(
+                sol, q.copy(), v.copy(), lam.copy(), mu.copy())
+            it.rhs(new_q, new_v, dv, a1, new_lam, new_mu)  # Φ at the new q in the right-hand side
+            out[name] = (new_q, new_v, new_lam, new_mu, np.array([norm, residual]), converged)
+        return out
+
+    fast = iterate(lambda: _CompiledIteration(integrator, model, q_hat, bh2, gamma_p))
+    kern, s.kernels = s.kernels, None
+    try:
+        slow = iterate(lambda: _NumpyIteration(integrator, u, q_hat, bh2, gamma_p))
+    finally:
+        s.kernels = kern
+    assert_close(fast["rhs"], slow["rhs"], "right-hand side")
+    for name in corrections:
+        for what, c, r in zip(("q", "v", "λ", "μ", "norms"), fast[name][:5], slow[name][:5], strict=True):
+            assert_close(c, r, f"{name} correction: {what}")
+        assert fast[name][5] == slow[name][5] == (name == "tiny"), name
+    bad = corrections["random"].copy()
+    bad[-1] = np.nan
+    it = _CompiledIteration(integrator, model, q_hat, bh2, gamma_p)
+    it.start(q)
+    it.rhs(q, v, dv, a1, lam, mu)
+    q1 = q.copy()
+    assert np.isnan(it.update(bad, q1, v.copy(), lam.copy(), mu.copy())[4])
+    assert np.array_equal(q1, q)
+
+
+def test_dead_loads_run_the_numpy_iteration(monkeypatch):
+    """A system with a group that has no compiled twin (a dead load) is not packed: its steps take
+    the numpy iteration, with the compiled group kernels, and give the same motion as the
+    reference kernels."""
+    cfg = config.load(MODELS / "cantilever_arm.toml")
+    ends = {}
+    for flag in ("1", "0"):
+        monkeypatch.setenv(compiled.ENV_VAR, flag)
+        sim = Simulation(cfg)
+        sim.system.add_dead_load(0, sim.system.layout.tip_node, force=(0.0, 0.0, -0.05))
+        assert sim.system.packed_model(sim.system.make_inputs()) is None
+        sim.advance(0.05)
+        ends[flag] = sim.state.q
+    assert np.max(np.abs(ends["1"] - ends["0"])) <= 1e-10 * np.max(np.abs(ends["0"]))

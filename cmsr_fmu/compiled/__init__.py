@@ -99,9 +99,11 @@ def load() -> ModuleType | None:
     except OSError as exc:  # no private cache folder: compile in memory for this process
         LOGGER.info("compiled kernels not cached (%s)", exc)
     start = time.perf_counter()
+    import importlib
+
     from . import kernels as module
 
-    compiled = _warm_up(module)
+    compiled = _warm_up(module, importlib.import_module(f"{__name__}.iteration"))
     where = _state.get("cache_folder", "memory only")
     if compiled:
         _state["status"] = (f"compiled the cmsr-fmu kernels in {time.perf_counter() - start:.1f} s (first run on "
@@ -111,6 +113,15 @@ def load() -> ModuleType | None:
         _state["status"] = f"compiled kernels loaded from {where} in {time.perf_counter() - start:.2f} s"
     _state["module"] = module
     return module
+
+
+def iteration_kernels() -> ModuleType | None:
+    """The compiled Newton iteration (compiled/iteration.py), or None on the reference path."""
+    if load() is None:
+        return None
+    import importlib
+
+    return importlib.import_module(f"{__name__}.iteration")
 
 
 def status() -> str:
@@ -126,7 +137,7 @@ def _switched_off() -> bool:
     return os.environ.get(ENV_VAR, "1").strip().lower() in ("0", "false", "no", "off")
 
 
-def _warm_up(module: ModuleType) -> bool:
+def _warm_up(module: ModuleType, iteration: ModuleType) -> bool:
     """Call every driver once with the argument types the system uses, so that compilation (or
     loading from the cache) happens here and not in the first step; True if anything compiled."""
     import numpy as np
@@ -144,6 +155,16 @@ def _warm_up(module: ModuleType) -> bool:
                                         np.zeros((1, 1, 4)))
     module.add_block_product(dofs[:, :1], dofs[:, :4], jac, np.zeros((16, 2)), True, np.zeros((16, 2)))
     module.add_group_momentum(module.NODE_BODIES, q, np.ones((2, 16)), dofs[:, :7], params, np.zeros((2, 6)))
+    index = np.ones(1, dtype=np.int64)  # one group of each, as system.PackedModel packs them
+    force = (index * module.CABLES, index * 14, index * 4, index, dofs[0, :14].copy(), np.ones(4))
+    cons = (index * module.UNIT_NORM, index * 4, index, index * 0, index, dofs[0, :4].copy(), np.zeros(0))
+    phi, jac, r1, rhs, sol = np.zeros(1), np.zeros(4), np.zeros(16), np.zeros(34), np.zeros(34)  # n_q 16, n_c 1
+    csr = (np.zeros(0), np.zeros(0, dtype=np.int32), np.zeros(q.size + 1, dtype=np.int32))
+    iteration.constraint_terms(cons, q, phi, jac)
+    iteration.newton_rhs(force, cons, jac, phi, q, q, q, q, phi, phi, q, 1.0, 1.0, *csr, r1, rhs)
+    iteration.newton_update(cons, jac, phi, sol, q.copy(), q.copy(), phi.copy(), phi.copy(), r1, 1.0, 1.0,
+                            np.zeros(q.size, dtype=np.int64), 1, 1e-10)
     drivers = (module.add_group_momentum, module.add_block_product, module.add_group_residual,
-               module.group_jacobians, module.group_constraints, module.group_constraint_derivatives)
+               module.group_jacobians, module.group_constraints, module.group_constraint_derivatives,
+               iteration.constraint_terms, iteration.newton_rhs, iteration.newton_update)
     return any(sum(d.stats.cache_misses.values()) for d in drivers)

@@ -1,0 +1,144 @@
+"""The generalized-α Newton iteration's vector algebra in compiled code (issue 12, item 3).
+
+The reference is the numpy algebra of cmsr_fmu/integrator.py (``_NumpyIteration``) over the
+system's per-group calls; here a whole system is one *packed model*
+(:meth:`cmsr_fmu.system.CMSRSystem.packed_model`) and an iteration is two compiled calls around
+the sparse triangular solves:
+
+- :func:`newton_rhs`: the GGL residuals ``r1`` (position relation), ``r2 = M dv - Q + Φ_qᵀ λ``,
+  ``r4 = Φ_q v`` and the scaled right-hand side of the Newton system (integrator module docstring);
+- :func:`newton_update`: the corrections applied to ``q, v, λ, μ``, then ``Φ`` and ``Φ_q`` at the
+  new ``q``, and the stop rule's group verdict (integrator ``_converged``).
+
+Packed model: ``force = (kind, n_loc, n_par, count, dofs, params)`` over the force groups and
+``cons = (kind, n_loc, n_rows, n_par, count, dofs, params)`` over the constraint groups; ``dofs``
+and ``params`` are flat, group after group and item after item, and the constraint rows are
+numbered consecutively in that order (as system._constraint_groups assigns them).  ``jac`` holds
+every constraint item's ``Φ_q`` block ``(n_rows, n_loc)`` flat, in the same order.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+from .kernels import add_group_residual, group_constraints
+
+
+@njit(cache=True, error_model="numpy")
+def residual(force, q, v, dv, r):
+    """``r = M(q) dv - Q(q, v)`` of every force group (system.residual)."""
+    kind, n_loc, n_par, count, dofs, params = force
+    r[:] = 0.0
+    d0 = p0 = 0
+    for g in range(kind.size):
+        n, m, items = n_loc[g], n_par[g], count[g]
+        add_group_residual(kind[g], q, v, dv, dofs[d0:d0 + items * n].reshape((items, n)),
+                           params[p0:p0 + items * m].reshape((items, m)), r)
+        d0 += items * n
+        p0 += items * m
+
+
+@njit(cache=True, error_model="numpy")
+def constraint_terms(cons, q, phi, jac):
+    """``Φ(q)`` (n_c,) and the flat local blocks ``jac`` of ``Φ_q(q)`` of every constraint group."""
+    kind, n_loc, n_rows, n_par, count, dofs, params = cons
+    d0 = p0 = r0 = j0 = 0
+    for g in range(kind.size):
+        n, m, k, items = n_loc[g], n_rows[g], n_par[g], count[g]
+        group_constraints(kind[g], q, dofs[d0:d0 + items * n].reshape((items, n)),
+                          params[p0:p0 + items * k].reshape((items, k)), phi[r0:r0 + items * m].reshape((items, m)),
+                          jac[j0:j0 + items * m * n].reshape((items, m, n)))
+        d0 += items * n
+        p0 += items * k
+        r0 += items * m
+        j0 += items * m * n
+
+
+@njit(cache=True, error_model="numpy")
+def _add_product(cons, jac, x, transposed, out):
+    """``out += Φ_q x`` (n_c,), or with ``transposed`` ``out += Φ_qᵀ x`` (n_q,), from the flat blocks."""
+    kind, n_loc, n_rows, n_par, count, dofs, params = cons
+    d0 = r0 = j0 = 0
+    for g in range(kind.size):
+        n, m = n_loc[g], n_rows[g]
+        for e in range(count[g]):
+            for i in range(m):
+                row = r0 + e * m + i
+                for j in range(n):
+                    d = jac[j0 + (e * m + i) * n + j]
+                    col = dofs[d0 + e * n + j]
+                    if transposed:
+                        out[col] += d * x[row]
+                    else:
+                        out[row] += d * x[col]
+        d0 += count[g] * n
+        r0 += count[g] * m
+        j0 += count[g] * m * n
+
+
+@njit(cache=True, error_model="numpy")
+def newton_rhs(force, cons, jac, phi, q, v, dv, a1, lam, mu, q_hat, bh2, gamma_p, d_data, d_indices, d_indptr,
+               r1, rhs):
+    """The right-hand side ``-[β h² r2 + D r1, Φ, (r4 + γ' Φ_q r1)/γ', 0]`` of the scaled GGL Newton
+    system at the iterate ``(q, v, dv, a1, λ, μ)``, ``D`` (CSR) the damping-mass block; ``r1``
+    (the position relation) is kept for :func:`newton_update`."""
+    n_q, n_c = q.size, phi.size
+    pq_mu = np.zeros(n_q)
+    _add_product(cons, jac, mu, True, pq_mu)
+    for i in range(n_q):
+        r1[i] = q[i] - pq_mu[i] - q_hat[i] - bh2 * a1[i]
+    r2 = np.empty(n_q)
+    residual(force, q, v, dv, r2)
+    _add_product(cons, jac, lam, True, r2)  # r2 = M dv - Q + Φ_qᵀ λ
+    pq_r1, r4 = np.zeros(n_c), np.zeros(n_c)
+    _add_product(cons, jac, r1, False, pq_r1)
+    _add_product(cons, jac, v, False, r4)  # Φ_q v
+    for i in range(n_q):
+        s = 0.0
+        for k in range(d_indptr[i], d_indptr[i + 1]):
+            s += d_data[k] * r1[d_indices[k]]
+        rhs[i] = -(bh2 * r2[i] + s)
+    for c in range(n_c):
+        rhs[n_q + c] = -phi[c]
+        rhs[n_q + n_c + c] = -(r4[c] + gamma_p * pq_r1[c]) / gamma_p
+    rhs[n_q + 2 * n_c:] = 0.0
+
+
+@njit(cache=True, error_model="numpy")
+def newton_update(cons, jac, phi, sol, q, v, lam, mu, r1, bh2, gamma_p, group_of, n_groups, tolerance):
+    """Apply the Newton correction ``sol = [Δq, β h² Δλ, Δμ, w]`` in place:
+    ``v += γ' (Δq - Φ_qᵀ Δμ + r1)`` (with the old ``Φ_q``), ``q += Δq``, ``λ += Δλ``, ``μ += Δμ``;
+    then ``Φ``, ``Φ_q`` at the new ``q``.  Returns ``(max |Δq|, max |Φ|, groups converged)``, the
+    groups' verdict ``max |Δq_g| <= tolerance · max(1, max |q_g|)`` for every coordinate group ``g``
+    (``group_of[i]``: the group of coordinate ``i``).  A non-finite correction returns NaN as its
+    norm and changes nothing."""
+    n_q, n_c = q.size, phi.size
+    norm = 0.0
+    for k in range(sol.size):
+        if not np.isfinite(sol[k]):
+            return np.nan, np.nan, False
+    for i in range(n_q):
+        norm = max(norm, abs(sol[i]))
+    pq_dmu = np.zeros(n_q)
+    _add_product(cons, jac, sol[n_q + n_c:n_q + 2 * n_c], True, pq_dmu)
+    for i in range(n_q):
+        v[i] += gamma_p * (sol[i] - pq_dmu[i] + r1[i])
+        q[i] += sol[i]
+    for c in range(n_c):
+        lam[c] += sol[n_q + c] / bh2
+        mu[c] += sol[n_q + n_c + c]
+    constraint_terms(cons, q, phi, jac)
+    largest = 0.0
+    for c in range(n_c):
+        largest = max(largest, abs(phi[c]))
+    step_size, size = np.zeros(n_groups), np.ones(n_groups)
+    for i in range(n_q):
+        g = group_of[i]
+        if g >= 0:
+            step_size[g] = max(step_size[g], abs(sol[i]))
+            size[g] = max(size[g], abs(q[i]))
+    converged = True
+    for g in range(n_groups):
+        converged = converged and step_size[g] <= tolerance * size[g]
+    return norm, largest, converged
