@@ -114,8 +114,10 @@ class GeneralizedAlpha:
     The matrix is always a deterministic function of the recorded point ``jacobian_point``, so a
     restored state continues bitwise identically."""
 
-    contraction_limit = 0.25
-    refresh_after = 4
+    # a factorization costs about as much as 20 compiled iterations (docs/solver.md): the matrix is
+    # kept while iterations at least halve the correction, and re-formed after slow steps
+    contraction_limit = 0.5
+    refresh_after = 8
     # the constraints (unit quaternion norms, clamps in m) must also hold to this at the last
     # iterate: the position tolerance alone left norm errors of a few 1e-10 under modified Newton
     constraint_tolerance = 1e-10

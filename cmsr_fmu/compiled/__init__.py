@@ -99,11 +99,10 @@ def load() -> ModuleType | None:
     except OSError as exc:  # no private cache folder: compile in memory for this process
         LOGGER.info("compiled kernels not cached (%s)", exc)
     start = time.perf_counter()
-    import importlib
-
+    from . import iteration
     from . import kernels as module
 
-    compiled = _warm_up(module, importlib.import_module(f"{__name__}.iteration"))
+    compiled = _warm_up(module, iteration)
     where = _state.get("cache_folder", "memory only")
     if compiled:
         _state["status"] = (f"compiled the cmsr-fmu kernels in {time.perf_counter() - start:.1f} s (first run on "
@@ -119,9 +118,9 @@ def iteration_kernels() -> ModuleType | None:
     """The compiled Newton iteration (compiled/iteration.py), or None on the reference path."""
     if load() is None:
         return None
-    import importlib
+    from . import iteration
 
-    return importlib.import_module(f"{__name__}.iteration")
+    return iteration
 
 
 def status() -> str:
