@@ -46,6 +46,8 @@ import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
+from . import compiled
+
 
 class NewtonDivergence(RuntimeError):
     """Newton's method failed in a step; the state before the step is unchanged."""
@@ -235,7 +237,7 @@ class GeneralizedAlpha:
             S, damping_mass = _newton_matrix(*sys_.iteration_matrices(q, v, dv, lam, u), sys_.constraint_jacobian(q),
                                              sys_.constraint_velocity_jacobian(q, v), *coefficients)
         try:
-            self._lu = spla.splu(S)
+            self._lu = SparseLU(S)
         except RuntimeError as exc:  # scipy: "Factor is exactly singular"
             self._lu = None
             raise NewtonDivergence(float(np.nan), 0, float(np.nan), f"singular iteration matrix ({exc})") from None
@@ -372,6 +374,28 @@ class GeneralizedAlpha:
         self.last_info = info
         v, momentum = self._project_momentum(state, q, v, u, h)
         return GAState(t=t1, q=q, v=v, dv=dv, a=a1, lam=lam, momentum=momentum)
+
+
+class SparseLU:
+    """SuperLU's factorization of a sparse matrix (``Pr A Pc = L U``) and its solve: SuperLU's own
+    triangular solves on the reference path, the compiled ones over its factors
+    (compiled/iteration.py ``lu_solve``, about twice as fast at this size) otherwise."""
+
+    def __init__(self, matrix: sp.spmatrix):
+        self.lu = spla.splu(matrix)
+        self._kernels = compiled.iteration_kernels()
+        if self._kernels is not None:
+            L, U = self.lu.L, self.lu.U
+            L.sort_indices()
+            U.sort_indices()
+            self._factors = (L.data, L.indices, L.indptr, U.data, U.indices, U.indptr, self.lu.perm_r, self.lu.perm_c)
+
+    def solve(self, b: np.ndarray) -> np.ndarray:
+        if self._kernels is None:
+            return self.lu.solve(b)
+        x = np.empty(b.shape[0])
+        self._kernels.lu_solve(*self._factors, np.ascontiguousarray(b, dtype=float), x)
+        return x
 
 
 class _NumpyIteration:

@@ -26,7 +26,7 @@ from .components import base as base_body
 from .components import bodies, cables
 from .config import ArrayConfig, ModelConfig
 from .derivatives import STEP
-from .rotations import E_matrix, G_matrix, axis_e1, quat_conj, quat_mul, rotate
+from .rotations import E_matrix, G_matrix, axis_e1, cross, quat_conj, quat_mul, rotate
 
 IDENTITY_QUAT = np.array([1.0, 0.0, 0.0, 0.0])
 
@@ -290,6 +290,7 @@ class CMSRSystem:
         self.dead_loads: list[ForceGroup] = []
         self._patterns: dict = {}
         self._packed: PackedModel | None = None
+        self._momentum_model: PackedModel | None = None
         self.constraint_groups = self._constraint_groups()
         self.n_c = sum(g.rows.size for g in self.constraint_groups)
         self._no_inputs = self.make_inputs()
@@ -690,15 +691,14 @@ class CMSRSystem:
     # ----- momentum (integrator protocol: momentum projection, docs/solver.md) ---------------
     def momentum_vector(self, q, v) -> np.ndarray:
         """``[L, H]`` (..., 6): :meth:`momentum` as one vector; linear in ``v (..., n_q)``."""
-        if self.kernels is None:
+        if self._momentum_model is None or self.kernels is None:  # the momentum does not depend on inputs
+            self._momentum_model = self.packed_model(self._no_inputs)
+        model = self._momentum_model
+        if model is None:
             return np.concatenate(self.momentum(q, v), axis=-1)
         velocities = np.ascontiguousarray(np.reshape(v, (-1, self.n_q)), dtype=float)
-        out = np.zeros((velocities.shape[0], 6))
-        q = np.ascontiguousarray(q, dtype=float)
-        for g in self.groups:
-            if g.compiled_kind in (compiled.BASE, compiled.NODE_BODIES, compiled.BACKBONE_INERTIA):
-                self.kernels.add_group_momentum(g.compiled_kind, q, velocities, g.dofs, g.packed(self._no_inputs),
-                                                out)
+        out = np.empty((velocities.shape[0], 6))
+        model.kernels.momentum(model.force, np.ascontiguousarray(q, dtype=float), velocities, out)
         return out.reshape(np.shape(v)[:-1] + (6,))
 
     def rigid_velocity_basis(self, q) -> np.ndarray | None:
@@ -714,6 +714,10 @@ class CMSRSystem:
         points = np.concatenate([[0], self.node_dofs[:, 0]])[:, None] + np.arange(3)  # (n, 3) r of each body
         quats = np.concatenate([[3], self.node_dofs[:, 3]])[:, None] + np.arange(4)  # (n, 4) a of each body
         basis = np.zeros((self.n_q, 6))
+        if self.kernels is not None:
+            kernels = compiled.iteration_kernels()
+            kernels.rigid_velocity_basis(points, quats, np.ascontiguousarray(q, dtype=float), basis)
+            return basis
         basis[points, np.arange(3)] = 1.0
         x, y, z = q[points].T
         for k, (i, j, a, b) in enumerate(((1, 2, z, y), (2, 0, x, z), (0, 1, y, x))):  # δΩ_k e_k x r
@@ -724,8 +728,10 @@ class CMSRSystem:
 
     def external_momentum_rate(self, q, u: Inputs) -> np.ndarray:
         """``[dL/dt, dH/dt]`` (6,) of the base force and torque (body frame, at the centroid)."""
-        force = rotate(q[3:7], u.base_force)
-        return np.concatenate([force, np.cross(q[:3], force) + rotate(q[3:7], u.base_torque)])
+        if not (u.base_force.any() or u.base_torque.any()):
+            return np.zeros(6)
+        force, torque = rotate(q[3:7], np.stack([u.base_force, u.base_torque]))
+        return np.concatenate([force, cross(q[:3], force) + torque])
 
     def tip_dofs(self, arm: int) -> np.ndarray:
         return self.node_dofs[self.node(arm, self.layout.tip_node)]

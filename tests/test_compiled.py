@@ -21,11 +21,13 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import scipy.sparse as sp
+import scipy.sparse.linalg as spla
 
 pytest.importorskip("numba")
 
 from cmsr_fmu import compiled, config  # noqa: E402
-from cmsr_fmu.integrator import GeneralizedAlpha, _CompiledIteration, _NumpyIteration  # noqa: E402
+from cmsr_fmu.integrator import GeneralizedAlpha, SparseLU, _CompiledIteration, _NumpyIteration  # noqa: E402
 from cmsr_fmu.simulation import Simulation  # noqa: E402
 from cmsr_fmu.system import CMSRSystem, _kernel_jacobians, _spread  # noqa: E402
 
@@ -129,18 +131,22 @@ def test_momentum_and_constraint_products_match_reference(system):
     q, v, _, lam, _ = random_state(s, 4)
     fields = np.random.default_rng(5).standard_normal((7, s.n_q))
     _, Pq = s.constraint_terms(q)
+    def basis():  # None for a fixed base
+        b = s.rigid_velocity_basis(q)
+        return np.zeros(1) if b is None else b
+
     compiled_values = (s.momentum_vector(q, fields), s.momentum_vector(q, v), Pq @ v,
-                       Pq.T @ np.column_stack([lam, 2.0 * lam]))
+                       Pq.T @ np.column_stack([lam, 2.0 * lam]), basis())
     kern, s.kernels = s.kernels, None
     try:
         _, Pq = s.constraint_terms(q)
         reference = (s.momentum_vector(q, fields), s.momentum_vector(q, v), Pq @ v,
-                     Pq.T @ np.column_stack([lam, 2.0 * lam]))
+                     Pq.T @ np.column_stack([lam, 2.0 * lam]), basis())
     finally:
         s.kernels = kern
     assert compiled_values[1].shape == (6,)
-    for name, c, r in zip(("momentum of 7 fields", "momentum", "Φ_q v", "Φ_qᵀ Λ"), compiled_values, reference,
-                          strict=True):
+    for name, c, r in zip(("momentum of 7 fields", "momentum", "Φ_q v", "Φ_qᵀ Λ", "rigid-motion basis"),
+                          compiled_values, reference, strict=True):
         assert c.shape == r.shape
         assert_close(c, r, name)
 
@@ -291,3 +297,24 @@ def test_dead_loads_run_the_numpy_iteration(monkeypatch):
         sim.advance(0.05)
         ends[flag] = sim.state.q
     assert np.max(np.abs(ends["1"] - ends["0"])) <= 1e-10 * np.max(np.abs(ends["0"]))
+
+
+def test_compiled_triangular_solves_match_superlu(system):
+    """The compiled solves over SuperLU's factors (integrator.SparseLU) against SuperLU's own, on
+    the system's Newton matrix and on a random sparse matrix whose factorization pivots rows."""
+    s = system
+    q, v, dv, lam, u = random_state(s, 8)
+    integrator = GeneralizedAlpha(s, rho_inf=0.6, tolerance=1e-8, max_iterations=20)
+    h = 0.005
+    p = integrator.par
+    coefficients = ((1.0 - p.alpha_m) / (1.0 - p.alpha_f), p.gamma * h, p.beta * h * h, p.gamma / (p.beta * h))
+    newton, _ = integrator._newton_matrix_from_blocks(s.iteration_blocks(q, v, dv, lam, u), *coefficients)
+    rng = np.random.default_rng(9)
+    random = sp.random(60, 60, density=0.1, random_state=10, format="csc") + sp.identity(60, format="csc") * 1e-3
+    lu = spla.splu(random.tocsc())
+    assert np.sum(lu.perm_r != lu.perm_c) > 30  # rows pivoted off the diagonal
+    for name, matrix in (("Newton matrix", newton), ("random", random.tocsc())):
+        b = rng.standard_normal(matrix.shape[0])
+        x = SparseLU(matrix).solve(b)
+        assert_close(x, spla.splu(matrix).solve(b), name)
+        assert np.max(np.abs(matrix @ x - b)) <= 1e-10 * np.max(np.abs(b)), name

@@ -22,7 +22,8 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from .kernels import add_group_residual, group_constraints
+from . import BACKBONE_INERTIA, BASE, NODE_BODIES
+from .kernels import add_group_momentum, add_group_residual, group_constraints
 
 
 @njit(cache=True, error_model="numpy")
@@ -142,3 +143,70 @@ def newton_update(cons, jac, phi, sol, q, v, lam, mu, r1, bh2, gamma_p, group_of
     for g in range(n_groups):
         converged = converged and step_size[g] <= tolerance * size[g]
     return norm, largest, converged
+
+
+# ----- momentum projection (integrator._project_momentum, docs/solver.md) ---------------------
+@njit(cache=True, error_model="numpy")
+def momentum(force, q, velocities, out):
+    """``out[c] = [L, H]`` (k, 6) of the velocity field ``velocities[c]`` (system.momentum_vector):
+    the groups that carry momentum (base and arrays, node bodies, backbone inertia)."""
+    kind, n_loc, n_par, count, dofs, params = force
+    out[:] = 0.0
+    d0 = p0 = 0
+    for g in range(kind.size):
+        n, m, items = n_loc[g], n_par[g], count[g]
+        if kind[g] == BASE or kind[g] == NODE_BODIES or kind[g] == BACKBONE_INERTIA:
+            add_group_momentum(kind[g], q, velocities, dofs[d0:d0 + items * n].reshape((items, n)),
+                               params[p0:p0 + items * m].reshape((items, m)), out)
+        d0 += items * n
+        p0 += items * m
+
+
+@njit(cache=True, error_model="numpy")
+def rigid_velocity_basis(points, quats, q, basis):
+    """``basis (n_q, 6)`` (system.rigid_velocity_basis): for every body ``b`` with position dofs
+    ``points[b]`` and quaternion dofs ``quats[b]``, ``dr = δV + δΩ x r`` and ``da = E(a)ᵀ δΩ / 2``
+    (``E(a) = [-v, a0 I + skew(v)]``)."""
+    basis[:, :] = 0.0
+    for b in range(points.shape[0]):
+        i, j, k = points[b, 0], points[b, 1], points[b, 2]
+        x, y, z = q[i], q[j], q[k]
+        basis[i, 0], basis[j, 1], basis[k, 2] = 1.0, 1.0, 1.0
+        basis[j, 3], basis[k, 3] = -z, y  # e_x x r
+        basis[k, 4], basis[i, 4] = -x, z  # e_y x r
+        basis[i, 5], basis[j, 5] = -y, x  # e_z x r
+        a0, v = q[quats[b, 0]], (q[quats[b, 1]], q[quats[b, 2]], q[quats[b, 3]])
+        for c in range(3):
+            basis[quats[b, 0], 3 + c] = -0.5 * v[c]
+            basis[quats[b, 1 + c], 3 + c] = 0.5 * a0
+        # E[c, 1 + i] += skew(v)[c, i]: skew(v) = [[0, -v3, v2], [v3, 0, -v1], [-v2, v1, 0]]
+        basis[quats[b, 2], 3] += -0.5 * v[2]
+        basis[quats[b, 3], 3] += 0.5 * v[1]
+        basis[quats[b, 1], 4] += 0.5 * v[2]
+        basis[quats[b, 3], 4] += -0.5 * v[0]
+        basis[quats[b, 1], 5] += -0.5 * v[1]
+        basis[quats[b, 2], 5] += 0.5 * v[0]
+
+
+# ----- sparse triangular solves over SuperLU's factors --------------------------------------
+@njit(cache=True, error_model="numpy")
+def lu_solve(l_data, l_indices, l_indptr, u_data, u_indices, u_indptr, perm_r, perm_c, b, x):
+    """``x = A⁻¹ b`` from SuperLU's ``Pr A Pc = L U`` (scipy's ``splu``: ``L`` unit lower and ``U``
+    upper triangular, CSC with sorted indices, so the diagonal is the first entry of an ``L``
+    column and the last of a ``U`` column): ``L U y = Pr b``, ``x = Pc y``."""
+    n = b.size
+    y = np.empty(n)
+    for j in range(n):
+        y[perm_r[j]] = b[j]
+    for j in range(n):  # forward: L has a unit diagonal
+        yj = y[j]
+        for k in range(l_indptr[j] + 1, l_indptr[j + 1]):
+            y[l_indices[k]] -= l_data[k] * yj
+    for j in range(n - 1, -1, -1):  # backward
+        last = u_indptr[j + 1] - 1
+        y[j] /= u_data[last]
+        yj = y[j]
+        for k in range(u_indptr[j], last):
+            y[u_indices[k]] -= u_data[k] * yj
+    for i in range(n):
+        x[i] = y[perm_c[i]]

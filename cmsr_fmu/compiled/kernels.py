@@ -398,16 +398,17 @@ def element_momentum(q, v, p, out):
     scale = (1.0, l, 1.0, l)
     out[:] = 0.0
     for a in range(4):
-        m_de = np.zeros(3)
+        m0 = m1 = m2 = 0.0  # Σ_b m_ab ė_b
         for b in range(4):
             m_ab = rho_l * scale[a] * scale[b] * _MASS0[a, b]
-            for i in range(3):
-                m_de[i] += m_ab * de[b, i]
+            m0 += m_ab * de[b, 0]
+            m1 += m_ab * de[b, 1]
+            m2 += m_ab * de[b, 2]
         for i in range(3):
             out[i] += rho_l * scale[a] * _INT0[a] * de[a, i]
-        out[3] += e[a, 1] * m_de[2] - e[a, 2] * m_de[1]
-        out[4] += e[a, 2] * m_de[0] - e[a, 0] * m_de[2]
-        out[5] += e[a, 0] * m_de[1] - e[a, 1] * m_de[0]
+        out[3] += e[a, 1] * m2 - e[a, 2] * m1
+        out[4] += e[a, 2] * m0 - e[a, 0] * m2
+        out[5] += e[a, 0] * m1 - e[a, 1] * m0
 
 
 @njit(cache=True, error_model="numpy", inline="always")
