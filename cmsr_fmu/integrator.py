@@ -291,14 +291,14 @@ class GeneralizedAlpha:
         ``max |Δq_g| <= tolerance · max(1, max |q_g|)`` (SI units)."""
         return all(np.abs(dq[g]).max() <= self.tolerance * max(1.0, np.abs(q[g]).max()) for g in self._groups)
 
-    def _iteration(self, u, q_hat, bh2, gamma_p):
-        """The algebra of a Newton iteration: compiled when the system packs into one model
-        (cmsr_fmu/compiled/iteration.py), else the reference numpy form."""
+    def _iteration(self, state: GAState, u, q_hat, v_hat, h):
+        """The algebra of a Newton iteration of the step from ``state``: compiled when the system
+        packs into one model (cmsr_fmu/compiled/iteration.py), else the reference numpy form."""
         packed = getattr(self.system, "packed_model", None)
         model = packed(u) if packed is not None else None
-        if model is None:
-            return _NumpyIteration(self, u, q_hat, bh2, gamma_p)
-        return _CompiledIteration(self, model, q_hat, bh2, gamma_p)
+        if model is None or compiled.iteration_kernels() is None:
+            return _NumpyIteration(self, state, u, q_hat, v_hat, h)
+        return _CompiledIteration(self, state, model, q_hat, v_hat, h)
 
     # ----- one step -----
     def step(self, state: GAState, h: float, u: Any, t_new: float | None = None) -> GAState:
@@ -328,30 +328,26 @@ class GeneralizedAlpha:
         p, sys_ = self.par, self.system
         n_c = sys_.n_c
         bh2 = p.beta * h * h
-        gamma_p = p.gamma / (p.beta * h)
         # predictor (Arnold & Brüls, Algorithm 1); μ = 0
         a1 = (p.alpha_f * state.dv - p.alpha_m * state.a) / (1.0 - p.alpha_m)
         q_hat = state.q + h * state.v + h * h * (0.5 - p.beta) * state.a
         v_hat = state.v + h * (1.0 - p.gamma) * state.a
         q = q_hat + bh2 * a1
         v = v_hat + h * p.gamma * a1
-        lam = state.lam.copy()
+        lam = state.lam.copy()  # q, v, λ, μ: the step's own arrays, which the iteration updates in place
         mu = np.zeros(n_c)
         info = StepInfo()
         stale = (self._lu is None or not np.isclose(self.jacobian_point[4], h, rtol=1e-6, atol=0.0)
                  or self.last_info.iterations > self.refresh_after)
         previous = np.inf
-        iteration = self._iteration(u, q_hat, bh2, gamma_p)
-        iteration.start(q)  # Φ and Φ_q at the current iterate, carried from the last iteration
+        iteration = self._iteration(state, u, q_hat, v_hat, h)
+        iteration.start(q, v)  # Φ, Φ_q and the accelerations at the current iterate, carried along
         for it in range(1, self.max_iterations + 1):
-            a1 = (v - v_hat) / (h * p.gamma)
-            dv = ((1.0 - p.alpha_m) * a1 + p.alpha_m * state.a - p.alpha_f * state.dv) / (1.0 - p.alpha_f)
             if stale:
-                self._factorize(q, v, dv, lam, h, u)
+                self._factorize(q, v, iteration.dv, lam, h, u)
                 info.refactorizations += 1
                 stale = False
-            sol = self._lu.solve(iteration.rhs(q, v, dv, a1, lam, mu))
-            q, v, lam, mu, norm, constraint_residual, converged = iteration.update(sol, q, v, lam, mu)
+            norm, constraint_residual, converged = iteration.iterate(q, v, lam, mu)  # in place
             if not np.isfinite(norm):
                 raise NewtonDivergence(t1, it, norm, "non-finite correction")
             info.iterations = it
@@ -368,8 +364,7 @@ class GeneralizedAlpha:
         else:
             raise NewtonDivergence(t1, self.max_iterations, info.correction,
                                    f"no convergence to {self.tolerance:g} in {self.max_iterations} iterations")
-        a1 = (v - v_hat) / (h * p.gamma)
-        dv = ((1.0 - p.alpha_m) * a1 + p.alpha_m * state.a - p.alpha_f * state.dv) / (1.0 - p.alpha_f)
+        a1, dv = iteration.a1, iteration.dv
         info.constraint_residual = constraint_residual
         self.last_info = info
         v, momentum = self._project_momentum(state, q, v, u, h)
@@ -398,67 +393,75 @@ class SparseLU:
         return x
 
 
-class _NumpyIteration:
-    """The reference algebra of one GGL Newton iteration over the system protocol (module
-    docstring): :meth:`rhs` forms the scaled right-hand side at an iterate, :meth:`update` applies
-    the solution and evaluates the constraints and the stop rule at the new iterate."""
+def _accelerations(p: GAParameters, state: GAState, v_hat, h, v) -> tuple[np.ndarray, np.ndarray]:
+    """``a1`` from ``v = v̂ + γ h a1`` and ``dv`` from ``(1-α_m) a1 + α_m a = (1-α_f) dv + α_f dv_old``."""
+    a1 = (v - v_hat) / (h * p.gamma)
+    return a1, ((1.0 - p.alpha_m) * a1 + p.alpha_m * state.a - p.alpha_f * state.dv) / (1.0 - p.alpha_f)
 
-    def __init__(self, integrator: GeneralizedAlpha, u, q_hat, bh2, gamma_p):
-        self.integrator, self.u, self.q_hat, self.bh2, self.gamma_p = integrator, u, q_hat, bh2, gamma_p
+
+class _NumpyIteration:
+    """The reference algebra of the GGL Newton iterations of one step over the system protocol
+    (module docstring).  :meth:`iterate` forms the scaled right-hand side at the iterate, solves,
+    applies the correction to ``q, v, λ, μ`` in place, and evaluates the constraints, the stop rule
+    and the accelerations ``a1``, ``dv`` at the new iterate."""
+
+    def __init__(self, integrator: GeneralizedAlpha, state: GAState, u, q_hat, v_hat, h):
+        p = integrator.par
+        self.integrator, self.state, self.u, self.q_hat, self.v_hat, self.h = integrator, state, u, q_hat, v_hat, h
+        self.bh2, self.gamma_p = p.beta * h * h, p.gamma / (p.beta * h)
         self.n_q, self.n_c = integrator.system.n_q, integrator.system.n_c
 
-    def start(self, q):
+    def start(self, q, v):
         self.r3, self.Pq = self.integrator.system.constraint_terms(q)
+        self.a1, self.dv = _accelerations(self.integrator.par, self.state, self.v_hat, self.h, v)
 
-    def rhs(self, q, v, dv, a1, lam, mu):
-        Pq, bh2, gamma_p = self.Pq, self.bh2, self.gamma_p
+    def iterate(self, q, v, lam, mu):
+        n_q, n_c, Pq, bh2, gamma_p = self.n_q, self.n_c, self.Pq, self.bh2, self.gamma_p
         Pq_mu, Pq_lam = (Pq.T @ np.column_stack([mu, lam])).T
-        self.r1 = r1 = q - Pq_mu - self.q_hat - bh2 * a1  # GGL position relation
-        r2 = self.integrator.system.residual(q, v, dv, self.u) + Pq_lam
+        r1 = q - Pq_mu - self.q_hat - bh2 * self.a1  # GGL position relation
+        r2 = self.integrator.system.residual(q, v, self.dv, self.u) + Pq_lam
         r4, Pq_r1 = (Pq @ np.column_stack([v, r1])).T
         c_mat = self.integrator._damping_mass  # γ' C + β' M, scaled by β h²
-        return -np.concatenate([bh2 * r2 + c_mat @ r1, self.r3, (r4 + gamma_p * Pq_r1) / gamma_p, np.zeros(self.n_q)])
-
-    def update(self, sol, q, v, lam, mu):
-        n_q, n_c = self.n_q, self.n_c
+        sol = self.integrator._lu.solve(
+            -np.concatenate([bh2 * r2 + c_mat @ r1, self.r3, (r4 + gamma_p * Pq_r1) / gamma_p, np.zeros(n_q)]))
         dq, dmu = sol[:n_q], sol[n_q + n_c:n_q + 2 * n_c]
         norm = float(np.max(np.abs(dq))) if n_q else 0.0
         if not np.isfinite(norm) or not np.all(np.isfinite(sol)):
-            return q, v, lam, mu, np.nan, np.nan, False
-        v = v + self.gamma_p * (dq - self.Pq.T @ dmu + self.r1)
-        q = q + dq
-        self.start(q)
+            return np.nan, np.nan, False
+        v += gamma_p * (dq - Pq.T @ dmu + r1)
+        q += dq
+        lam += sol[n_q:n_q + n_c] / bh2
+        mu += dmu
+        self.start(q, v)
         constraint_residual = float(np.max(np.abs(self.r3))) if n_c else 0.0
-        return (q, v, lam + sol[n_q:n_q + n_c] / self.bh2, mu + dmu, norm, constraint_residual,
-                self.integrator._converged(dq, q))
+        return norm, constraint_residual, self.integrator._converged(dq, q)
 
 
 class _CompiledIteration:
-    """:class:`_NumpyIteration` as two compiled calls on the system's packed model; ``q``, ``v``,
-    ``λ``, ``μ`` (the step's own arrays) are updated in place."""
+    """:class:`_NumpyIteration` as one compiled call per iteration on the system's packed model
+    (compiled/iteration.py ``newton_iteration``)."""
 
-    def __init__(self, integrator: GeneralizedAlpha, model, q_hat, bh2, gamma_p):
-        self.integrator, self.model, self.q_hat, self.bh2, self.gamma_p = integrator, model, q_hat, bh2, gamma_p
-        self.kernels = model.kernels
+    def __init__(self, integrator: GeneralizedAlpha, state: GAState, model, q_hat, v_hat, h):
+        p = integrator.par
+        self.integrator, self.model, self.kernels = integrator, model, model.kernels
+        self.state, self.q_hat, self.v_hat, self.h = state, q_hat, v_hat, h
+        self.coefficients = (p.alpha_m, p.alpha_f, p.gamma, h, p.beta * h * h, p.gamma / (p.beta * h))
         n_q, n_c = integrator.system.n_q, integrator.system.n_c
         self.phi, self.jac, self.r1 = np.empty(n_c), np.empty(model.jac_size), np.empty(n_q)
-        self.out = np.empty(2 * (n_q + n_c))
-        self.group_of = integrator._group_of
+        self.rhs = np.empty(2 * (n_q + n_c))
 
-    def start(self, q):
+    def start(self, q, v):
         self.kernels.constraint_terms(self.model.cons, q, self.phi, self.jac)
+        self.a1, self.dv = _accelerations(self.integrator.par, self.state, self.v_hat, self.h, v)
 
-    def rhs(self, q, v, dv, a1, lam, mu):
-        d = self.integrator._damping_mass
-        self.kernels.newton_rhs(self.model.force, self.model.cons, self.jac, self.phi, q, v, dv, a1, lam, mu,
-                                self.q_hat, self.bh2, self.gamma_p, d.data, d.indices, d.indptr, self.r1, self.out)
-        return self.out
-
-    def update(self, sol, q, v, lam, mu):
-        norm, constraint_residual, converged = self.kernels.newton_update(
-            self.model.cons, self.jac, self.phi, sol, q, v, lam, mu, self.r1, self.bh2, self.gamma_p, self.group_of,
-            len(self.integrator._groups), self.integrator.tolerance)
-        return q, v, lam, mu, norm, constraint_residual, converged
+    def iterate(self, q, v, lam, mu):
+        integrator = self.integrator
+        d = integrator._damping_mass
+        return self.kernels.newton_iteration(
+            self.model.force, self.model.cons, self.jac, self.phi, integrator._lu._factors,
+            (d.data, d.indices, d.indptr), q, v, self.dv, self.a1, lam, mu, self.q_hat, self.v_hat, self.state.a,
+            self.state.dv, self.coefficients, integrator._group_of, len(integrator._groups), integrator.tolerance,
+            self.r1, self.rhs)
 
 
 def _newton_matrix(M, C, K, Pq, Z, c_m, gamma_h, beta_h2, gamma_p) -> tuple[sp.csc_matrix, sp.spmatrix]:

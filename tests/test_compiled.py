@@ -60,8 +60,8 @@ def random_state(s: CMSRSystem, seed: int):
     return q, v, dv, lam, u
 
 
-def assert_close(compiled_value, reference, what):
-    scale = max(np.max(np.abs(reference)), 1e-300)
+def assert_close(compiled_value, reference, what, floor=0.0):
+    scale = max(np.max(np.abs(reference)), floor, 1e-300)
     err = np.max(np.abs(compiled_value - reference))
     assert err <= TOL * scale, f"{what}: compiled differs from the reference by {err:.3e} (scale {scale:.3e})"
 
@@ -228,59 +228,70 @@ def test_degenerate_state_gives_non_finite_tangents_not_an_exception():
 
 
 def test_newton_iteration_matches_reference(system):
-    """The compiled Newton iteration (cmsr_fmu/compiled/iteration.py) against the integrator's
-    numpy algebra on the reference kernels, at a random iterate: the right-hand side, the updated
-    ``q, v, λ, μ``, the correction norm, the constraints at the new iterate and the stop rule's
-    verdict (converged for a correction far below the tolerance, not converged when one strain
-    correction exceeds it); a non-finite correction changes nothing."""
+    """The compiled Newton iteration (cmsr_fmu/compiled/iteration.py ``newton_iteration``) against
+    the integrator's numpy algebra on the reference kernels, over the iterations of a step from
+    its predictor (a step of 5 ms from the model's initial state with random cable tensions up to
+    0.5 N and base loads).  Each iteration starts both ways from the reference's iterate: the
+    updated ``q, v, λ, μ``, the accelerations, the correction norm, the constraints at the new
+    iterate and the stop rule's verdict (not converged at first, converged at the same iteration
+    both ways).  Velocities and accelerations follow the positions through ``γ/(β h)`` and
+    ``1/(β h²)``, so their round-off is that of the positions amplified: they are compared to 1e-12
+    of those amplified position scales.  The multipliers come from the dynamic rows, sums of
+    inertia and elastic forces much larger than the constraint forces, through the conditioning of
+    the Newton matrix: the two orders of summation leave 1-2e-12 of their size, and they are
+    compared to 1e-11 of it.  A formula error shows at O(1) in every one.  A non-finite correction
+    changes nothing."""
     s = system
-    q, v, dv, lam, u = random_state(s, 6)
-    rng = np.random.default_rng(7)
-    integrator = GeneralizedAlpha(s, rho_inf=0.6, tolerance=1e-8, max_iterations=20)
+    rng = np.random.default_rng(6)
+    u = s.make_inputs(tensions=rng.uniform(0.0, 0.5, (s.n_arms, s.cfg.cables_per_arm)),
+                      base_force=rng.standard_normal(3), base_torque=rng.standard_normal(3))
+    integrator = GeneralizedAlpha(s, rho_inf=0.6, tolerance=1e-10, max_iterations=20)
+    q0 = s.initial_positions()
+    state = integrator.initial_state(0.0, q0, s.initial_velocities(q0), u)
     h = 0.005
-    integrator._factorize(q, v, dv, lam, h, u)  # the damping-mass block of the right-hand side
-    bh2, gamma_p = integrator.par.beta * h * h, integrator.par.gamma / (integrator.par.beta * h)
-    a1, mu = rng.standard_normal(s.n_q), 1e-3 * rng.standard_normal(s.n_c)
-    q_hat = q + 1e-3 * rng.standard_normal(s.n_q)
-    n = 2 * (s.n_q + s.n_c)
-    big = 1e-14 * rng.standard_normal(n)
-    big[s.coordinate_groups["nodes.strain"][0] if s.n_arms else 0] = 1e-6
-    corrections = {"random": 1e-4 * rng.standard_normal(n), "tiny": 1e-14 * rng.standard_normal(n), "one large": big}
+    p = integrator.par
+    q_hat = state.q + h * state.v + h * h * (0.5 - p.beta) * state.a
+    v_hat = state.v + h * (1.0 - p.gamma) * state.a
+    a1 = (p.alpha_f * state.dv - p.alpha_m * state.a) / (1.0 - p.alpha_m)
+    iterate = [q_hat + p.beta * h * h * a1, v_hat + h * p.gamma * a1, state.lam.copy(), np.zeros(s.n_c)]
+    dv = (1.0 - p.alpha_m) / (1.0 - p.alpha_f) * a1 + (p.alpha_m * state.a - p.alpha_f * state.dv) / (1.0 - p.alpha_f)
     model = s.packed_model(u)
     assert model is not None
 
-    def iterate(make):
-        it = make()
-        it.start(q)
-        out = {"rhs": it.rhs(q, v, dv, a1, lam, mu).copy()}
-        for name, sol in corrections.items():
-            it.start(q)
-            it.rhs(q, v, dv, a1, lam, mu)  # r1 of this iterate
-            new_q, new_v, new_lam, new_mu, norm, residual, converged = it.update(
-                sol, q.copy(), v.copy(), lam.copy(), mu.copy())
-            it.rhs(new_q, new_v, dv, a1, new_lam, new_mu)  # Φ at the new q in the right-hand side
-            out[name] = (new_q, new_v, new_lam, new_mu, np.array([norm, residual]), converged)
-        return out
+    def one_iteration(it, start):
+        q, v, lam, mu = (x.copy() for x in start)
+        it.start(q, v)
+        norm, residual, converged = it.iterate(q, v, lam, mu)
+        return [q, v, lam, mu, it.a1, it.dv], np.array([norm, residual]), converged
 
-    fast = iterate(lambda: _CompiledIteration(integrator, model, q_hat, bh2, gamma_p))
-    kern, s.kernels = s.kernels, None
-    try:
-        slow = iterate(lambda: _NumpyIteration(integrator, u, q_hat, bh2, gamma_p))
-    finally:
-        s.kernels = kern
-    assert_close(fast["rhs"], slow["rhs"], "right-hand side")
-    for name in corrections:
-        for what, c, r in zip(("q", "v", "λ", "μ", "norms"), fast[name][:5], slow[name][:5], strict=True):
-            assert_close(c, r, f"{name} correction: {what}")
-        assert fast[name][5] == slow[name][5] == (name == "tiny"), name
-    bad = corrections["random"].copy()
-    bad[-1] = np.nan
-    it = _CompiledIteration(integrator, model, q_hat, bh2, gamma_p)
-    it.start(q)
-    it.rhs(q, v, dv, a1, lam, mu)
-    q1 = q.copy()
-    assert np.isnan(it.update(bad, q1, v.copy(), lam.copy(), mu.copy())[4])
-    assert np.array_equal(q1, q)
+    verdicts = []
+    for k in range(20):
+        integrator._factorize(iterate[0], iterate[1], dv, iterate[2], h, u)  # full Newton
+        fast = one_iteration(_CompiledIteration(integrator, state, model, q_hat, v_hat, h), iterate)
+        kern, s.kernels = s.kernels, None
+        try:
+            slow = one_iteration(_NumpyIteration(integrator, state, u, q_hat, v_hat, h), iterate)
+        finally:
+            s.kernels = kern
+        q_scale = np.max(np.abs(slow[0][0]))
+        amplified = (0.0, p.gamma / (p.beta * h) * q_scale, 10.0 * np.max(np.abs(slow[0][2])),
+                     10.0 * np.max(np.abs(slow[0][3])), q_scale / (p.beta * h * h), q_scale / (p.beta * h * h))
+        for what, c, ref, floor in zip(("q", "v", "λ", "μ", "a1", "dv"), fast[0], slow[0], amplified, strict=True):
+            assert_close(c, ref, f"iteration {k + 1}: {what}", floor)
+        assert_close(fast[1], slow[1], f"iteration {k + 1}: correction and constraint norms", q_scale)
+        assert fast[2] == slow[2], k
+        verdicts.append(slow[2])
+        iterate, dv = slow[0][:4], slow[0][5]
+        if slow[2] and slow[1][1] <= integrator.constraint_tolerance:
+            break
+    assert not verdicts[0] and verdicts[-1], verdicts
+    bad = [x.copy() for x in iterate]
+    bad[1][0] = np.nan
+    it = _CompiledIteration(integrator, state, model, q_hat, v_hat, h)
+    it.start(bad[0], bad[1])
+    q1 = bad[0].copy()
+    assert np.isnan(it.iterate(q1, *bad[1:])[0])
+    assert np.array_equal(q1, bad[0])
 
 
 def test_dead_loads_run_the_numpy_iteration(monkeypatch):

@@ -145,6 +145,26 @@ def newton_update(cons, jac, phi, sol, q, v, lam, mu, r1, bh2, gamma_p, group_of
     return norm, largest, converged
 
 
+
+@njit(cache=True, error_model="numpy")
+def newton_iteration(force, cons, jac, phi, factors, damping, q, v, dv, a1, lam, mu, q_hat, v_hat, a_old, dv_old,
+                     coefficients, group_of, n_groups, tolerance, r1, rhs):
+    """One whole Newton iteration in place: :func:`newton_rhs`, the triangular solves
+    (:func:`lu_solve` over ``factors``), :func:`newton_update`, and the accelerations ``a1``
+    (acceleration-like) and ``dv`` at the new ``v`` (integrator ``_accelerations``);
+    ``coefficients = (α_m, α_f, γ, h, β h², γ')``, ``damping``: ``D`` as CSR arrays.  Returns
+    :func:`newton_update`'s ``(max |Δq|, max |Φ|, groups converged)``."""
+    alpha_m, alpha_f, gamma, h, bh2, gamma_p = coefficients
+    newton_rhs(force, cons, jac, phi, q, v, dv, a1, lam, mu, q_hat, bh2, gamma_p, damping[0], damping[1], damping[2],
+               r1, rhs)
+    sol = np.empty(rhs.size)
+    lu_solve(factors[0], factors[1], factors[2], factors[3], factors[4], factors[5], factors[6], factors[7], rhs, sol)
+    result = newton_update(cons, jac, phi, sol, q, v, lam, mu, r1, bh2, gamma_p, group_of, n_groups, tolerance)
+    for i in range(v.size):
+        a1[i] = (v[i] - v_hat[i]) / (h * gamma)
+        dv[i] = ((1.0 - alpha_m) * a1[i] + alpha_m * a_old[i] - alpha_f * dv_old[i]) / (1.0 - alpha_f)
+    return result
+
 # ----- momentum projection (integrator._project_momentum, docs/solver.md) ---------------------
 @njit(cache=True, error_model="numpy")
 def momentum(force, q, velocities, out):
