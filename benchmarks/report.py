@@ -162,14 +162,14 @@ def render(results: Path) -> str:
         out += ["## Where the time goes", "",
                 "cProfile of compiled paper-case steps (`bench_core.py`), shares of the stepping time:", "",
                 table(["part", "share [%]"], [[k, 100.0 * v] for k, v in core["profile"].items()]), "",
-                "Every force and constraint group is one compiled call per Newton iteration (residual, "
-                "constraints and their products with vectors), and the momentum projection's seven momentum "
-                "evaluations are one call; their tangents are complex steps inside the compiled loops, and the "
-                "Newton matrix is assembled from their local blocks in one pass into a cached sparsity pattern "
-                "(the auxiliary unknown w = Phi_q^T dmu keeps it free of sparse products), then factorized by "
-                "SuperLU.  What is left is Python around them: the iteration's vector algebra, the stop rule "
-                "and the calls, a few dozen numpy operations per iteration.  The next step (issue 12, item 3) "
-                "is the whole Newton iteration in compiled code.", ""]
+                "A Newton iteration is one compiled call over the packed model of all force and constraint "
+                "groups (cmsr_fmu/compiled/iteration.py): residual, constraints and their Jacobian, the "
+                "right-hand side, the triangular solves over SuperLU's factors, the update and the stop rule.  "
+                "A new Newton matrix takes the complex-step tangents inside the compiled group loops, their "
+                "assembly from local blocks into a cached sparsity pattern and SuperLU's factorization; it is "
+                "re-formed only when the iterations slow down (docs/solver.md, modified Newton).  The momentum projection's rigid-motion "
+                "basis and momenta are compiled too.  Left for the next step (issue 12): analytic tangents and "
+                "a compiled assembly of the Newton matrix, and the Python of the step around the iterations.", ""]
 
     # --- targets
     ratio4 = next((r["ratio"] for r in sc if r["k"] == 4), float("nan"))
@@ -209,8 +209,8 @@ def render(results: Path) -> str:
     out += ["What limits the missed ones: 50x real time with the paper's 5 ms step leaves "
             f"{budget_ms:.2f} ms per internal step; the Python API spends {fmu['ms_per_internal_step_api']:.2f} ms "
             f"({api['iterations_per_step']:.2f} Newton iterations per step), i.e. "
-            f"{fmu['ms_per_internal_step_api'] / budget_ms:.0f}x over budget, nearly all of it the Python and "
-            "scipy.sparse work around the compiled kernels (previous section).", ""]
+            f"{fmu['ms_per_internal_step_api'] / budget_ms:.0f}x over budget (previous section for where it goes).",
+            ""]
     return "\n".join(out)
 
 

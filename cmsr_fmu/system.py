@@ -290,7 +290,7 @@ class CMSRSystem:
         self.dead_loads: list[ForceGroup] = []
         self._patterns: dict = {}
         self._packed: PackedModel | None = None
-        self._momentum_model: PackedModel | None = None
+        self._static: PackedModel | None = None
         self.constraint_groups = self._constraint_groups()
         self.n_c = sum(g.rows.size for g in self.constraint_groups)
         self._no_inputs = self.make_inputs()
@@ -659,10 +659,14 @@ class CMSRSystem:
         """Kinetic and strain energies per component (J)."""
         base_T, arrays_T, arrays_U = base_body.floating_body_energies(q[:7 + self.n_eta], v[:7 + self.n_eta],
                                                                       self.floating, self.Mb)
-        qe, ve, qn, vn = self._arm_locals(q, v)
-        arms_T = float(np.sum(bb.element_kinetic_energy(qe, ve, self.element_lengths, self.section))
-                       + np.sum(bodies.rigid_body_kinetic_energy(qn, vn, self.node_mass, self.node_inertia)))
-        arms_U = float(np.sum(bb.element_strain_energy(qe, self.element_lengths, self.section)))
+        if (model := self._static_model()) is not None:
+            arms_T, arms_U = model.kernels.arm_energies(model.force, *(np.ascontiguousarray(x, dtype=float)
+                                                                       for x in (q, v)))
+        else:
+            qe, ve, qn, vn = self._arm_locals(q, v)
+            arms_T = float(np.sum(bb.element_kinetic_energy(qe, ve, self.element_lengths, self.section))
+                           + np.sum(bodies.rigid_body_kinetic_energy(qn, vn, self.node_mass, self.node_inertia)))
+            arms_U = float(np.sum(bb.element_strain_energy(qe, self.element_lengths, self.section)))
         out = {"base.kinetic": float(base_T), "arrays.kinetic": float(arrays_T), "arrays.elastic": float(arrays_U),
                "arms.kinetic": arms_T, "arms.strain": arms_U}
         out["base"] = out["base.kinetic"]
@@ -691,15 +695,19 @@ class CMSRSystem:
     # ----- momentum (integrator protocol: momentum projection, docs/solver.md) ---------------
     def momentum_vector(self, q, v) -> np.ndarray:
         """``[L, H]`` (..., 6): :meth:`momentum` as one vector; linear in ``v (..., n_q)``."""
-        if self._momentum_model is None or self.kernels is None:  # the momentum does not depend on inputs
-            self._momentum_model = self.packed_model(self._no_inputs)
-        model = self._momentum_model
+        model = self._static_model()
         if model is None:
             return np.concatenate(self.momentum(q, v), axis=-1)
         velocities = np.ascontiguousarray(np.reshape(v, (-1, self.n_q)), dtype=float)
         out = np.empty((velocities.shape[0], 6))
         model.kernels.momentum(model.force, np.ascontiguousarray(q, dtype=float), velocities, out)
         return out.reshape(np.shape(v)[:-1] + (6,))
+
+    def _static_model(self) -> PackedModel | None:
+        """The packed model without inputs, for what does not depend on them (momentum, energies)."""
+        if self._static is None or self.kernels is None:
+            self._static = self.packed_model(self._no_inputs)
+        return self._static
 
     def rigid_velocity_basis(self, q) -> np.ndarray | None:
         """``(n_q, 6)``: the velocity fields of a rigid motion of the whole system, translation

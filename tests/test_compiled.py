@@ -329,3 +329,19 @@ def test_compiled_triangular_solves_match_superlu(system):
         x = SparseLU(matrix).solve(b)
         assert_close(x, spla.splu(matrix).solve(b), name)
         assert np.max(np.abs(matrix @ x - b)) <= 1e-10 * np.max(np.abs(b)), name
+
+
+def test_energies_match_reference(system):
+    """The energies (FMU outputs) with the compiled arm energies (the kinetic energy from the
+    inertia residuals at zero velocity, the compiled strain energy) against the reference."""
+    s = system
+    q, v, *_ = random_state(s, 11)
+    fast = s.energies(q, v)
+    kern, s.kernels = s.kernels, None
+    try:
+        slow = s.energies(q, v)
+    finally:
+        s.kernels = kern
+    assert fast.keys() == slow.keys()
+    for key in slow:
+        assert_close(np.array(fast[key]), np.array(slow[key]), key)

@@ -32,6 +32,7 @@ from cmsr_fmu.components.backbone import (  # noqa: E402
     BackboneSection,
     element_elastic_force,
     element_inertia_force,
+    element_strain_energy,
 )
 from cmsr_fmu.derivatives import STEP, complex_step_jacobian  # noqa: E402
 from cmsr_fmu.rotations import axis_e1, quat_from_rotvec, quat_mul  # noqa: E402
@@ -135,6 +136,18 @@ def test_elastic_values(states, name, term):
     for e in range(N_EL):
         out = call(backbone_kernels.backbone_elastic, qe[e], v[e], dv[e], elastic_params(lengths[e], section))
         assert_close(out, reference[e], lengths[e])
+
+
+@pytest.mark.parametrize("term", TERMS)
+@pytest.mark.parametrize("name", SECTIONS)
+def test_strain_energy_values(states, name, term):
+    """The compiled strain energy (the FMU's energy outputs) against the reference, term by term."""
+    section = section_of(name, term)
+    qe, _, _, lengths = states
+    reference = element_strain_energy(qe, lengths, section)
+    energy = np.array([backbone_kernels.backbone_strain_energy(qe[e], elastic_params(lengths[e], section))
+                       for e in range(N_EL)])
+    _check(energy, reference, "strain energy")
 
 
 @pytest.mark.parametrize("name", SECTIONS)

@@ -157,23 +157,21 @@ def _warm_up(module: ModuleType, iteration: ModuleType) -> bool:
     index = np.ones(1, dtype=np.int64)  # one group of each, as system.PackedModel packs them
     force = (index * module.CABLES, index * 14, index * 4, index, dofs[0, :14].copy(), np.ones(4))
     cons = (index * module.UNIT_NORM, index * 4, index, index * 0, index, dofs[0, :4].copy(), np.zeros(0))
-    phi, jac, r1, rhs, sol = np.zeros(1), np.zeros(4), np.zeros(16), np.zeros(34), np.zeros(34)  # n_q 16, n_c 1
+    phi, jac, r1, rhs = np.zeros(1), np.zeros(4), np.zeros(16), np.zeros(34)  # n_q 16, n_c 1
     csr = (np.zeros(0), np.zeros(0, dtype=np.int32), np.zeros(q.size + 1, dtype=np.int32))
     iteration.constraint_terms(cons, q, phi, jac)
-    iteration.newton_rhs(force, cons, jac, phi, q, q, q, q, phi, phi, q, 1.0, 1.0, *csr, r1, rhs)
-    iteration.newton_update(cons, jac, phi, sol, q.copy(), q.copy(), phi.copy(), phi.copy(), r1, 1.0, 1.0,
-                            np.zeros(q.size, dtype=np.int64), 1, 1e-10)
     eye = (np.ones(34), np.arange(34, dtype=np.int32), np.arange(35, dtype=np.int32))  # L = U = I (34 x 34)
     iteration.newton_iteration(force, cons, jac, phi, (*eye, *eye, eye[1], eye[1]), csr, q.copy(), q.copy(),
                                q.copy(), q.copy(), phi.copy(), phi.copy(), q, q, q, q, (0.5, 0.5, 0.5, 1.0, 1.0, 1.0),
                                np.zeros(q.size, dtype=np.int64), 1, 1e-10, r1, rhs)
     iteration.momentum(force, q, np.ones((2, 16)), np.zeros((2, 6)))
+    iteration.arm_energies(force, q, q)
     one, first, column = np.ones(1), np.zeros(1, dtype=np.int32), np.array([0, 1], dtype=np.int32)  # 1x1 L, U
     iteration.lu_solve(one, first, column, one, first, column, first, first, one, np.zeros(1))
     iteration.rigid_velocity_basis(dofs[:, :3], dofs[:, 3:7], q, np.zeros((16, 6)))
     drivers = (module.add_group_momentum, module.add_block_product, module.add_group_residual,
                module.group_jacobians, module.group_constraints, module.group_constraint_derivatives,
-               iteration.constraint_terms, iteration.newton_rhs, iteration.newton_update, iteration.newton_iteration,
+               iteration.constraint_terms, iteration.newton_iteration,
                iteration.momentum,
-               iteration.rigid_velocity_basis, iteration.lu_solve)
+               iteration.rigid_velocity_basis, iteration.lu_solve, iteration.arm_energies)
     return any(sum(d.stats.cache_misses.values()) for d in drivers)

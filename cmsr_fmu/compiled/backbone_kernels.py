@@ -26,7 +26,7 @@ from numba import njit
 
 from ..components.backbone import GAUSS_POINTS, GAUSS_WEIGHTS, hermite_shape
 
-__all__ = ["backbone_elastic", "backbone_inertia"]
+__all__ = ["backbone_elastic", "backbone_inertia", "backbone_strain_energy"]
 
 # 4-point Gauss-Legendre on ξ ∈ [0, 1] and the Hermite derivatives there, (4 Gauss, 4 blocks);
 # frozen into the compiled code as constants
@@ -133,12 +133,12 @@ def _P_times(a):
     return (a[1], -a[0], -a[3], a[2])
 
 
-# ----- force items ---------------------------------------------------------------------------
-@njit(cache=True, error_model="numpy")
-def backbone_elastic(q, v, dv, p, out):
-    """``out = +∂U/∂q`` of ``U = 1/2 ∫ [EA ε² + EI κ_b² + GJ κ_t²] ds`` (model.md §6;
-    ``-backbone.element_elastic_force``), ``p = [l, EA, EI, GJ]``; ``v``, ``dv`` unused."""
-    l, ea, ei, gj = p[0], p[1], p[2], p[3]
+# ----- element geometry shared by the elastic force and the strain energy ------------------------
+@njit(cache=True, error_model="numpy", inline="always")
+def _element_frame(q, l):
+    """Nodal quantities of an element: ``a_i``, ``a_j``, the chord ``d``, ``f(a_i)``, ``f(a_j)``,
+    ``1 + ε_i``, ``1 + ε_j``, ``l t_i``, ``l t_j``, the holonomy reference ``u = t_i / |t_i|`` and
+    ``|t_i|``."""
     ai = (q[3], q[4], q[5], q[6])
     aj = (q[11], q[12], q[13], q[14])
     # chord d = r_j - r_i: H1' = -H3', H1'' = -H3'' (exactly, also in floating point), so
@@ -151,12 +151,59 @@ def backbone_elastic(q, v, dv, p, out):
     onei = 1.0 + q[7]
     onej = 1.0 + q[15]
     ti = _scale(onei, fi)
-    tj = _scale(onej, fj)
-    lti = _scale(l, ti)
-    ltj = _scale(l, tj)
-    # holonomy reference direction u = t_i / |t_i|
     ti_n = np.sqrt(_dot(ti, ti))
     u = (ti[0] / ti_n, ti[1] / ti_n, ti[2] / ti_n)
+    return ai, aj, d, fi, fj, onei, onej, _scale(l, ti), _scale(l, _scale(onej, fj)), u, ti_n
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _gauss_point(g, lti, d, ltj, u):
+    """At Gauss point ``g``: ``p = r_ξ``, ``p_ξ = r_ξξ`` of ``r(ξ) = r_i + H2 l t_i + H3 d + H4 l t_j``,
+    ``c = p x p_ξ``, ``|p|²``, ``|c|²``, ``|p|``, ``u·p``, ``D = |p| (|p| + u·p)`` and the Fuller holonomy
+    density ``ψ = [u, p, p_ξ] / D`` (the twist's holonomy is ``h = Σ_g w_g ψ_g``)."""
+    px = _comb3(_N1[g, 1], _N1[g, 2], _N1[g, 3], lti, d, ltj)
+    pxx = _comb3(_N2[g, 1], _N2[g, 2], _N2[g, 3], lti, d, ltj)
+    c = _cross(px, pxx)
+    n2 = _dot(px, px)
+    n = np.sqrt(n2)
+    m = _dot(u, px)
+    den = n * (n + m)
+    return px, pxx, c, n2, _dot(c, c), n, m, den, _dot(u, c) / den
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _relative_rotation(ai, aj):
+    """``P a_i``, ``P a_j`` and the first two components ``q0 = a_i·a_j``, ``q1 = a_i·(P a_j)`` of
+    ``a_i* ⊗ a_j``: the relative twist about the tangent is ``2 arctan(q1/q0)``."""
+    paj = _P_times(aj)
+    return _P_times(ai), paj, _dot4(ai, aj), _dot4(ai, paj)
+
+
+@njit(cache=True, error_model="numpy")
+def backbone_strain_energy(q, p):
+    """``U = 1/2 ∫ [EA ε² + EI κ_b² + GJ κ_t²] ds`` of one element (backbone.element_strain_energy),
+    ``p = [l, EA, EI, GJ]``: the energy whose gradient is :func:`backbone_elastic`."""
+    l, ea, ei, gj = p[0], p[1], p[2], p[3]
+    ai, aj, d, fi, fj, onei, onej, lti, ltj, u, ti_n = _element_frame(q, l)
+    energy = 0.0
+    hol = 0.0
+    for g in range(4):
+        px, pxx, c, n2, c2, n, m, den, psi = _gauss_point(g, lti, d, ltj, u)
+        hol += _W[g] * psi
+        strain = n / l - 1.0
+        energy += _W[g] * 0.5 * l * (ea * strain * strain + ei * c2 / (l * l * n2 * n2))
+    pai, paj, q0, q1 = _relative_rotation(ai, aj)
+    theta = 2.0 * np.arctan(q1 / q0) - hol
+    return energy + 0.5 * gj * theta * theta / l
+
+
+# ----- force items ---------------------------------------------------------------------------
+@njit(cache=True, error_model="numpy")
+def backbone_elastic(q, v, dv, p, out):
+    """``out = +∂U/∂q`` of ``U = 1/2 ∫ [EA ε² + EI κ_b² + GJ κ_t²] ds`` (model.md §6;
+    ``-backbone.element_elastic_force``), ``p = [l, EA, EI, GJ]``; ``v``, ``dv`` unused."""
+    l, ea, ei, gj = p[0], p[1], p[2], p[3]
+    ai, aj, d, fi, fj, onei, onej, lti, ltj, u, ti_n = _element_frame(q, l)
 
     # Gauss loop.  ∂U/∂p and ∂U/∂p_ξ (p = r_ξ) are linear in the torque τ = ∂U/∂θ, which needs
     # the holonomy h = Σ w ψ of all Gauss points: accumulate the τ-free part (g*) and the part per
@@ -169,19 +216,9 @@ def backbone_elastic(q, v, dv, p, out):
     hol = zero
     for g in range(4):
         w = _W[g]
-        # p = r_ξ, p_ξ = r_ξξ of r(ξ) = H1 r_i + H2 l t_i + H3 r_j + H4 l t_j (= r_i + H2 l t_i + H3 d + H4 l t_j)
-        px = _comb3(_N1[g, 1], _N1[g, 2], _N1[g, 3], lti, d, ltj)
-        pxx = _comb3(_N2[g, 1], _N2[g, 2], _N2[g, 3], lti, d, ltj)
-        c = _cross(px, pxx)  # p x p_ξ
-        n2 = _dot(px, px)  # |p|²
+        px, pxx, c, n2, c2, n, m, den, psi = _gauss_point(g, lti, d, ltj, u)
         pp2 = _dot(pxx, pxx)  # |p_ξ|²
-        c2 = _dot(c, c)  # |p x p_ξ|²
         pdp = _dot(px, pxx)  # p·p_ξ
-        n = np.sqrt(n2)
-        m = _dot(u, px)  # u·p
-        # Fuller holonomy density ψ = [u, p, p_ξ] / (|p| (|p| + u·p)), h = Σ_g w_g ψ_g
-        den = n * (n + m)
-        psi = _dot(u, c) / den
         hol += w * psi
         # axial w_a = l/2 EA (n/l - 1)²: ∂/∂p = EA (1/l - 1/n) p
         # bending w_b = EI |p x p_ξ|² / (2 l n⁴), k_b = EI / (l n⁴):
@@ -211,10 +248,7 @@ def backbone_elastic(q, v, dv, p, out):
 
     # relative twist θ = κ_t l = 2 arctan(q1/q0) - h, q = a_i* ⊗ a_j: q0 = a_i·a_j, q1 = a_i·(P a_j);
     # torsion energy GJ θ²/(2 l), torque τ = ∂U/∂θ = GJ θ / l
-    pai = _P_times(ai)
-    paj = _P_times(aj)
-    q0 = _dot4(ai, aj)
-    q1 = _dot4(ai, paj)
+    pai, paj, q0, q1 = _relative_rotation(ai, aj)
     theta = 2.0 * np.arctan(q1 / q0) - hol
     tau = gj * theta / l
     # ∂U/∂[r_i, t_i, r_j, t_j] (∂/∂t = l ∂/∂(l t))

@@ -3,7 +3,8 @@
 The reference is the numpy algebra of cmsr_fmu/integrator.py (``_NumpyIteration``) over the
 system's per-group calls; here a whole system is one *packed model*
 (:meth:`cmsr_fmu.system.CMSRSystem.packed_model`) and an iteration is two compiled calls around
-the sparse triangular solves:
+the sparse triangular solves (compiled as one function: its helpers are inlined, so that the
+kernels under them are compiled and optimized once more, not once per helper):
 
 - :func:`newton_rhs`: the GGL residuals ``r1`` (position relation), ``r2 = M dv - Q + Φ_qᵀ λ``,
   ``r4 = Φ_q v`` and the scaled right-hand side of the Newton system (integrator module docstring);
@@ -22,11 +23,12 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from . import BACKBONE_INERTIA, BASE, NODE_BODIES
-from .kernels import add_group_momentum, add_group_residual, group_constraints
+from . import BACKBONE_ELASTIC, BACKBONE_INERTIA, BASE, NODE_BODIES
+from .backbone_kernels import backbone_strain_energy
+from .kernels import _force, add_group_momentum, add_group_residual, group_constraints
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def residual(force, q, v, dv, r):
     """``r = M(q) dv - Q(q, v)`` of every force group (system.residual)."""
     kind, n_loc, n_par, count, dofs, params = force
@@ -56,7 +58,7 @@ def constraint_terms(cons, q, phi, jac):
         j0 += items * m * n
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def _add_product(cons, jac, x, transposed, out):
     """``out += Φ_q x`` (n_c,), or with ``transposed`` ``out += Φ_qᵀ x`` (n_q,), from the flat blocks."""
     kind, n_loc, n_rows, n_par, count, dofs, params = cons
@@ -78,7 +80,7 @@ def _add_product(cons, jac, x, transposed, out):
         j0 += count[g] * m * n
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def newton_rhs(force, cons, jac, phi, q, v, dv, a1, lam, mu, q_hat, bh2, gamma_p, d_data, d_indices, d_indptr,
                r1, rhs):
     """The right-hand side ``-[β h² r2 + D r1, Φ, (r4 + γ' Φ_q r1)/γ', 0]`` of the scaled GGL Newton
@@ -106,7 +108,7 @@ def newton_rhs(force, cons, jac, phi, q, v, dv, a1, lam, mu, q_hat, bh2, gamma_p
     rhs[n_q + 2 * n_c:] = 0.0
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def newton_update(cons, jac, phi, sol, q, v, lam, mu, r1, bh2, gamma_p, group_of, n_groups, tolerance):
     """Apply the Newton correction ``sol = [Δq, β h² Δλ, Δμ, w]`` in place:
     ``v += γ' (Δq - Φ_qᵀ Δμ + r1)`` (with the old ``Φ_q``), ``q += Δq``, ``λ += Δλ``, ``μ += Δμ``;
@@ -180,6 +182,34 @@ def momentum(force, q, velocities, out):
                                params[p0:p0 + items * m].reshape((items, m)), out)
         d0 += items * n
         p0 += items * m
+
+
+@njit(cache=True, error_model="numpy")
+def arm_energies(force, q, v):
+    """``(T, U)`` of the arms (system.energies): the kinetic energy of the node bodies and of the
+    backbone's translational mass, ``1/2 vᵀ M v`` with ``M v`` their residual at zero velocity and
+    acceleration ``v`` (their velocity terms vanish with the velocity), and the backbone's strain
+    energy."""
+    kind, n_loc, n_par, count, dofs, params = force
+    kinetic = strain = 0.0
+    d0 = p0 = 0
+    for g in range(kind.size):
+        n, m, items, k = n_loc[g], n_par[g], count[g], kind[g]
+        if k == NODE_BODIES or k == BACKBONE_INERTIA or k == BACKBONE_ELASTIC:
+            ql, vl, zero, mv = np.empty(n), np.empty(n), np.zeros(n), np.empty(n)
+            for e in range(items):
+                for i in range(n):
+                    ql[i], vl[i] = q[dofs[d0 + e * n + i]], v[dofs[d0 + e * n + i]]
+                p = params[p0 + e * m:p0 + (e + 1) * m]
+                if k == BACKBONE_ELASTIC:
+                    strain += backbone_strain_energy(ql, p)
+                else:
+                    _force(k, ql, zero, vl, p, mv)
+                    for i in range(n):
+                        kinetic += 0.5 * vl[i] * mv[i]
+        d0 += items * n
+        p0 += items * m
+    return kinetic, strain
 
 
 @njit(cache=True, error_model="numpy")
