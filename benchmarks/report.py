@@ -167,9 +167,10 @@ def render(results: Path) -> str:
                 "right-hand side, the triangular solves over SuperLU's factors, the update and the stop rule.  "
                 "A new Newton matrix takes the complex-step tangents inside the compiled group loops, their "
                 "assembly from local blocks into a cached sparsity pattern and SuperLU's factorization; it is "
-                "re-formed only when the iterations slow down (docs/solver.md, modified Newton).  The momentum projection's rigid-motion "
-                "basis and momenta are compiled too.  Left for the next step (issue 12): analytic tangents and "
-                "a compiled assembly of the Newton matrix, and the Python of the step around the iterations.", ""]
+                "re-formed only when the iterations slow down (docs/solver.md, modified Newton).  The "
+                "momentum projection's rigid-motion basis and momenta are compiled too.  Left for the next "
+                "step (issue 12): analytic tangents and a compiled assembly of the Newton matrix, and the "
+                "Python of the step around the iterations.", ""]
 
     # --- targets
     ratio4 = next((r["ratio"] for r in sc if r["k"] == 4), float("nan"))

@@ -125,6 +125,12 @@ def run(modules: list[str], children: int) -> None:
     collect(modules, time.time() - start)
 
 
+def run_tests() -> list[str]:
+    """The test files of the run in :data:`SCRATCH` (as its configuration names them)."""
+    config = tomllib.loads((SCRATCH / "pyproject.toml").read_text())
+    return list(config["tool"]["mutmut"]["pytest_add_cli_args_test_selection"])
+
+
 def collect(modules: list[str], wall: float | None = None) -> None:
     """Store the outcomes of ``modules`` from the mutated copy of the last run (also of a run
     stopped early: its unchecked mutants are stored as "not checked")."""
@@ -136,7 +142,7 @@ def collect(modules: list[str], wall: float | None = None) -> None:
         status = outcomes(SCRATCH, module)
         results[module] = {
             "date": time.strftime("%Y-%m-%d"), "commit": commit, "source_sha256": source_digest(module),
-            "run_wall_s": wall, "tests": list(PHYSICS_TESTS), "outcomes": status,
+            "run_wall_s": wall, "tests": run_tests(), "outcomes": status,
             "diffs": {m: diff(SCRATCH, m, env) for m, s in status.items() if s not in KILLED + ("not checked",)},
         }
         print(f"[mutation] {module}: {dict(Counter(status.values()))}", flush=True)
@@ -197,7 +203,8 @@ def render(results: dict, why: dict[str, str]) -> str:
         status = r["outcomes"]
         counts = Counter(status.values())
         killed = sum(counts[s] for s in KILLED)
-        equivalent = sum(1 for m, s in status.items() if s not in KILLED and why.get(m, "").startswith("equivalent:"))
+        equivalent = sum(1 for m, s in status.items()  # among the checked mutants that were not killed
+                         if s not in KILLED + ("not checked",) and why.get(m, "").startswith("equivalent:"))
         checked = len(status) - counts["not checked"]
         scored = checked - equivalent
         score = f"{100.0 * killed / scored:.1f} %" if scored else "n/a"
