@@ -15,7 +15,9 @@ The integrator works on any *system* object providing
   ``∂(r + Φ_qᵀ λ)/∂q`` (the constraint Hessian weighted by ``λ`` included),
 - optionally ``iteration_blocks(q, v, dv, lam, u)`` and ``assemble(blocks, shape)``: the same
   matrices and ``Φ_q``, ``Z`` as local blocks, and their sparse assembly (faster Newton matrices),
-- ``constraint_velocity_jacobian(q, v) -> sparse (n_c, n_q)``: ``Z = ∂(Φ_q v)/∂q``.
+- ``constraint_velocity_jacobian(q, v) -> sparse (n_c, n_q)``: ``Z = ∂(Φ_q v)/∂q``,
+- optionally ``packed_model(u)``: the whole system for the compiled Newton iteration
+  (cmsr_fmu/compiled/iteration.py), or None; without it the numpy iteration runs (the reference).
 
 Index-3 generalized-α with ``ρ∞ = 1`` (``α_m = α_f = 1/2``, the trapezoidal rule) is only
 weakly stable: on a plain pendulum its multipliers and accelerations grow without bound after
