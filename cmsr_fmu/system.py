@@ -267,6 +267,9 @@ class CMSRSystem:
         n_nodes = self.n_arms * self.layout.n_nodes
         self.node_dofs = self.node_offset + np.arange(8 * n_nodes).reshape(n_nodes, 8)
         self.n_q = self.node_offset + 8 * n_nodes
+        # the base and every node as a rigid body: their position (n, 3) and quaternion (n, 4) dofs
+        self._rigid_points = np.concatenate([[0], self.node_dofs[:, 0]])[:, None] + np.arange(3)
+        self._rigid_quats = np.concatenate([[3], self.node_dofs[:, 3]])[:, None] + np.arange(4)
         # groups of like coordinates, each with its own scale in the Newton stop rule
         self.coordinate_groups = {
             "base.position": np.arange(3), "base.rotation": np.arange(3, 7),
@@ -719,8 +722,7 @@ class CMSRSystem:
         conserved)."""
         if self.cfg.base.fixed:
             return None
-        points = np.concatenate([[0], self.node_dofs[:, 0]])[:, None] + np.arange(3)  # (n, 3) r of each body
-        quats = np.concatenate([[3], self.node_dofs[:, 3]])[:, None] + np.arange(4)  # (n, 4) a of each body
+        points, quats = self._rigid_points, self._rigid_quats
         basis = np.zeros((self.n_q, 6))
         if self.kernels is not None:
             kernels = compiled.iteration_kernels()

@@ -2,14 +2,18 @@
 
 The reference is the numpy algebra of cmsr_fmu/integrator.py (``_NumpyIteration``) over the
 system's per-group calls; here a whole system is one *packed model*
-(:meth:`cmsr_fmu.system.CMSRSystem.packed_model`) and an iteration is two compiled calls around
-the sparse triangular solves (compiled as one function: its helpers are inlined, so that the
+(:meth:`cmsr_fmu.system.CMSRSystem.packed_model`) and an iteration is one compiled call,
+:func:`newton_iteration`, made of three parts (its helpers are inlined into it, so that the
 kernels under them are compiled and optimized once more, not once per helper):
 
 - :func:`newton_rhs`: the GGL residuals ``r1`` (position relation), ``r2 = M dv - Q + Φ_qᵀ λ``,
   ``r4 = Φ_q v`` and the scaled right-hand side of the Newton system (integrator module docstring);
+- :func:`lu_solve`: the triangular solves over SuperLU's factors;
 - :func:`newton_update`: the corrections applied to ``q, v, λ, μ``, then ``Φ`` and ``Φ_q`` at the
   new ``q``, and the stop rule's group verdict (integrator ``_converged``).
+
+The momentum projection's terms (:func:`momentum`, :func:`rigid_velocity_basis`) and the arms'
+energies (:func:`arm_energies`) use the same packed model.
 
 Packed model: ``force = (kind, n_loc, n_par, count, dofs, params)`` over the force groups and
 ``cons = (kind, n_loc, n_rows, n_par, count, dofs, params)`` over the constraint groups; ``dofs``
