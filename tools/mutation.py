@@ -1,6 +1,6 @@
 """Mutation testing of the physics modules with mutmut (issue 17.2).
 
-    python tools/mutation.py run MODULE [MODULE ...] [--children 2]
+    python tools/mutation.py run MODULE [MODULE ...] [--children 2] [--tests TEST_FILE ...]
     python tools/mutation.py recheck MODULE --tests TEST_FILE [...]
     python tools/mutation.py report
 
@@ -20,6 +20,9 @@ What counts (issue 17.2):
   saying anything about the physics, and the FMU, CLI and documentation tests check the layers
   above.  mutmut first runs these tests unmutated and stops if one fails, so a mutant counts as
   killed only by a test that passes without it.
+- ``run --tests`` narrows the selection to a few fast test files of the module (a lean first
+  pass: fewer tests can only kill fewer mutants, so its score is a lower bound); ``recheck``
+  then runs more of the physics tests against the survivors alone.
 - killed: a test failed (or the run exceeded mutmut's time limit: a mutant that hangs the
   solver is caught too); survived: every test covering the function passed; no tests: no test
   of the selection calls the function.
@@ -56,6 +59,7 @@ PHYSICS_TESTS = (
     "tests/test_cables.py", "tests/test_physics_checks.py", "tests/test_plate.py", "tests/test_integrator.py",
     "tests/test_solver.py", "tests/test_dynamics.py", "tests/test_simulation.py", "tests/test_linear.py",
     "tests/test_statespace.py", "tests/test_beating.py", "tests/test_layout.py", "tests/test_constraints.py",
+    "tests/test_rigid_kernels.py",
 )
 KILLED = ("killed", "timeout")
 BEGIN, END = "<!-- mutation:begin -->", "<!-- mutation:end -->"
@@ -65,8 +69,8 @@ def source_digest(module: str) -> str:
     return hashlib.sha256((ROOT / module).read_bytes()).hexdigest()[:12]
 
 
-def prepare(modules: list[str]) -> Path:
-    """A fresh copy of the tracked files with mutmut configured for ``modules``."""
+def prepare(modules: list[str], tests: list[str]) -> Path:
+    """A fresh copy of the tracked files with mutmut configured for ``modules`` and ``tests``."""
     if SCRATCH.exists():
         shutil.rmtree(SCRATCH)
     files = subprocess.run(["git", "ls-files"], cwd=ROOT, check=True, capture_output=True, text=True).stdout.split()
@@ -77,7 +81,7 @@ def prepare(modules: list[str]) -> Path:
     config = {
         "source_paths": ["cmsr_fmu"], "only_mutate": list(modules), "also_copy": ["models/"],
         "pytest_add_cli_args": ["-n", "0", "-p", "no:cacheprovider", "-m", "not slow"],
-        "pytest_add_cli_args_test_selection": list(PHYSICS_TESTS),
+        "pytest_add_cli_args_test_selection": list(tests),
     }
     with (SCRATCH / "pyproject.toml").open("a") as f:
         f.write("\n[tool.mutmut]\n" + "".join(f"{k} = {json.dumps(v)}\n" for k, v in config.items()))
@@ -108,13 +112,16 @@ def diff(scratch: Path, mutant: str, env: dict) -> str:
     return "\n".join(lines)
 
 
-def run(modules: list[str], children: int) -> None:
-    """One mutmut run over ``modules`` (the test statistics are collected once); the outcomes of
-    each module replace its previous entry in :data:`RESULTS`."""
+def run(modules: list[str], children: int, tests: list[str]) -> None:
+    """One mutmut run over ``modules`` with ``tests`` (the test statistics are collected once);
+    the outcomes of each module replace its previous entry in :data:`RESULTS`."""
     unknown = [m for m in modules if m not in MODULES]
     if unknown:
         raise SystemExit(f"{', '.join(unknown)}: not under mutation testing (one of {', '.join(MODULES)})")
-    scratch = prepare(modules)
+    outside = [t for t in tests if t not in PHYSICS_TESTS]
+    if outside:
+        raise SystemExit(f"{', '.join(outside)}: not among the physics tests (PHYSICS_TESTS)")
+    scratch = prepare(modules, tests)
     env = environment()
     start = time.time()
     print(f"[mutation] {', '.join(modules)}: mutmut run in {scratch}", flush=True)
@@ -241,6 +248,8 @@ def main(argv: list[str] | None = None) -> int:
     p = sub.add_parser("run", help="mutate MODULE(s) and store the outcomes")
     p.add_argument("modules", nargs="+", metavar="MODULE")
     p.add_argument("--children", type=int, default=os.cpu_count() or 2, help="parallel mutants (default: cores)")
+    p.add_argument("--tests", nargs="+", default=list(PHYSICS_TESTS), metavar="TEST_FILE",
+                   help="a subset of the physics tests (default: all of them)")
     p = sub.add_parser("collect", help="store the outcomes of the last (or a stopped) run")
     p.add_argument("modules", nargs="+", metavar="MODULE")
     p = sub.add_parser("recheck", help="run new tests against the mutants a stored run did not kill")
@@ -251,7 +260,7 @@ def main(argv: list[str] | None = None) -> int:
     sub.add_parser("report", help="render docs/testing.md from the stored outcomes")
     args = ap.parse_args(argv)
     if args.command == "run":
-        run(args.modules, args.children)
+        run(args.modules, args.children, args.tests)
     elif args.command == "collect":
         collect(args.modules)
     elif args.command == "recheck":
