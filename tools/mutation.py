@@ -204,7 +204,7 @@ def render(results: dict, why: dict[str, str]) -> str:
     total = Counter()
     for module in MODULES:
         if module not in results:
-            rows.append(f"| `{module}` | not run yet | | | | | |")
+            rows.append(f"| `{module}` | not run yet | | | | | | |")
             continue
         r = results[module]
         status = r["outcomes"]
@@ -219,7 +219,8 @@ def render(results: dict, why: dict[str, str]) -> str:
         done = f"{checked}" if checked == len(status) else f"{checked} of {len(status)} (run stopped early)"
         killed_text = f"{killed} ({counts['timeout']} by the time limit)" if counts["timeout"] else f"{killed}"
         rows.append(f"| `{module}` | {done} | {killed_text} | {counts['survived']} | {counts['no tests']} "
-                    f"| {equivalent} | {score} | {r['date']}, {r['commit']}; current source: {fresh} |")
+                    f"| {equivalent} | {score} | {r['date']}, {r['commit']}; current source: {fresh} "
+                    f"| {_test_files(r)} |")
         total.update(mutants=checked, killed=killed, equivalent=equivalent)
         for m, s in status.items():
             if s in KILLED or s == "not checked":
@@ -229,11 +230,20 @@ def render(results: dict, why: dict[str, str]) -> str:
                 f"  {ln}" for ln in r["diffs"].get(m, "").splitlines()) + "\n  ```\n")
     scored = total["mutants"] - total["equivalent"]
     overall = f"{100.0 * total['killed'] / scored:.1f} %" if scored else "n/a"
-    lines = ["| module | mutants checked | killed | survived | no tests | equivalent | score | measured |",
-             "|---|---|---|---|---|---|---|---|", *rows,
-             f"| all measured | {total['mutants']} | {total['killed']} | | | {total['equivalent']} | {overall} | |",
+    lines = ["| module | mutants checked | killed | survived | no tests | equivalent | score | measured | tests |",
+             "|---|---|---|---|---|---|---|---|---|", *rows,
+             f"| all measured | {total['mutants']} | {total['killed']} | | | {total['equivalent']} | {overall} | | |",
              "", "Mutants not killed, with the reason each survives:", "", *(details or ["- none"])]
     return "\n".join(lines) + "\n"
+
+
+def _test_files(entry: dict) -> str:
+    """The run's test files, and those a recheck added."""
+    names = list(entry["tests"])
+    names += sorted({t for tests in entry.get("rechecked", {}).values() for t in tests} - set(names))
+    if set(names) >= set(PHYSICS_TESTS):
+        return "all physics tests"
+    return ", ".join(f"`{Path(t).stem}`" for t in names)
 
 
 def report() -> None:
