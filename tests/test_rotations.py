@@ -121,6 +121,31 @@ def test_complex_arguments_keep_their_imaginary_parts():
     assert np.allclose(rot.quat_mul(a, b + 1j * eps * da).imag / eps, rot.quat_mul(a, da), atol=1e-13)
     assert np.allclose(rot.cross(y[:, :3], y + 1j * eps * dy).imag / eps, np.cross(y, dy), atol=1e-13)
     assert np.allclose(rot.skew(y + 1j * eps * dy).imag / eps, rot.skew(dy), atol=1e-13)
+    # the first argument complex, the second real (as the constraints' and cables' complex steps in q)
+    assert np.allclose(rot.quat_mul(a + 1j * eps * da, b).imag / eps, rot.quat_mul(da, b), atol=1e-13)
+    derivative = rot.rotate_derivative(a, y + 1j * eps * dy)  # linear in h
+    assert np.allclose(derivative.imag / eps, rot.rotate_derivative(a, dy), atol=1e-13)
+
+
+def test_dot_of_any_length_and_batch():
+    """The unrolled 3-vector case and the general reduction (quaternions, batches of batches)."""
+    for n in (3, 4):
+        u, w = RNG.normal(size=(2, 3, n)), RNG.normal(size=(2, 3, n))
+        assert np.allclose(rot.dot(u, w), np.einsum("...i,...i->...", u, w), atol=TOL)
+        assert np.allclose(rot.dot(u[0, 0], w[0, 0]), u[0, 0] @ w[0, 0], atol=TOL)
+
+
+def test_rotation_vectors_and_axis_derivative_batch_of_batches():
+    """quat_from_rotvec and axis_e1_derivative on a (2, 3) batch equal their per-item values."""
+    phi = RNG.normal(size=(2, 3, 3))
+    a = RNG.normal(size=(2, 3, 4))
+    quats, F = rot.quat_from_rotvec(phi), rot.axis_e1_derivative(a)
+    assert quats.shape == (2, 3, 4) and F.shape == (2, 3, 3, 4)
+    for idx in np.ndindex(2, 3):
+        assert np.allclose(quats[idx], rot.quat_from_rotvec(phi[idx]), atol=TOL)
+        assert np.allclose(rot.rotation_matrix(quats[idx]),
+                           rot.rotation_matrix(rot.quat_from_rotvec(phi[idx][None]))[0], atol=1e-13)
+        assert np.allclose(F[idx], complex_step_jacobian(rot.axis_e1, a[idx][None])[0], atol=1e-13)
 
 
 @pytest.mark.parametrize("angle", [1e-9, 5e-9, 9.9e-9, 1.01e-8])
