@@ -137,6 +137,7 @@ class GeneralizedAlpha:
         self._group_of = np.full(system.n_q, -1, dtype=np.int64)  # the stop rule's group of each coordinate
         for k, g in enumerate(self._groups):
             self._group_of[g] = k
+        self._kernels = compiled.iteration_kernels()  # None: the reference numpy iteration
         self._lu = None
         self._shifts: dict = {}  # index arrays of the Newton matrix's blocks (_shifted)
         self._coordinates = np.arange(system.n_q)[:, None]  # one row per coordinate (the w rows)
@@ -188,7 +189,7 @@ class GeneralizedAlpha:
         load_jump = sys_.residual(state.q, state.v, state.dv, u_old) - sys_.residual(state.q, state.v, state.dv, u_new)
         if not np.any(load_jump):
             return state
-        if self._lu is None or not np.isclose(self.jacobian_point[4], h, rtol=1e-6, atol=0.0):
+        if not self._matrix_for_step(h):
             self._factorize(state.q, state.v, state.dv, state.lam, h, u_new)
         bh2 = p.beta * h * h
         sol = self._lu.solve(np.concatenate([bh2 * load_jump, np.zeros(2 * sys_.n_c + sys_.n_q)]))
@@ -239,7 +240,7 @@ class GeneralizedAlpha:
             S, damping_mass = _newton_matrix(*sys_.iteration_matrices(q, v, dv, lam, u), sys_.constraint_jacobian(q),
                                              sys_.constraint_velocity_jacobian(q, v), *coefficients)
         try:
-            self._lu = SparseLU(S)
+            self._lu = SparseLU(S, self._kernels)
         except RuntimeError as exc:  # scipy: "Factor is exactly singular"
             self._lu = None
             raise NewtonDivergence(float(np.nan), 0, float(np.nan), f"singular iteration matrix ({exc})") from None
@@ -279,6 +280,10 @@ class GeneralizedAlpha:
             self._shifts[key] = (index, index + offset)  # the original kept alive: its id stays unique
         return self._shifts[key][1]
 
+    def _matrix_for_step(self, h: float) -> bool:
+        """A factorized matrix is held, formed for this step size (to 1e-6 relative)."""
+        return self._lu is not None and abs(self.jacobian_point[4] - h) <= 1e-6 * abs(h)
+
     def restore_jacobian(self, point: tuple | None) -> None:
         """Re-form the iteration matrix at a recorded point (state restore)."""
         self._lu = None
@@ -297,8 +302,8 @@ class GeneralizedAlpha:
         """The algebra of a Newton iteration of the step from ``state``: compiled when the system
         packs into one model (cmsr_fmu/compiled/iteration.py), else the reference numpy form."""
         packed = getattr(self.system, "packed_model", None)
-        model = packed(u) if packed is not None else None
-        if model is None or compiled.iteration_kernels() is None:
+        model = packed(u) if packed is not None and self._kernels is not None else None
+        if model is None:
             return _NumpyIteration(self, state, u, q_hat, v_hat, h)
         return _CompiledIteration(self, state, model, q_hat, v_hat, h)
 
@@ -339,8 +344,7 @@ class GeneralizedAlpha:
         lam = state.lam.copy()  # q, v, λ, μ: the step's own arrays, which the iteration updates in place
         mu = np.zeros(n_c)
         info = StepInfo()
-        stale = (self._lu is None or not np.isclose(self.jacobian_point[4], h, rtol=1e-6, atol=0.0)
-                 or self.last_info.iterations > self.refresh_after)
+        stale = not self._matrix_for_step(h) or self.last_info.iterations > self.refresh_after
         previous = np.inf
         iteration = self._iteration(state, u, q_hat, v_hat, h)
         iteration.start(q, v)  # Φ, Φ_q and the accelerations at the current iterate, carried along
@@ -375,12 +379,13 @@ class GeneralizedAlpha:
 
 class SparseLU:
     """SuperLU's factorization of a sparse matrix (``Pr A Pc = L U``) and its solve: SuperLU's own
-    triangular solves on the reference path, the compiled ones over its factors
-    (compiled/iteration.py ``lu_solve``, about twice as fast at this size) otherwise."""
+    triangular solves on the reference path (``kernels`` None), the compiled ones over its factors
+    (compiled/iteration.py ``lu_solve``, about twice as fast at this size) with the compiled
+    iteration module as ``kernels``."""
 
-    def __init__(self, matrix: sp.spmatrix):
+    def __init__(self, matrix: sp.spmatrix, kernels=None):
         self.lu = spla.splu(matrix)
-        self._kernels = compiled.iteration_kernels()
+        self._kernels = kernels
         if self._kernels is not None:
             L, U = self.lu.L, self.lu.U
             L.sort_indices()

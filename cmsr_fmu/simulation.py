@@ -133,6 +133,9 @@ class Simulation:
         t = cur.tensions if tensions is None else np.array(tensions, dtype=float)
         f = cur.base_force if base_force is None else np.array(base_force, dtype=float)
         tau = cur.base_torque if base_torque is None else np.array(base_torque, dtype=float)
+        if (cur.load_scale == 1.0 and np.array_equal(t, cur.tensions) and np.array_equal(f, cur.base_force)
+                and np.array_equal(tau, cur.base_torque)):
+            return  # held: the same (checked) inputs object, so what was packed from it stays valid
         expected = (self.system.n_arms, self.cfg.cables_per_arm)
         if t.shape != expected:
             raise InputError(f"tensions: expected shape {expected} (arms x cables), got {t.shape}")
@@ -174,8 +177,7 @@ class Simulation:
                              f"{MAX_STEPS_PER_CALL:.0e} in one call: split it")
         n = max(1, math.ceil(span / h_max - 1e-9))
         h = span / n
-        saved = (self.state, self.integrator.jacobian_point, copy.copy(self.integrator.last_info),
-                 self.steps_taken, self.substeps, self._state_inputs)
+        saved = self.checkpoint()
         try:
             if not self._state_inputs.same_as(self.inputs):  # a held input changed: a step in the load
                 self.state = self.integrator.restart(self.state, self._state_inputs, self.inputs, h)
@@ -183,9 +185,21 @@ class Simulation:
             for k in range(1, n + 1):
                 self._step_to(t_end if k == n else t_start + k * h, h)
         except NewtonDivergence:
-            self.state, point, self.integrator.last_info, self.steps_taken, self.substeps, self._state_inputs = saved
-            self.integrator.restore_jacobian(point)
+            self.rollback(saved)
             raise
+
+    def checkpoint(self) -> tuple:
+        """What :meth:`advance` changes, held by reference (the states, inputs and Newton-matrix
+        point are never modified in place): :meth:`rollback` returns to it.  Cheaper than
+        :meth:`get_state`, for an undo within this process."""
+        return (self.state, self.inputs, self._state_inputs, self.integrator.jacobian_point,
+                copy.copy(self.integrator.last_info), self.steps_taken, self.substeps)
+
+    def rollback(self, checkpoint: tuple) -> None:
+        """Return to a :meth:`checkpoint` of this simulation (the Newton matrix re-formed at its point)."""
+        (self.state, self.inputs, self._state_inputs, point, self.integrator.last_info, self.steps_taken,
+         self.substeps) = checkpoint
+        self.integrator.restore_jacobian(point)
 
     def _step_to(self, t_new: float, h: float, halvings: int = 0) -> None:
         """One internal step of ``h`` to ``t_new``; if Newton fails (after its full-Newton retry)

@@ -258,6 +258,7 @@ class CMSRSystem:
     def __post_init__(self):
         cfg = self.cfg
         self.kernels = compiled.load()  # None: the reference numpy kernels (compiled/__init__.py)
+        self.iteration_kernels = compiled.iteration_kernels() if self.kernels is not None else None
         self.n_arms = cfg.arm.count
         self.layout = arm_layout(cfg)
         self._build_arrays()
@@ -293,6 +294,7 @@ class CMSRSystem:
         self.dead_loads: list[ForceGroup] = []
         self._patterns: dict = {}
         self._packed: PackedModel | None = None
+        self._with_inputs: tuple[Inputs, PackedModel] | None = None  # the last inputs' packed model
         self._static: PackedModel | None = None
         self.constraint_groups = self._constraint_groups()
         self.n_c = sum(g.rows.size for g in self.constraint_groups)
@@ -508,8 +510,10 @@ class CMSRSystem:
         if self.kernels is None or any(g.compiled_kind is None for g in self.groups):
             return None
         if self._packed is None:
-            self._packed = PackedModel.of(self.groups, self.constraint_groups, compiled.iteration_kernels(), u)
-        return self._packed.with_inputs(self.groups, u)
+            self._packed = PackedModel.of(self.groups, self.constraint_groups, self.iteration_kernels, u)
+        if self._with_inputs is None or self._with_inputs[0] is not u:  # Inputs are immutable: one packing each
+            self._with_inputs = (u, self._packed.with_inputs(self.groups, u))
+        return self._with_inputs[1]
 
     def assemble(self, blocks: list[tuple[np.ndarray, np.ndarray, np.ndarray]], shape) -> sp.csr_matrix:
         """Sparse matrix from dense local blocks ``(rows (N, m), cols (N, n), data (N, m, n))``.
@@ -725,8 +729,7 @@ class CMSRSystem:
         points, quats = self._rigid_points, self._rigid_quats
         basis = np.zeros((self.n_q, 6))
         if self.kernels is not None:
-            kernels = compiled.iteration_kernels()
-            kernels.rigid_velocity_basis(points, quats, np.ascontiguousarray(q, dtype=float), basis)
+            self.iteration_kernels.rigid_velocity_basis(points, quats, np.ascontiguousarray(q, dtype=float), basis)
             return basis
         basis[points, np.arange(3)] = 1.0
         x, y, z = q[points].T
@@ -757,7 +760,10 @@ class CMSRSystem:
     def cable_lengths(self, q) -> np.ndarray:
         """``(n_arms, cables_per_arm)`` path lengths through the holes (m)."""
         out = np.zeros(self.n_arms * self.cfg.cables_per_arm)
-        if self.cables is not None:
+        if self.cables is not None and self.kernels is not None:
+            self.kernels.add_cable_lengths(np.ascontiguousarray(q, dtype=float), self.cables.dofs, self.cable_holes,
+                                           self.cable_of_segment, out)
+        elif self.cables is not None:
             seg = cables.segment_length(q[self.cables.dofs], self.cable_holes)
             np.add.at(out, self.cable_of_segment, seg)
         return out.reshape(self.n_arms, self.cfg.cables_per_arm)

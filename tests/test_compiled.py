@@ -326,7 +326,7 @@ def test_compiled_triangular_solves_match_superlu(system):
     assert np.sum(lu.perm_r != lu.perm_c) > 30  # rows pivoted off the diagonal
     for name, matrix in (("Newton matrix", newton), ("random", random.tocsc())):
         b = rng.standard_normal(matrix.shape[0])
-        x = SparseLU(matrix).solve(b)
+        x = SparseLU(matrix, compiled.iteration_kernels()).solve(b)
         assert_close(x, spla.splu(matrix).solve(b), name)
         assert np.max(np.abs(matrix @ x - b)) <= 1e-10 * np.max(np.abs(b)), name
 
@@ -345,3 +345,17 @@ def test_energies_match_reference(system):
     assert fast.keys() == slow.keys()
     for key in slow:
         assert_close(np.array(fast[key]), np.array(slow[key]), key)
+
+
+def test_cable_lengths_match_reference(system):
+    """The cable lengths (the controller's sensor outputs), compiled against the reference."""
+    s = system
+    q, *_ = random_state(s, 12)
+    fast = s.cable_lengths(q)
+    kern, s.kernels = s.kernels, None
+    try:
+        slow = s.cable_lengths(q)
+    finally:
+        s.kernels = kern
+    assert fast.shape == slow.shape == (s.n_arms, s.cfg.cables_per_arm)
+    assert_close(fast, slow, "cable lengths")

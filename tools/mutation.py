@@ -1,7 +1,7 @@
 """Mutation testing of the physics modules with mutmut (issue 17.2).
 
     python tools/mutation.py run MODULE [MODULE ...] [--children 2] [--tests TEST_FILE ...]
-    python tools/mutation.py recheck MODULE --tests TEST_FILE [...]
+    python tools/mutation.py recheck MODULE --tests TEST_FILE [...] [--unchecked | --by-source]
     python tools/mutation.py report
 
 ``run`` copies the repository's tracked files to ``build/mutation/`` (git-ignored), configures
@@ -195,6 +195,76 @@ def recheck(module: str, tests: list[str], unchecked: bool = False) -> None:
             print(f"[mutation] {outcome} {name}", flush=True)
 
 
+def _mutated_source(source: str, shown: str) -> str:
+    """``source`` with a mutant applied, from the function diff ``mutmut show`` prints (its hunk
+    line numbers count from the function's first line, so each hunk is placed by its text; a
+    method is shown dedented and found at its class's indentation)."""
+    for hunk in shown.split("\n@@")[1:]:
+        old, new = [], []
+        for line in hunk.split("\n", 1)[1].splitlines():
+            tag, text = line[:1], line[1:]
+            old += [text] if tag in (" ", "-") else []
+            new += [text] if tag in (" ", "+") else []
+        for indent in ("", "    "):
+            old_text = "".join(f"{indent}{ln}\n" if ln else "\n" for ln in old)
+            if source.count(old_text) == 1:
+                source = source.replace(old_text, "".join(f"{indent}{ln}\n" if ln else "\n" for ln in new))
+                break
+        else:
+            raise ValueError("a hunk of the mutant does not match the source exactly once")
+    return source
+
+
+def recheck_by_source(module: str, tests: list[str]) -> None:
+    """Apply every mutant of ``module`` that the stored run did not kill to a plain copy of the
+    source (``build/mutation-source``) and run ``tests`` on it in a fresh process.  This reaches
+    what mutmut's trampolines cannot: code that runs at import (module constants built by a
+    function), whose value mutmut's parent process computed once, before any mutant was chosen."""
+    results = json.loads(RESULTS.read_text())
+    entry = results[module]
+    if entry["source_sha256"] != source_digest(module):
+        raise SystemExit(f"{module} changed since its run: run it again")
+    copy = ROOT / "build" / "mutation-source"
+    if copy.exists():
+        shutil.rmtree(copy)
+    for name in subprocess.run(["git", "ls-files"], cwd=ROOT, check=True, capture_output=True,
+                               text=True).stdout.split():
+        (copy / name).parent.mkdir(parents=True, exist_ok=True)
+        shutil.copy2(ROOT / name, copy / name)
+    env = {**environment(), "PYTHONPATH": str(copy), "PYTHONDONTWRITEBYTECODE": "1"}
+    where = subprocess.run([sys.executable, "-c", "import cmsr_fmu; print(cmsr_fmu.__file__)"], cwd=copy, env=env,
+                           check=True, capture_output=True, text=True).stdout.strip()
+    if not Path(where).is_relative_to(copy):
+        raise SystemExit(f"the copy's tests would import {where}, not the mutated copy")
+    command = [sys.executable, "-m", "pytest", "-x", "-q", "-n", "0", "-p", "no:cacheprovider", "-m", "not slow",
+               *tests]
+    start = time.perf_counter()
+    if subprocess.run(command, cwd=copy, env=env, capture_output=True).returncode != 0:
+        raise SystemExit(f"{', '.join(tests)} fail without a mutant: fix them first")
+    limit = max(60.0, 10.0 * (time.perf_counter() - start))
+    target, original = copy / module, (copy / module).read_text()
+    rechecked = entry.setdefault("rechecked", {})
+    for name, status in list(entry["outcomes"].items()):
+        if status in KILLED or status == "not checked":
+            continue
+        shown = subprocess.run([sys.executable, "-m", "mutmut", "show", name], cwd=SCRATCH, env=environment(),
+                               check=True, capture_output=True, text=True).stdout
+        target.write_text(_mutated_source(original, shown))
+        try:
+            code = subprocess.run(command, cwd=copy, env=env, capture_output=True, timeout=limit).returncode
+            outcome = "killed" if code not in (0, 5) else None
+        except subprocess.TimeoutExpired:
+            outcome = "timeout"
+        finally:
+            target.write_text(original)
+        if outcome is not None:
+            entry["outcomes"][name] = outcome
+            entry["diffs"].pop(name, None)
+            rechecked[name] = [*tests, "(applied to the source)"]
+            RESULTS.write_text(json.dumps(results, indent=1, sort_keys=True) + "\n")
+            print(f"[mutation] {outcome} {name} (applied to the source)", flush=True)
+
+
 def reasons() -> dict[str, str]:
     return tomllib.loads(SURVIVORS.read_text()) if SURVIVORS.is_file() else {}
 
@@ -240,7 +310,8 @@ def render(results: dict, why: dict[str, str]) -> str:
 def _test_files(entry: dict) -> str:
     """The run's test files, and those a recheck added."""
     names = list(entry["tests"])
-    names += sorted({t for tests in entry.get("rechecked", {}).values() for t in tests} - set(names))
+    names += sorted({t for tests in entry.get("rechecked", {}).values() for t in tests if t.endswith(".py")}
+                    - set(names))
     if set(names) >= set(PHYSICS_TESTS):
         return "all physics tests"
     return ", ".join(f"`{Path(t).stem}`" for t in names)
@@ -267,6 +338,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--tests", nargs="+", required=True, metavar="TEST_FILE")
     p.add_argument("--unchecked", action="store_true",
                    help="also run them against the mutants a stopped run did not reach")
+    p.add_argument("--by-source", action="store_true",
+                   help="apply each mutant to a plain copy of the source and test it in a fresh process "
+                        "(reaches code that runs at import)")
     sub.add_parser("report", help="render docs/testing.md from the stored outcomes")
     args = ap.parse_args(argv)
     if args.command == "run":
@@ -274,7 +348,10 @@ def main(argv: list[str] | None = None) -> int:
     elif args.command == "collect":
         collect(args.modules)
     elif args.command == "recheck":
-        recheck(args.module, args.tests, args.unchecked)
+        if args.by_source:
+            recheck_by_source(args.module, args.tests)
+        else:
+            recheck(args.module, args.tests, args.unchecked)
     report()
     return 0
 

@@ -154,6 +154,7 @@ def _warm_up(module: ModuleType, iteration: ModuleType) -> bool:
                                         np.zeros((1, 1, 4)))
     module.add_block_product(dofs[:, :1], dofs[:, :4], jac, np.zeros((16, 2)), True, np.zeros((16, 2)))
     module.add_group_momentum(module.NODE_BODIES, q, np.ones((2, 16)), dofs[:, :7], params, np.zeros((2, 6)))
+    module.add_cable_lengths(q, dofs[:, :14], params[:, :3], np.zeros(1, dtype=np.int64), np.zeros(1))
     index = np.ones(1, dtype=np.int64)  # one group of each, as system.PackedModel packs them
     force = (index * module.CABLES, index * 14, index * 4, index, dofs[0, :14].copy(), np.ones(4))
     cons = (index * module.UNIT_NORM, index * 4, index, index * 0, index, dofs[0, :4].copy(), np.zeros(0))
@@ -169,7 +170,7 @@ def _warm_up(module: ModuleType, iteration: ModuleType) -> bool:
     one, first, column = np.ones(1), np.zeros(1, dtype=np.int32), np.array([0, 1], dtype=np.int32)  # 1x1 L, U
     iteration.lu_solve(one, first, column, one, first, column, first, first, one, np.zeros(1))
     iteration.rigid_velocity_basis(dofs[:, :3], dofs[:, 3:7], q, np.zeros((16, 6)))
-    drivers = (module.add_group_momentum, module.add_block_product, module.add_group_residual,
+    drivers = (module.add_group_momentum, module.add_cable_lengths, module.add_block_product, module.add_group_residual,
                module.group_jacobians, module.group_constraints, module.group_constraint_derivatives,
                iteration.constraint_terms, iteration.newton_iteration,
                iteration.momentum,

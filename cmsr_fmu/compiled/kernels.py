@@ -103,16 +103,20 @@ def node_bodies(q, v, dv, p, out):
     _add_GT_times(da, p[1] * w[0], p[2] * w[1], p[3] * w[2], 8.0, out, 3)
 
 
+@njit(cache=True, error_model="numpy", inline="always")
+def _segment_vector(q, h0, h1, h2):
+    """``p_k+1 - p_k`` of a cable segment (cables.segment_vector), local ``[r_k, a_k, r_k+1, a_k+1]``."""
+    b = _rotate(q[3], q[4], q[5], q[6], h0, h1, h2)
+    c = _rotate(q[10], q[11], q[12], q[13], h0, h1, h2)
+    return q[7] + c[0] - q[0] - b[0], q[8] + c[1] - q[1] - b[1], q[9] + c[2] - q[2] - b[2]
+
+
 @njit(cache=True, error_model="numpy")
 def cables(q, v, dv, p, out):
     """Cable segment (model.md §9; cables.segment_residual), local ``[r_k, a_k, r_k+1, a_k+1]``,
     ``p = [T, h (3)]``: ``+T ∂ℓ/∂q`` with ``ℓ = |r_k+1 + A(a_k+1) h - r_k - A(a_k) h|``."""
     h0, h1, h2 = p[1], p[2], p[3]
-    b = _rotate(q[3], q[4], q[5], q[6], h0, h1, h2)
-    c = _rotate(q[10], q[11], q[12], q[13], h0, h1, h2)
-    d0 = q[7] + c[0] - q[0] - b[0]
-    d1 = q[8] + c[1] - q[1] - b[1]
-    d2 = q[9] + c[2] - q[2] - b[2]
+    d0, d1, d2 = _segment_vector(q, h0, h1, h2)
     inv = 1.0 / np.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
     e0, e1, e2 = d0 * inv, d1 * inv, d2 * inv  # unit vector from hole k to hole k+1
     t = p[0]
@@ -352,6 +356,17 @@ def add_block_product(rows, cols, data, x, transpose, out):
 
 
 # ----- momentum (real only: the momentum projection, docs/solver.md) ---------------------------
+@njit(cache=True, error_model="numpy")
+def add_cable_lengths(q, dofs, holes, cable_of_segment, out):
+    """``out[c] += |p_k+1 - p_k|`` over the segments of every cable (system.cable_lengths)."""
+    local = np.empty(14)
+    for s in range(dofs.shape[0]):
+        for i in range(14):
+            local[i] = q[dofs[s, i]]
+        d0, d1, d2 = _segment_vector(local, holes[s, 0], holes[s, 1], holes[s, 2])
+        out[cable_of_segment[s]] += np.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
+
+
 @njit(cache=True, error_model="numpy")
 def base_momentum(q, v, p, out):
     """Base + arrays (base.floating_body_momentum): ``A0 p_u`` and ``r0 x A0 p_u + A0 p_w`` with

@@ -438,7 +438,7 @@ class CMSRSlaveCore:
             except InputError as exc:
                 self._report(f"{where} at t = {t!r}: {exc} (no step taken)", Status.error)
                 return Status.discard
-            saved = sim.get_state()
+            saved = sim.checkpoint()
             self._outputs_valid = False
             try:
                 sim.advance(t + h)
@@ -451,7 +451,7 @@ class CMSRSlaveCore:
             self._bug(f"{where}({current_time!r}, {step_size!r})")
             if saved is not None:
                 try:
-                    sim.set_state(saved)
+                    sim.rollback(saved)
                     self._report(f"state restored to t = {sim.time!r}", Status.error)
                 except Exception:
                     self._bug("restoring the state after a failed step")
