@@ -277,6 +277,42 @@ def test_force_with_per_element_section_and_broadcasting():
             )
 
 
+def test_kinematics_and_inertia_keep_any_batch_shape():
+    """The system's complex steps call the kernels on batches of batches, (elements, perturbations,
+    16): every kernel on a (2, 3) batch equals its per-element value."""
+    rng = np.random.default_rng(21)
+    qe = random_elements(rng, 6).reshape(2, 3, 16)
+    dqe, ddqe = rng.normal(size=(2, 3, 16)), rng.normal(size=(2, 3, 16))
+    xi = np.array([[0.1, 0.5], [0.7, 0.9]])
+    batch = {"B": element_B(qe), "gamma": element_gamma(qe, dqe), "M": element_mass_matrix(qe, L_EL, SECTION),
+             "inertia": element_inertia_force(qe, dqe, ddqe, L_EL, SECTION),
+             "T": element_kinetic_energy(qe, dqe, L_EL, SECTION), "p": element_momentum(qe, dqe, L_EL, SECTION),
+             "x": centerline(qe, L_EL, xi[0])}
+    assert hermite_shape(xi, 1).shape == (2, 2, 4)
+    np.testing.assert_allclose(hermite_shape(xi, 1)[1], hermite_shape(xi[1], 1), atol=1e-15)
+    for i, j in np.ndindex(2, 3):
+        one = qe[i, j][None]
+        single = {"B": element_B(one), "gamma": element_gamma(one, dqe[i, j][None]),
+                  "M": element_mass_matrix(one, L_EL, SECTION),
+                  "inertia": element_inertia_force(one, dqe[i, j][None], ddqe[i, j][None], L_EL, SECTION),
+                  "T": element_kinetic_energy(one, dqe[i, j][None], L_EL, SECTION),
+                  "p": element_momentum(one, dqe[i, j][None], L_EL, SECTION), "x": centerline(one, L_EL, xi[0])}
+        for name, value in single.items():  # element_momentum returns (linear, angular)
+            for got, want in zip(_parts(batch[name]), _parts(value), strict=True):
+                np.testing.assert_allclose(got[i, j], want[0], rtol=1e-12, atol=1e-12, err_msg=name)
+
+
+def _parts(x) -> list:
+    return list(x) if isinstance(x, tuple) else [x]
+
+
+def test_hermite_shape_defaults_to_values_and_rejects_higher_derivatives():
+    xi = np.linspace(0.0, 1.0, 5)
+    np.testing.assert_array_equal(hermite_shape(xi), hermite_shape(xi, 0))
+    with pytest.raises(ValueError, match=r"^derivative must be 0, 1 or 2$"):
+        hermite_shape(xi, 3)
+
+
 def test_stiffness_symmetric_and_consistent():
     rng = np.random.default_rng(9)
     qe = random_elements(rng, 6, bend=0.5)
