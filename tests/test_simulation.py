@@ -90,3 +90,27 @@ def test_state_round_trip_is_bitwise(sim):
     sim.set_state(saved)
     sim.advance(0.1)
     assert np.array_equal(sim.output_vector(), ref)
+
+
+def test_checkpoint_rollback_is_bitwise_and_restores_inputs(sim):
+    # the FMU's undo of a failed doStep: back to the time, state, inputs and counters of the
+    # checkpoint, and the same steps from there give the same numbers
+    sim.advance(0.05)
+    mark = sim.checkpoint()
+    t, q, steps, inputs = sim.time, sim.state.q.copy(), sim.steps_taken, sim.inputs
+    sim.advance(0.1)
+    ref = sim.output_vector()
+    sim.set_inputs(tensions=np.full_like(sim.inputs.tensions, 0.3))
+    sim.advance(0.12)
+    sim.rollback(mark)
+    assert sim.time == t and np.array_equal(sim.state.q, q) and sim.steps_taken == steps and sim.inputs is inputs
+    sim.advance(0.1)
+    assert np.array_equal(sim.output_vector(), ref)
+
+
+def test_setting_the_held_inputs_again_keeps_them(sim):
+    held = sim.inputs
+    sim.set_inputs(tensions=held.tensions.copy(), base_force=held.base_force.copy())
+    assert sim.inputs is held  # unchanged values: nothing to re-pack or restart
+    sim.set_inputs(base_torque=[0.0, 0.0, 0.1])
+    assert sim.inputs is not held and sim.inputs.base_torque[2] == 0.1
