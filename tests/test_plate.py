@@ -163,6 +163,42 @@ def test_patch_constant_curvature(field, energy_density):
     assert 0.5 * d @ K @ d == pytest.approx(energy_density(D, nu) * L * W, rel=1e-11)
 
 
+# the ACM element's polynomial space: x^i y^j for these (i, j)
+ACM_SPACE = [(0, 0), (1, 0), (0, 1), (2, 0), (1, 1), (0, 2), (3, 0), (2, 1), (1, 2), (0, 3), (3, 1), (1, 3)]
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_element_energies_are_exact_on_its_polynomial_space(seed):
+    """For any w in the element's 12-term space (x³y and xy³ included), the element matrices give
+    its exact bending energy 1/2 ∫ D [w_xx² + w_yy² + 2ν w_xx w_yy + 2(1-ν) w_xy²] dA and kinetic
+    form 1/2 ρ t ∫ w² dA; reference: numpy's polynomial derivatives and a 6-point Gauss rule
+    (exact for these degrees); tolerance: round-off."""
+    from numpy.polynomial import polynomial as poly
+
+    a, b, t, nu = 0.3, 0.2, 0.01, 0.3
+    rng = np.random.default_rng(seed)
+    C = np.zeros((4, 4))
+    for i, j in ACM_SPACE:
+        C[i, j] = rng.normal()
+    def field(dx, dy):  # ∂^(dx+dy) w / ∂x^dx ∂y^dy as a function of (x, y)
+        coefficients = poly.polyder(poly.polyder(C, dx, axis=0), dy, axis=1)
+        return lambda x, y: poly.polyval2d(x, y, coefficients)
+
+    w, w_x, w_y, w_xx, w_yy, w_xy = (field(*d) for d in ((0, 0), (1, 0), (0, 1), (2, 0), (0, 2), (1, 1)))
+    corners = [(-a, -b), (a, -b), (a, b), (-a, b)]  # element node order; dofs [w, θx = w_y, θy = -w_x]
+    d = np.array([[w(x, y), w_y(x, y), -w_x(x, y)] for x, y in corners]).ravel()
+    g, wg = legendre.leggauss(6)
+    X, Y = np.meshgrid(a * g, b * g, indexing="ij")
+    dA = np.outer(wg, wg) * a * b
+    D = E_AL * t**3 / (12 * (1 - nu**2))
+    bending = 0.5 * D * np.sum(dA * (w_xx(X, Y) ** 2 + w_yy(X, Y) ** 2 + 2 * nu * w_xx(X, Y) * w_yy(X, Y)
+                                     + 2 * (1 - nu) * w_xy(X, Y) ** 2))
+    kinetic = 0.5 * RHO_AL * t * np.sum(dA * w(X, Y) ** 2)
+    Ke, Me = acm_element_matrices(a, b, thickness=t, density=RHO_AL, modulus=E_AL, poisson=nu)
+    assert 0.5 * d @ Ke @ d == pytest.approx(bending, rel=1e-11)
+    assert 0.5 * d @ Me @ d == pytest.approx(kinetic, rel=1e-11)
+
+
 def test_shape_functions_reproduce_cubics():
     """Interpolating any complete cubic (in the ACM space) from its nodal [w, w_y, -w_x] is exact.
 
@@ -413,3 +449,70 @@ def test_mirrored_arrays_on_opposite_sides():
     np.testing.assert_allclose(a.P, np.outer(z, q0), atol=tol)
     np.testing.assert_allclose(a.first_moment, a.mass * np.array([0, d + 1.0, 0]), rtol=1e-13)
     np.testing.assert_allclose(b.first_moment, -a.first_moment, rtol=1e-13)
+
+
+# ----------------------------------------------------------------------------------------------
+# Conventions and input checks (found by mutation testing, docs/testing.md)
+# ----------------------------------------------------------------------------------------------
+
+
+def test_sign_rule_of_every_mode_and_read_only_results():
+    # PlateModes' sign: w(L, 0) > 0; for a mode that vanishes there (chord-antisymmetric),
+    # w(L, +W/2) > 0
+    modes = _plate(1.0, 1.0, 0.01, 0.3, 8, 8, 6)
+    mid, _, corner = modes.deflection(modes.edge_points())
+    symmetric = np.abs(mid) > 1e-6 * np.abs(modes.shapes[0::3]).max(axis=0)
+    assert np.all(mid[symmetric] > 0) and np.all(corner[~symmetric] > 0)
+    assert np.any(symmetric & (corner < 0))  # a mode whose corner moves against the middle: the rule matters
+    assert not modes.shapes.flags.writeable and not modes.frequencies.flags.writeable
+
+
+def test_frequencies_scale_with_the_square_root_of_the_modulus():
+    # K ∝ E and M does not depend on E: ω ∝ √E exactly, also for modes far below 1 rad/s
+    kwargs = dict(length=1.2, width=0.6, thickness=0.005, density=RHO_AL, poisson=0.3, n_span=4, n_chord=2,
+                  n_modes=3)
+    stiff = clamped_plate_modes(modulus=E_AL, **kwargs)
+    soft = clamped_plate_modes(modulus=E_AL * 1e-10, **kwargs)
+    assert soft.frequencies[0] < 1e-2
+    np.testing.assert_allclose(soft.frequencies, 1e-5 * stiff.frequencies, rtol=1e-9)
+
+
+@pytest.mark.parametrize(("n_span", "n_chord", "n_modes", "words"), [
+    (0, 2, 1, r"^n_span and n_chord must be >= 1$"),
+    (2, 0, 1, r"^n_span and n_chord must be >= 1$"),
+    (2, 2, 0, r"^n_modes must be in \[1, 18\]$"),  # 3 DOFs x 2 x 3 free nodes
+    (2, 2, 19, r"^n_modes must be in \[1, 18\]$"),
+])
+def test_mesh_and_mode_counts_are_checked(n_span, n_chord, n_modes, words):
+    with pytest.raises(ValueError, match=words):
+        _plate(1.0, 0.5, 0.01, 0.3, n_span, n_chord, n_modes)
+
+
+def test_points_within_the_tolerance_band_snap_to_the_boundary():
+    L, W = 1.2, 0.6
+    modes = _plate(L, W, 0.005, 0.3, 8, 4, 4)
+    tol = 1e-9 * max(L, W)  # _locate's band: points this close outside count as on the boundary
+    on = np.array([[0.0, 0.1], [L, 0.0], [0.5, -W / 2], [0.5, W / 2], [L, W / 2]])
+    near = on + 0.9 * tol * np.array([[-1, 0], [1, 0], [0, -1], [0, 1], [1, 1]])
+    np.testing.assert_allclose(modes.deflection(near), modes.deflection(on), rtol=1e-12, atol=1e-14)
+    for point in ([L + 3 * tol, 0.0], [-3 * tol, 0.0], [0.5, W / 2 + 3 * tol], [0.5, -W / 2 - 3 * tol]):
+        with pytest.raises(ValueError, match=r"^point outside the plate \[0, length\] x \[-width/2, width/2\]$"):
+            modes.deflection([point])
+
+
+@pytest.mark.parametrize(("span", "normal"), [
+    ((1.1, 0.0, 0.0), (0.0, 0.0, 1.0)),  # span not unit
+    ((1.0, 0.0, 0.0), (0.0, 0.0, 1.1)),  # normal not unit
+    ((1.0, 0.0, 0.0), (0.1, 0.0, np.sqrt(0.99))),  # unit, not orthogonal
+])
+def test_array_axes_must_be_orthonormal(span, normal):
+    modes = _plate(1.0, 0.5, 0.01, 0.3, 2, 2, 2)
+    with pytest.raises(ValueError, match=r"^span and normal must be orthonormal$"):
+        array_inertia(modes, mount=np.zeros(3), span=np.array(span), normal=np.array(normal))
+
+
+def test_array_inertia_carries_the_modal_frequencies():
+    modes = _plate(1.0, 0.5, 0.01, 0.3, 4, 2, 3)
+    ai = array_inertia(modes, mount=np.zeros(3), span=np.array([0.0, 1.0, 0.0]), normal=np.array([0.0, 0.0, 1.0]))
+    np.testing.assert_array_equal(ai.frequencies, modes.frequencies)
+    np.testing.assert_array_equal(ai.stiffness, modes.frequencies**2)
