@@ -150,7 +150,8 @@ def collect(modules: list[str], wall: float | None = None) -> None:
         results[module] = {
             "date": time.strftime("%Y-%m-%d"), "commit": commit, "source_sha256": source_digest(module),
             "run_wall_s": wall, "tests": run_tests(), "outcomes": status,
-            "diffs": {m: diff(SCRATCH, m, env) for m, s in status.items() if s not in KILLED + ("not checked",)},
+            "diffs": {m: diff(SCRATCH, m, env) for m, s in status.items()
+                      if s not in KILLED + ("not checked", "no tests")},  # "no tests": listed by function
         }
         print(f"[mutation] {module}: {dict(Counter(status.values()))}", flush=True)
     RESULTS.write_text(json.dumps(results, indent=1, sort_keys=True) + "\n")
@@ -292,8 +293,11 @@ def render(results: dict, why: dict[str, str]) -> str:
                     f"| {equivalent} | {score} | {r['date']}, {r['commit']}; current source: {fresh} "
                     f"| {_test_files(r)} |")
         total.update(mutants=checked, killed=killed, equivalent=equivalent)
+        untested = Counter(_function(m) for m, s in status.items() if s == "no tests")
+        details += [f"- `{f}` ({n} mutants, no tests): no test of the run's selection calls it\n"
+                    for f, n in sorted(untested.items())]
         for m, s in status.items():
-            if s in KILLED or s == "not checked":
+            if s in KILLED or s in ("not checked", "no tests"):
                 continue
             reason = why.get(m, "**no reason recorded yet**")
             details.append(f"- `{m}` ({s}): {reason}\n\n  ```diff\n" + "\n".join(
@@ -305,6 +309,14 @@ def render(results: dict, why: dict[str, str]) -> str:
              f"| all measured | {total['mutants']} | {total['killed']} | | | {total['equivalent']} | {overall} | | |",
              "", "Mutants not killed, with the reason each survives:", "", *(details or ["- none"])]
     return "\n".join(lines) + "\n"
+
+
+def _function(mutant: str) -> str:
+    """The mutated function of a mutant's name (``module.x_name__mutmut_N`` -> ``module.name``)."""
+    head, _, tail = mutant.rpartition(".x")
+    name = tail.rsplit("__mutmut_", 1)[0]
+    name = name[1:] if name.startswith("_") else name  # "x_" + function; "xǁClassǁ" + method
+    return f"{head}.{name.replace('ǁ', '.').strip('.')}"
 
 
 def _test_files(entry: dict) -> str:
