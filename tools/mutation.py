@@ -105,11 +105,24 @@ def outcomes(scratch: Path, module: str) -> dict[str, str]:
     return {name: status_by_exit_code[code] for name, code in sorted(meta["exit_code_by_key"].items())}
 
 
-def diff(scratch: Path, mutant: str, env: dict) -> str:
-    out = subprocess.run([sys.executable, "-m", "mutmut", "show", mutant], cwd=scratch, env=env, check=True,
-                         capture_output=True, text=True).stdout
-    lines = [ln for ln in out.splitlines() if ln.startswith(("+", "-")) and not ln.startswith(("+++", "---"))]
-    return "\n".join(lines)
+_SHOW = """import json, sys
+from mutmut.__main__ import find_mutant, get_diff_for_mutant
+names = json.load(sys.stdin)
+print(json.dumps({n: get_diff_for_mutant(n, path=find_mutant(n).path) for n in names}))
+"""
+
+
+def shown(scratch: Path, mutants: list[str]) -> dict[str, str]:
+    """The function diff of each mutant as ``mutmut show`` prints it, from one process."""
+    out = subprocess.run([sys.executable, "-c", _SHOW], cwd=scratch, env=environment(), check=True,
+                         input=json.dumps(mutants), capture_output=True, text=True).stdout
+    return json.loads(out)
+
+
+def changed_lines(function_diff: str) -> str:
+    """The removed and added lines of a function diff."""
+    return "\n".join(ln for ln in function_diff.splitlines()
+                     if ln.startswith(("+", "-")) and not ln.startswith(("+++", "---")))
 
 
 def run(modules: list[str], children: int, tests: list[str]) -> None:
@@ -144,14 +157,13 @@ def collect(modules: list[str], wall: float | None = None) -> None:
     results = json.loads(RESULTS.read_text()) if RESULTS.is_file() else {}
     commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, check=True, capture_output=True,
                             text=True).stdout.strip()
-    env = environment()
     for module in modules:
         status = outcomes(SCRATCH, module)
+        listed = shown(SCRATCH, [m for m, s in status.items() if s not in KILLED + ("not checked", "no tests")])
         results[module] = {
             "date": time.strftime("%Y-%m-%d"), "commit": commit, "source_sha256": source_digest(module),
             "run_wall_s": wall, "tests": run_tests(), "outcomes": status,
-            "diffs": {m: diff(SCRATCH, m, env) for m, s in status.items()
-                      if s not in KILLED + ("not checked", "no tests")},  # "no tests": listed by function
+            "diffs": {m: changed_lines(d) for m, d in listed.items()},  # "no tests": listed by function
         }
         print(f"[mutation] {module}: {dict(Counter(status.values()))}", flush=True)
     RESULTS.write_text(json.dumps(results, indent=1, sort_keys=True) + "\n")
@@ -245,12 +257,9 @@ def recheck_by_source(module: str, tests: list[str]) -> None:
     limit = max(60.0, 10.0 * (time.perf_counter() - start))
     target, original = copy / module, (copy / module).read_text()
     rechecked = entry.setdefault("rechecked", {})
-    for name, status in list(entry["outcomes"].items()):
-        if status in KILLED or status == "not checked":
-            continue
-        shown = subprocess.run([sys.executable, "-m", "mutmut", "show", name], cwd=SCRATCH, env=environment(),
-                               check=True, capture_output=True, text=True).stdout
-        target.write_text(_mutated_source(original, shown))
+    survivors = shown(SCRATCH, [m for m, s in entry["outcomes"].items() if s not in KILLED + ("not checked",)])
+    for name, function_diff in survivors.items():
+        target.write_text(_mutated_source(original, function_diff))
         try:
             code = subprocess.run(command, cwd=copy, env=env, capture_output=True, timeout=limit).returncode
             outcome = "killed" if code not in (0, 5) else None
@@ -296,10 +305,13 @@ def render(results: dict, why: dict[str, str]) -> str:
         untested = Counter(_function(m) for m, s in status.items() if s == "no tests")
         details += [f"- `{f}` ({n} mutants, no tests): no test of the run's selection calls it\n"
                     for f, n in sorted(untested.items())]
+        unexplained = Counter(_function(m) for m, s in status.items() if s == "survived" and m not in why)
+        details += [f"- `{f}` ({n} surviving mutants): **no reason recorded yet** (their diffs are in "
+                    "benchmarks/results/mutation.json)\n" for f, n in sorted(unexplained.items())]
         for m, s in status.items():
-            if s in KILLED or s in ("not checked", "no tests"):
+            if s in KILLED or s in ("not checked", "no tests") or (s == "survived" and m not in why):
                 continue
-            reason = why.get(m, "**no reason recorded yet**")
+            reason = why[m] if m in why else "**no reason recorded yet**"
             details.append(f"- `{m}` ({s}): {reason}\n\n  ```diff\n" + "\n".join(
                 f"  {ln}" for ln in r["diffs"].get(m, "").splitlines()) + "\n  ```\n")
     scored = total["mutants"] - total["equivalent"]
