@@ -11,7 +11,10 @@ The equations (Arnold & Brüls 2007, in the stabilized index-2 form of Arnold, B
     r(q+, v+, v̇+) + Φ_q(q+)ᵀ λ+ = 0,   Φ(q+) = 0,   Φ_q(q+) v+ = 0,
 
 and the consistent start: ``v0`` the projection of the given velocity onto ``Φ_q v = 0`` in the
-mass metric, ``M v̇0 + Φ_qᵀ λ0 = -r(q0, v0, 0)``, ``Φ_q v̇0 = -(Φ_q v)_q v0``.
+mass metric, ``M v̇0 + Φ_qᵀ λ0 = -r(q0, v0, 0)``, ``Φ_q v̇0 = -(Φ_q v)_q v0``.  Also: the restart
+after a load jump tends to the consistent accelerations (first order in h), and the momentum
+projection keeps a free rigid triangle's momentum exact (conserved, or p0 + F t under a constant
+force).
 """
 
 import numpy as np
@@ -102,3 +105,106 @@ def test_each_step_satisfies_the_scheme(rho_inf):
         assert ga.last_info.iterations >= 1  # the stop rule: the last correction below the tolerance (|q| < 1 m)
         assert ga.last_info.correction <= ga.tolerance * max(1.0, np.abs(new.q).max())
         st = new
+
+
+def test_a_load_jump_restarts_with_the_consistent_accelerations():
+    # GeneralizedAlpha.restart: for a mode the step resolves, the shifted accelerations tend to the
+    # consistent ones of the new load on the constraint manifold; the step's matrix holds the damping
+    # as γ h C next to M, so they differ by O(h C / M), and by O(β h² K / M)
+    system = DampedPendulum()
+    q0 = LEN * np.array([np.sin(0.7), -np.cos(0.7)])
+    errors = []
+    for h in (1e-4, 1e-5):
+        ga = GeneralizedAlpha(system, rho_inf=0.6, tolerance=1e-13, max_iterations=30)
+        st = ga.initial_state(0.0, q0, 0.5 * np.array([np.cos(0.7), np.sin(0.7)]), 0.0)
+        assert ga.restart(st, 0.0, 0.0, h) is st  # no jump: the same state
+        jumped = ga.restart(st, 0.0, 2.0, h)
+        consistent = ga.initial_state(0.0, st.q, st.v, 2.0)
+        assert jumped.q is st.q and jumped.v is st.v and jumped.t == st.t
+        np.testing.assert_allclose(jumped.a - st.a, jumped.dv - st.dv, rtol=0, atol=1e-12)  # a shifts with dv
+        error = np.abs(jumped.dv - consistent.dv).max() / np.abs(consistent.dv).max()
+        assert error < h * DAMPING / M_P
+        np.testing.assert_allclose(jumped.lam, consistent.lam, rtol=h * DAMPING / M_P)
+        errors.append(error)
+    assert 8 < errors[0] / errors[1] < 12  # first order in h
+
+
+MASSES = np.array([1.5, 0.5, 0.9])
+PAIRS = ((0, 1), (1, 2), (2, 0))
+
+
+class Triangle:
+    """Three point masses held by three massless rods, free in space (a rigid body with a regular
+    locked inertia), with the momentum protocol (rigid motions, momentum, external rate); input
+    ``u``: a force (3,) on the first mass."""
+
+    n_q, n_c = 9, 3
+    masses = np.repeat(MASSES, 3)
+
+    def __init__(self, q0):
+        self.lengths2 = np.array([np.sum((q0[3 * i:3 * i + 3] - q0[3 * j:3 * j + 3]) ** 2) for i, j in PAIRS])
+
+    def residual(self, q, v, dv, u):
+        return self.masses * dv - np.concatenate([u, np.zeros(6)])
+
+    def constraint(self, q):
+        x = q.reshape(3, 3)
+        return np.array([np.sum((x[i] - x[j]) ** 2) for i, j in PAIRS]) - self.lengths2
+
+    def _rows(self, x):
+        J = np.zeros((3, 9))
+        for r, (i, j) in enumerate(PAIRS):
+            J[r, 3 * i:3 * i + 3], J[r, 3 * j:3 * j + 3] = 2 * (x[i] - x[j]), -2 * (x[i] - x[j])
+        return J
+
+    def constraint_jacobian(self, q):
+        return sp.csr_matrix(self._rows(q.reshape(3, 3)))
+
+    def constraint_terms(self, q):
+        return self.constraint(q), self.constraint_jacobian(q)
+
+    def iteration_matrices(self, q, v, dv, lam, u):
+        K = np.zeros((9, 9))
+        for r, (i, j) in enumerate(PAIRS):  # ∂(Φ_qᵀ λ)/∂q of λ_r |x_i - x_j|²
+            for a, b, sign in ((i, i, 1), (j, j, 1), (i, j, -1), (j, i, -1)):
+                K[3 * a:3 * a + 3, 3 * b:3 * b + 3] += sign * 2.0 * lam[r] * np.eye(3)
+        return sp.diags(self.masses, format="csr"), sp.csr_matrix((9, 9)), sp.csr_matrix(K)
+
+    def constraint_velocity_jacobian(self, q, v):
+        return sp.csr_matrix(self._rows(v.reshape(3, 3)))  # Φ_q is linear in q
+
+    def rigid_velocity_basis(self, q):
+        basis = np.zeros((9, 6))
+        for k in range(3):
+            x, y, z = q[3 * k:3 * k + 3]
+            basis[3 * k:3 * k + 3, :3] = np.eye(3)
+            basis[3 * k:3 * k + 3, 3:] = -np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])  # δΩ x r
+        return basis
+
+    def momentum_vector(self, q, v):
+        p = (self.masses * v).reshape(v.shape[:-1] + (3, 3))
+        return np.concatenate([p.sum(-2), np.cross(q.reshape(3, 3), p).sum(-2)], axis=-1)
+
+    def external_momentum_rate(self, q, u):
+        return np.concatenate([u, np.cross(q[:3], u)])
+
+
+def test_the_momentum_projection_keeps_momentum_exact():
+    # free: linear and angular momentum conserved to round-off; under a constant force F on one mass
+    # the linear momentum is p0 + F t exactly (the recurrences integrate a constant rate exactly)
+    q0 = np.array([0.1, 0.2, 0.3, 0.8, 0.2, 0.3, 0.3, 0.7, 0.1])
+    v0 = np.array([0.3, 1.0, -0.2, -0.1, -1.5, 0.8, 0.5, 0.2, -0.4])
+    system = Triangle(q0)
+    for force in (np.zeros(3), np.array([0.4, -0.2, 0.1])):
+        ga = GeneralizedAlpha(system, rho_inf=0.8, tolerance=1e-12, max_iterations=30)
+        st = ga.initial_state(0.0, q0, v0, force)
+        p0 = system.momentum_vector(st.q, st.v)
+        h = 0.01
+        for k in range(1, 51):
+            st = ga.step(st, h, force, t_new=k * h)
+            p = system.momentum_vector(st.q, st.v)
+            np.testing.assert_allclose(p[:3], p0[:3] + force * st.t, rtol=0, atol=1e-13)
+            if not force.any():
+                np.testing.assert_allclose(p[3:], p0[3:], rtol=0, atol=1e-13)
+            assert np.abs(system.constraint(st.q)).max() < 1e-10
+            assert np.abs(system.constraint_jacobian(st.q) @ st.v).max() < 1e-9
