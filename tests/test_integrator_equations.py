@@ -23,33 +23,21 @@ import scipy.sparse as sp
 
 from cmsr_fmu.integrator import GAParameters, GeneralizedAlpha
 
-M_P, LEN, GRAV, DAMPING = 1.3, 0.8, 9.81, 0.4
+from .test_integrator import GRAV, LEN, M_P, Pendulum
+
+DAMPING = 0.4
 
 
-class DampedPendulum:
-    """Point mass on a massless rod with a linear damper, Cartesian coordinates, Φ = x² + y² - L²;
-    input ``u``: a horizontal force."""
-
-    n_q, n_c = 2, 1
+class DampedPendulum(Pendulum):
+    """test_integrator's Cartesian pendulum (Φ = x² + y² - L², input ``u``: a horizontal force) with
+    a linear damper ``DAMPING v`` on the mass."""
 
     def residual(self, q, v, dv, u):
-        return M_P * dv + DAMPING * v - np.array([u, -M_P * GRAV])
-
-    def constraint(self, q):
-        return np.array([q @ q - LEN**2])
-
-    def constraint_jacobian(self, q):
-        return sp.csr_matrix(2.0 * q[None, :])
-
-    def constraint_terms(self, q):
-        return self.constraint(q), self.constraint_jacobian(q)
+        return super().residual(q, v, dv, u) + DAMPING * v
 
     def iteration_matrices(self, q, v, dv, lam, u):
-        eye = sp.identity(2, format="csr")
-        return eye * M_P, eye * DAMPING, eye * 2.0 * lam[0]
-
-    def constraint_velocity_jacobian(self, q, v):
-        return sp.csr_matrix(2.0 * v[None, :])
+        M, _, K = super().iteration_matrices(q, v, dv, lam, u)
+        return M, sp.identity(2, format="csr") * DAMPING, K
 
 
 @pytest.mark.parametrize(("rho_inf", "alpha_m", "alpha_f", "gamma", "beta"), [

@@ -127,6 +127,17 @@ def cables(q, v, dv, p, out):
 
 
 @njit(cache=True, error_model="numpy")
+def add_cable_lengths(q, dofs, holes, cable_of_segment, out):
+    """``out[c] += |p_k+1 - p_k|`` over the segments of every cable (system.cable_lengths)."""
+    local = np.empty(14)
+    for s in range(dofs.shape[0]):
+        for i in range(14):
+            local[i] = q[dofs[s, i]]
+        d0, d1, d2 = _segment_vector(local, holes[s, 0], holes[s, 1], holes[s, 2])
+        out[cable_of_segment[s]] += np.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
+
+
+@njit(cache=True, error_model="numpy")
 def base(q, v, dv, p, out):
     """Base + arrays (model.md §4, §5; base.floating_body_residual), local ``[r0, a0, η (n)]``,
     ``p = [f (3), τ (3), M_b ((6+n)², row-major), 2ζω (n), ω² (n)]``."""
@@ -356,17 +367,6 @@ def add_block_product(rows, cols, data, x, transpose, out):
 
 
 # ----- momentum (real only: the momentum projection, docs/solver.md) ---------------------------
-@njit(cache=True, error_model="numpy")
-def add_cable_lengths(q, dofs, holes, cable_of_segment, out):
-    """``out[c] += |p_k+1 - p_k|`` over the segments of every cable (system.cable_lengths)."""
-    local = np.empty(14)
-    for s in range(dofs.shape[0]):
-        for i in range(14):
-            local[i] = q[dofs[s, i]]
-        d0, d1, d2 = _segment_vector(local, holes[s, 0], holes[s, 1], holes[s, 2])
-        out[cable_of_segment[s]] += np.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
-
-
 @njit(cache=True, error_model="numpy")
 def base_momentum(q, v, p, out):
     """Base + arrays (base.floating_body_momentum): ``A0 p_u`` and ``r0 x A0 p_u + A0 p_w`` with
