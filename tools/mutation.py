@@ -1,6 +1,6 @@
 """Mutation testing of the physics modules with mutmut (issue 17.2).
 
-    python tools/mutation.py run MODULE [MODULE ...] [--children 2] [--tests TEST_FILE ...]
+    python tools/mutation.py run MODULE [MODULE ...] [--children 2] [--tests TEST_FILE ...] [--compiled]
     python tools/mutation.py recheck MODULE --tests TEST_FILE [...] [--unchecked | --by-source]
     python tools/mutation.py report
 
@@ -20,6 +20,12 @@ What counts (issue 17.2):
   saying anything about the physics, and the FMU, CLI and documentation tests check the layers
   above.  mutmut first runs these tests unmutated and stops if one fails, so a mutant counts as
   killed only by a test that passes without it.
+- ``run --compiled`` runs the same physics tests with the compiled kernels switched on, for the
+  code of system.py and integrator.py that only the compiled path runs (the packed model, the
+  compiled Newton iteration, the compiled branches); the compiled kernels themselves
+  (cmsr_fmu/compiled/) are not mutated.  A module's entry keeps the outcomes of each path
+  (``paths``), and a mutant counts as killed when a run on either path killed it, as covered
+  (survived) when a test of either path ran it.
 - ``run --tests`` narrows the selection to a few fast test files of the module (a lean first
   pass: fewer tests can only kill fewer mutants, so its score is a lower bound); ``recheck``
   then runs more of the physics tests against the survivors alone.
@@ -60,6 +66,7 @@ PHYSICS_TESTS = (
     "tests/test_solver.py", "tests/test_dynamics.py", "tests/test_simulation.py", "tests/test_linear.py",
     "tests/test_statespace.py", "tests/test_beating.py", "tests/test_layout.py", "tests/test_constraints.py",
     "tests/test_rigid_kernels.py", "tests/test_system_lagrangian.py", "tests/test_integrator_equations.py",
+    "tests/test_integrator_on_system.py",
 )
 KILLED = ("killed", "timeout")
 BEGIN, END = "<!-- mutation:begin -->", "<!-- mutation:end -->"
@@ -69,8 +76,9 @@ def source_digest(module: str) -> str:
     return hashlib.sha256((ROOT / module).read_bytes()).hexdigest()[:12]
 
 
-def prepare(modules: list[str], tests: list[str]) -> Path:
-    """A fresh copy of the tracked files with mutmut configured for ``modules`` and ``tests``."""
+def prepare(modules: list[str], tests: list[str], path: str) -> Path:
+    """A fresh copy of the tracked files with mutmut configured for ``modules`` and ``tests`` on
+    kernel ``path`` (``reference`` or ``compiled``)."""
     if SCRATCH.exists():
         shutil.rmtree(SCRATCH)
     files = subprocess.run(["git", "ls-files"], cwd=ROOT, check=True, capture_output=True, text=True).stdout.split()
@@ -85,13 +93,21 @@ def prepare(modules: list[str], tests: list[str]) -> Path:
     }
     with (SCRATCH / "pyproject.toml").open("a") as f:
         f.write("\n[tool.mutmut]\n" + "".join(f"{k} = {json.dumps(v)}\n" for k, v in config.items()))
+    (SCRATCH / "kernel-path").write_text(path)
     return SCRATCH
 
 
-def environment() -> dict[str, str]:
-    """The reference kernels, one thread, and a private user cache (compiled code, plate modes)."""
+def scratch_path() -> str:
+    """The kernel path (``reference`` or ``compiled``) of the run in :data:`SCRATCH`."""
+    marker = SCRATCH / "kernel-path"
+    return marker.read_text().strip() if marker.is_file() else "reference"
+
+
+def environment(path: str = "reference") -> dict[str, str]:
+    """The kernels of ``path``, one thread, and a private user cache (compiled code, plate modes)."""
     cache = SCRATCH / "cache"
-    env = {**os.environ, "CMSR_FMU_COMPILED": "0", "OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1",
+    env = {**os.environ, "CMSR_FMU_COMPILED": "1" if path == "compiled" else "0",
+           "OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1",
            "XDG_CACHE_HOME": str(cache), "CMSR_FMU_CACHE": str(cache / "cmsr-fmu")}
     env.pop("MUTANT_UNDER_TEST", None)
     return env
@@ -125,19 +141,19 @@ def changed_lines(function_diff: str) -> str:
                      if ln.startswith(("+", "-")) and not ln.startswith(("+++", "---")))
 
 
-def run(modules: list[str], children: int, tests: list[str]) -> None:
-    """One mutmut run over ``modules`` with ``tests`` (the test statistics are collected once);
-    the outcomes of each module replace its previous entry in :data:`RESULTS`."""
+def run(modules: list[str], children: int, tests: list[str], path: str = "reference") -> None:
+    """One mutmut run over ``modules`` with ``tests`` on kernel ``path`` (the test statistics are
+    collected once); the outcomes of each module replace that path's previous ones in :data:`RESULTS`."""
     unknown = [m for m in modules if m not in MODULES]
     if unknown:
         raise SystemExit(f"{', '.join(unknown)}: not under mutation testing (one of {', '.join(MODULES)})")
     outside = [t for t in tests if t not in PHYSICS_TESTS]
     if outside:
         raise SystemExit(f"{', '.join(outside)}: not among the physics tests (PHYSICS_TESTS)")
-    scratch = prepare(modules, tests)
-    env = environment()
+    scratch = prepare(modules, tests, path)
+    env = environment(path)
     start = time.time()
-    print(f"[mutation] {', '.join(modules)}: mutmut run in {scratch}", flush=True)
+    print(f"[mutation] {', '.join(modules)}: mutmut run in {scratch} ({path} kernels)", flush=True)
     code = subprocess.run([sys.executable, "-m", "mutmut", "run", "--max-children", str(children)], cwd=scratch,
                           env=env).returncode
     if code != 0:
@@ -151,22 +167,66 @@ def run_tests() -> list[str]:
     return list(config["tool"]["mutmut"]["pytest_add_cli_args_test_selection"])
 
 
+# the merged status of a mutant over the kernel paths: the first of these that a path reports
+_PRECEDENCE = ("killed", "timeout", "survived", "no tests", "not checked")
+
+
+def _paths(entry: dict) -> dict:
+    """The per-path runs of a module's entry (an entry from before ``paths`` was one reference run)."""
+    if "paths" not in entry:
+        entry["paths"] = {"reference": {k: entry[k] for k in ("date", "commit", "run_wall_s", "tests", "outcomes")}}
+    return entry["paths"]
+
+
+def _merge(entry: dict) -> None:
+    """The entry's ``outcomes``, ``date``, ``commit`` and ``tests`` over its kernel paths."""
+    paths = _paths(entry)
+    names = sorted({m for run in paths.values() for m in run["outcomes"]})
+    entry["outcomes"] = {m: min((run["outcomes"].get(m, "not checked") for run in paths.values()),
+                                key=_PRECEDENCE.index) for m in names}
+    latest = max(paths.values(), key=lambda run: run["date"])
+    entry.update(date=latest["date"], commit=latest["commit"],
+                 tests=sorted({t for run in paths.values() for t in run["tests"]}))
+
+
 def collect(modules: list[str], wall: float | None = None) -> None:
     """Store the outcomes of ``modules`` from the mutated copy of the last run (also of a run
-    stopped early: its unchecked mutants are stored as "not checked")."""
+    stopped early: its unchecked mutants are stored as "not checked"), as its kernel path's
+    outcomes; those of the other path are kept while the module's source is unchanged."""
     results = json.loads(RESULTS.read_text()) if RESULTS.is_file() else {}
     commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, check=True, capture_output=True,
                             text=True).stdout.strip()
+    path = scratch_path()
     for module in modules:
         status = outcomes(SCRATCH, module)
-        listed = shown(SCRATCH, [m for m, s in status.items() if s not in KILLED + ("not checked", "no tests")])
-        results[module] = {
-            "date": time.strftime("%Y-%m-%d"), "commit": commit, "source_sha256": source_digest(module),
-            "run_wall_s": wall, "tests": run_tests(), "outcomes": status,
-            "diffs": {m: changed_lines(d) for m, d in listed.items()},  # "no tests": listed by function
-        }
-        print(f"[mutation] {module}: {dict(Counter(status.values()))}", flush=True)
+        entry = results.get(module)
+        if entry is None or entry["source_sha256"] != source_digest(module):
+            entry = {"source_sha256": source_digest(module), "paths": {}}
+        else:
+            _paths(entry)
+        entry["paths"][path] = {"date": time.strftime("%Y-%m-%d"), "commit": commit, "run_wall_s": wall,
+                                "tests": run_tests(), "outcomes": status}
+        _merge(entry)
+        entry["rechecked"] = {m: t for m, t in entry.get("rechecked", {}).items()  # kills a new run keeps
+                              if entry["outcomes"][m] in KILLED}
+        listed = shown(SCRATCH, [m for m, s in entry["outcomes"].items()
+                                 if s not in KILLED + ("not checked", "no tests")])
+        entry["diffs"] = {m: changed_lines(d) for m, d in listed.items()}  # "no tests": listed by function
+        results[module] = entry
+        print(f"[mutation] {module} ({path} kernels): {dict(Counter(status.values()))}; over both paths: "
+              f"{dict(Counter(entry['outcomes'].values()))}", flush=True)
     RESULTS.write_text(json.dumps(results, indent=1, sort_keys=True) + "\n")
+
+
+def _record_kill(results: dict, entry: dict, name: str, outcome: str, tests: list[str]) -> None:
+    """A recheck killed mutant ``name``: stored under the scratch's kernel path, merged, saved."""
+    _paths(entry).setdefault(scratch_path(), {"date": time.strftime("%Y-%m-%d"), "commit": "", "run_wall_s": None,
+                                              "tests": [], "outcomes": {}})["outcomes"][name] = outcome
+    _merge(entry)
+    entry["diffs"].pop(name, None)
+    entry.setdefault("rechecked", {})[name] = list(tests)
+    RESULTS.write_text(json.dumps(results, indent=1, sort_keys=True) + "\n")  # a stopped recheck keeps it
+    print(f"[mutation] {outcome} {name}", flush=True)
 
 
 def recheck(module: str, tests: list[str], unchecked: bool = False) -> None:
@@ -183,14 +243,13 @@ def recheck(module: str, tests: list[str], unchecked: bool = False) -> None:
     if not (mutants_dir / f"{module}.meta").is_file():
         raise SystemExit(f"{mutants_dir} does not hold the run of {module}: run it again")
     shutil.copytree(ROOT / "tests", mutants_dir / "tests", dirs_exist_ok=True)
-    env = environment()
+    env = environment(scratch_path())
     command = [sys.executable, "-m", "pytest", "-x", "-q", "-n", "0", "-p", "no:cacheprovider", "-m", "not slow",
                *tests]
     start = time.perf_counter()
     if subprocess.run(command, cwd=mutants_dir, env=env, capture_output=True).returncode != 0:
         raise SystemExit(f"{', '.join(tests)} fail without a mutant: fix them first")
     limit = max(60.0, 10.0 * (time.perf_counter() - start))  # as mutmut: a mutant that hangs the tests is caught
-    rechecked = entry.setdefault("rechecked", {})
     for name, status in list(entry["outcomes"].items()):
         if status in KILLED or (status == "not checked" and not unchecked):
             continue
@@ -201,11 +260,7 @@ def recheck(module: str, tests: list[str], unchecked: bool = False) -> None:
         except subprocess.TimeoutExpired:
             outcome = "timeout"
         if outcome is not None:
-            entry["outcomes"][name] = outcome
-            entry["diffs"].pop(name, None)
-            rechecked[name] = list(tests)
-            RESULTS.write_text(json.dumps(results, indent=1, sort_keys=True) + "\n")  # a stopped recheck keeps it
-            print(f"[mutation] {outcome} {name}", flush=True)
+            _record_kill(results, entry, name, outcome, tests)
 
 
 def _mutated_source(source: str, shown: str) -> str:
@@ -244,7 +299,7 @@ def recheck_by_source(module: str, tests: list[str]) -> None:
                                text=True).stdout.split():
         (copy / name).parent.mkdir(parents=True, exist_ok=True)
         shutil.copy2(ROOT / name, copy / name)
-    env = {**environment(), "PYTHONPATH": str(copy), "PYTHONDONTWRITEBYTECODE": "1"}
+    env = {**environment(scratch_path()), "PYTHONPATH": str(copy), "PYTHONDONTWRITEBYTECODE": "1"}
     where = subprocess.run([sys.executable, "-c", "import cmsr_fmu; print(cmsr_fmu.__file__)"], cwd=copy, env=env,
                            check=True, capture_output=True, text=True).stdout.strip()
     if not Path(where).is_relative_to(copy):
@@ -256,7 +311,6 @@ def recheck_by_source(module: str, tests: list[str]) -> None:
         raise SystemExit(f"{', '.join(tests)} fail without a mutant: fix them first")
     limit = max(60.0, 10.0 * (time.perf_counter() - start))
     target, original = copy / module, (copy / module).read_text()
-    rechecked = entry.setdefault("rechecked", {})
     survivors = shown(SCRATCH, [m for m, s in entry["outcomes"].items() if s not in KILLED + ("not checked",)])
     for name, function_diff in survivors.items():
         target.write_text(_mutated_source(original, function_diff))
@@ -268,11 +322,7 @@ def recheck_by_source(module: str, tests: list[str]) -> None:
         finally:
             target.write_text(original)
         if outcome is not None:
-            entry["outcomes"][name] = outcome
-            entry["diffs"].pop(name, None)
-            rechecked[name] = [*tests, "(applied to the source)"]
-            RESULTS.write_text(json.dumps(results, indent=1, sort_keys=True) + "\n")
-            print(f"[mutation] {outcome} {name} (applied to the source)", flush=True)
+            _record_kill(results, entry, name, outcome, [*tests, "(applied to the source)"])
 
 
 def reasons() -> dict[str, str]:
@@ -332,13 +382,16 @@ def _function(mutant: str) -> str:
 
 
 def _test_files(entry: dict) -> str:
-    """The run's test files, and those a recheck added."""
-    names = list(entry["tests"])
-    names += sorted({t for tests in entry.get("rechecked", {}).values() for t in tests if t.endswith(".py")}
-                    - set(names))
-    if set(names) >= set(PHYSICS_TESTS):
-        return "all physics tests"
-    return ", ".join(f"`{Path(t).stem}`" for t in names)
+    """The runs' test files per kernel path, and those a recheck added."""
+    def listed(names):
+        return "all physics tests" if set(names) >= set(PHYSICS_TESTS) else ", ".join(
+            f"`{Path(t).stem}`" for t in names)
+
+    runs = _paths(entry)
+    text = "; ".join(f"{path}: {listed(run['tests'])}" for path, run in sorted(runs.items()))
+    added = sorted({t for tests in entry.get("rechecked", {}).values() for t in tests if t.endswith(".py")}
+                   - {t for run in runs.values() for t in run["tests"]})
+    return text + (f"; rechecked with {listed(added)}" if added else "")
 
 
 def report() -> None:
@@ -355,6 +408,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--children", type=int, default=os.cpu_count() or 2, help="parallel mutants (default: cores)")
     p.add_argument("--tests", nargs="+", default=list(PHYSICS_TESTS), metavar="TEST_FILE",
                    help="a subset of the physics tests (default: all of them)")
+    p.add_argument("--compiled", action="store_true",
+                   help="run the tests with the compiled kernels on (for the compiled path's code)")
     p = sub.add_parser("collect", help="store the outcomes of the last (or a stopped) run")
     p.add_argument("modules", nargs="+", metavar="MODULE")
     p = sub.add_parser("recheck", help="run new tests against the mutants a stored run did not kill")
@@ -368,7 +423,7 @@ def main(argv: list[str] | None = None) -> int:
     sub.add_parser("report", help="render docs/testing.md from the stored outcomes")
     args = ap.parse_args(argv)
     if args.command == "run":
-        run(args.modules, args.children, args.tests)
+        run(args.modules, args.children, args.tests, "compiled" if args.compiled else "reference")
     elif args.command == "collect":
         collect(args.modules)
     elif args.command == "recheck":

@@ -1,0 +1,203 @@
+"""The generalized-α integrator on the assembled system (model.md §10 over §3-§9): the Newton
+matrix and the returned steps against the equations that define them, on the two small models of
+test_system_lagrangian (a free base with one array and one cable-driven arm; a clamped cantilever).
+The tests run on whichever path the environment selects (the compiled Newton iteration by
+default, the reference numpy iteration with ``CMSR_FMU_COMPILED=0``); both must pass them.
+
+References, none of them the integrator's code:
+
+- the Newton matrix is the Jacobian of the step's scaled GGL equations in the unknowns
+  ``x = [q, β h² λ, μ, w]`` (module docstring of integrator.py), with ``a+ = (q - q̂ - w)/(β h²)``,
+  ``v+ = v̂ + γ h a+`` and ``(1 - α_f) v̇+ = (1 - α_m) a+ + α_m a - α_f v̇``::
+
+      F = [β h² r(q, v+, v̇+) + Φ_q(q)ᵀ β h² λ,  Φ(q),  Φ_q(q) v+ / γ',  w - Φ_q(q)ᵀ μ],
+
+  at ``μ = 0`` (where the curvature term ``∂(Φ_qᵀ μ)/∂q`` the matrix leaves out vanishes), by
+  central differences of the system's residual and constraints (themselves checked against the
+  Lagrangian structure in test_system_lagrangian);
+- every step satisfies the scheme's recurrences, the dynamics with the multipliers, ``Φ = 0`` and
+  ``Φ_q v = 0``, and its position update differs from the generalized-α one by a vector in the range
+  of ``Φ_q(q+)ᵀ`` (the GGL correction);
+- on the free base, cable tensions are internal forces: linear and angular momentum are conserved
+  (the momentum projection restores them exactly, so the velocity recurrence holds up to a rigid
+  motion field).
+"""
+
+import numpy as np
+import pytest
+
+from cmsr_fmu import config
+from cmsr_fmu.integrator import GeneralizedAlpha, NewtonDivergence, StepInfo
+from cmsr_fmu.system import CMSRSystem
+
+from .conftest import MODELS
+from .test_system_lagrangian import CASES, derivative
+
+H = 1e-3
+
+
+@pytest.fixture(scope="module", params=list(CASES))
+def system(request):
+    model, overrides = CASES[request.param]
+    return CMSRSystem(config.load(MODELS / model, overrides))
+
+
+@pytest.fixture(scope="module")
+def free_base():
+    """The free-base model, whose steps converge in a few modified-Newton iterations (4 at H)."""
+    model, overrides = CASES["free base, one array, one arm with cables"]
+    return CMSRSystem(config.load(MODELS / model, overrides))
+
+
+def pulled(s):
+    """Inputs with every cable pulled (internal forces only)."""
+    return s.make_inputs(tensions=np.linspace(0.5, 2.0, s.n_arms * s.cfg.cables_per_arm).reshape(s.n_arms, -1))
+
+
+def moving_state(s, ga, u):
+    """A consistent initial state with the configured base and tip velocities."""
+    q0 = s.initial_positions()
+    return ga.initial_state(0.0, q0, s.initial_velocities(q0), u)
+
+
+def integrator(s, rho_inf=0.6, tolerance=1e-12):
+    return GeneralizedAlpha(s, rho_inf=rho_inf, tolerance=tolerance, max_iterations=30)
+
+
+def test_newton_matrix_is_the_jacobian_of_the_step_equations(system):
+    s = system
+    ga = integrator(s)
+    p = ga.par
+    u = pulled(s)
+    st = moving_state(s, ga, u)
+    rng = np.random.default_rng(7)
+    n_q, n_c = s.n_q, s.n_c
+    bh2, gamma_p = p.beta * H * H, p.gamma / (p.beta * H)
+    q_hat = st.q + H * st.v + H * H * (0.5 - p.beta) * st.a
+    v_hat = st.v + H * (1.0 - p.gamma) * st.a
+
+    def velocities(q, w):
+        a1 = (q - q_hat - w) / bh2
+        dv = ((1.0 - p.alpha_m) * a1 + p.alpha_m * st.a - p.alpha_f * st.dv) / (1.0 - p.alpha_f)
+        return v_hat + H * p.gamma * a1, dv
+
+    def equations(x):
+        q, scaled_lam, mu, w = np.split(x, np.cumsum([n_q, n_c, n_c]))
+        v, dv = velocities(q, w)
+        Pq = s.constraint_jacobian(q)
+        return np.concatenate([bh2 * s.residual(q, v, dv, u) + Pq.T @ scaled_lam, s.constraint(q),
+                               Pq @ v / gamma_p, w - Pq.T @ mu])
+
+    q = st.q + 1e-4 * rng.standard_normal(n_q)  # an iterate off the predictor and off the manifold
+    lam = st.lam + rng.standard_normal(n_c)
+    v, dv = velocities(q, np.zeros(n_q))
+    coefficients = ((1.0 - p.alpha_m) / (1.0 - p.alpha_f), p.gamma * H, bh2, gamma_p)
+    S, damping_mass = ga._newton_matrix_from_blocks(s.iteration_blocks(q, v, dv, lam, u), *coefficients)
+    x = np.concatenate([q, bh2 * lam, np.zeros(n_c), np.zeros(n_q)])
+    reference = derivative(equations, x, 1e-7)
+    err = np.abs(S.toarray() - reference).max()
+    # central differences of step 1e-7 on entries up to ~1e3: truncation ~1e-11, round-off ~1e-8
+    assert err <= 1e-7 * np.abs(reference).max(), f"Newton matrix vs ∂F/∂x: {err:.3e}"
+    block = reference[:n_q, :n_q] - bh2 * derivative(lambda y: s.residual(y, v, dv, u)
+                                                     + s.constraint_jacobian(y).T @ lam, q, 1e-7)
+    np.testing.assert_allclose(damping_mass.toarray(), block, rtol=0, atol=1e-7 * np.abs(reference).max())
+
+
+@pytest.mark.parametrize("rho_inf", [0.0, 0.9])
+def test_each_step_satisfies_the_scheme(system, rho_inf):
+    s = system
+    ga = integrator(s, rho_inf)
+    p = ga.par
+    u = pulled(s)
+    st = moving_state(s, ga, u)
+    basis = s.rigid_velocity_basis(st.q)
+    p0 = None if basis is None else s.momentum_vector(st.q, st.v)
+    for k in range(1, 9):
+        new = ga.step(st, H, u, t_new=k * H)
+        assert new.t == k * H
+        np.testing.assert_allclose((1 - p.alpha_m) * new.a + p.alpha_m * st.a,
+                                   (1 - p.alpha_f) * new.dv + p.alpha_f * st.dv, rtol=0,
+                                   atol=1e-12 * np.abs(new.dv).max())
+        recurrence = new.v - (st.v + H * (1 - p.gamma) * st.a + H * p.gamma * new.a)
+        if basis is not None:  # the momentum projection adds a rigid motion field
+            R = s.rigid_velocity_basis(new.q)
+            recurrence -= R @ np.linalg.lstsq(R, recurrence, rcond=None)[0]
+            np.testing.assert_allclose(s.momentum_vector(new.q, new.v), p0, rtol=0, atol=1e-12 * np.abs(p0).max())
+        assert np.abs(recurrence).max() <= 1e-10 * np.abs(new.v).max()
+        Pq = s.constraint_jacobian(new.q)
+        gap = new.q - (st.q + H * st.v + H * H * (0.5 - p.beta) * st.a + H * H * p.beta * new.a)
+        mu = np.linalg.lstsq(Pq.T.toarray(), gap, rcond=None)[0]
+        assert np.abs(gap - Pq.T @ mu).max() <= 1e-10 * H * np.abs(new.v).max()  # the GGL correction only
+        forces = s.residual(new.q, new.v, new.dv, u)
+        inertia = np.abs(s.iteration_matrices(new.q, new.v, new.dv, new.lam, u)[0] @ new.dv).max()
+        assert np.abs(forces + Pq.T @ new.lam).max() <= 1e-6 * max(inertia, np.abs(Pq.T @ new.lam).max())
+        assert np.abs(s.constraint(new.q)).max() <= ga.constraint_tolerance
+        assert np.abs(Pq @ new.v).max() <= 1e-9 * np.abs(new.v).max()
+        assert ga.last_info.correction <= ga.tolerance * max(1.0, np.abs(new.q).max())
+        st = new
+
+
+def test_the_factorization_is_kept_and_re_formed_as_documented(free_base):
+    # GeneralizedAlpha's docstring: the factorized matrix is kept across iterations and steps, and
+    # re-formed when the step size changes, after a step that needed more than refresh_after
+    # iterations, and when an iteration contracts by less than contraction_limit
+    s = free_base
+    ga = integrator(s)
+    u = pulled(s)
+    st = moving_state(s, ga, u)
+    assert ga.jacobian_point is None  # the initial state forms no Newton matrix
+    st = ga.step(st, H, u)
+    assert ga.last_info.refactorizations == 1 and ga.jacobian_point[4] == H
+    point = ga.jacobian_point
+    for _ in range(3):
+        st = ga.step(st, H, u)
+        assert ga.last_info.refactorizations == 0 and ga.jacobian_point is point
+        assert ga.last_info.iterations <= ga.refresh_after
+    st = ga.step(st, 0.5 * H, u)  # a new step size: a new matrix at the first iterate
+    assert ga.last_info.refactorizations >= 1 and ga.jacobian_point[4] == 0.5 * H
+    for iterations, expected in ((ga.refresh_after, 0), (ga.refresh_after + 1, 1)):
+        ga.step(st, 0.5 * H, u)  # a matrix for this step size, formed at a nearby point
+        ga.last_info = StepInfo(iterations=iterations)  # as after a slow step
+        ga.step(st, 0.5 * H, u)
+        assert ga.last_info.refactorizations == expected, iterations
+    # a matrix formed far from the iterate contracts slowly: it is re-formed within the step
+    near = ga.jacobian_point
+    ga.restore_jacobian((near[0], near[1], near[2], 1e6 * (near[3] + 1.0), near[4], near[5]))  # huge λ
+    ga.last_info = StepInfo(iterations=1)
+    ga.step(st, 0.5 * H, u)
+    assert 1 <= ga.last_info.refactorizations < ga.last_info.iterations  # re-formed, not a full-Newton retry
+    assert np.abs(ga.jacobian_point[3]).max() < 1e-3 * np.abs(1e6 * (near[3] + 1.0)).max()
+
+
+def test_a_stalled_modified_iteration_is_retried_with_full_newton(free_base):
+    # the iteration limit too low for modified Newton on a bad matrix, enough for full Newton
+    s = free_base
+    u = pulled(s)
+    ga = integrator(s)
+    st = moving_state(s, ga, u)
+    reference = ga.step(st, H, u)
+    full_newton_iterations = ga.last_info.iterations
+    ga = GeneralizedAlpha(s, rho_inf=0.6, tolerance=1e-12, max_iterations=full_newton_iterations)
+    st = moving_state(s, ga, u)
+    ga.step(st, H, u)
+    point = ga.jacobian_point
+    ga.restore_jacobian((point[0], point[1], point[2], 1e6 * (point[3] + 1.0), point[4], point[5]))
+    ga.contraction_limit = np.inf  # the modified iteration keeps the bad matrix until it fails
+    new = ga.step(st, H, u)
+    np.testing.assert_allclose(new.q, reference.q, rtol=0, atol=1e-10)
+    assert ga.last_info.refactorizations == ga.last_info.iterations  # full Newton: one per iteration
+
+
+def test_divergence_names_the_step_and_leaves_the_matrix_to_be_re_formed(system):
+    s = system
+    ga = integrator(s)
+    u = pulled(s)
+    st = moving_state(s, ga, u)
+    bad = s.make_inputs(tensions=np.full((s.n_arms, s.cfg.cables_per_arm), np.nan),
+                        base_force=np.full(3, np.nan))
+    with pytest.raises(NewtonDivergence, match=r"t = 0\.25 s") as info:
+        ga.step(st, H, bad, t_new=0.25)
+    assert info.value.time == 0.25
+    assert ga._lu is None  # the next step forms a fresh matrix
+    new = ga.step(st, H, u)
+    assert ga.last_info.refactorizations >= 1 and np.all(np.isfinite(new.q))
