@@ -32,6 +32,9 @@ CASES = {
     "free base, one array, one arm with cables": ("paper_case.toml", {"array.count": 1, "arm.count": 1,
                                                                        "arm.modules": 2, "arm.cables_per_module": 3}),
     "cantilever arm": ("cantilever_arm.toml", {}),
+    "two arms, two arrays, coarse": ("paper_case.toml", {"arm.disks_per_module": 1, "array.elements_span": 4,
+                                                         "array.elements_chord": 2, "array.n_modes": 3,
+                                                         "arm.initial_velocity_pattern": "opposite"}),
 }
 
 
@@ -129,6 +132,11 @@ def test_tangents_are_the_derivatives_of_the_residual(system):
     assert_matches(phi, s.constraint(q), "constraint_terms Φ")
     assert_matches(operator @ v, s.constraint_jacobian(q) @ v, "constraint_terms Φ_q v")
     assert_matches(operator.T @ lam, s.constraint_jacobian(q).T @ lam, "constraint_terms Φ_qᵀ λ")
+    columns, multipliers = np.column_stack([v, -2.0 * dv, q]), np.column_stack([lam, 3.0 * lam[::-1]])
+    assert_matches(operator @ columns, s.constraint_jacobian(q) @ columns, "constraint_terms Φ_q [v, ...]")
+    assert_matches(operator.T @ multipliers, s.constraint_jacobian(q).T @ multipliers,
+                   "constraint_terms Φ_qᵀ [λ, ...]")
+    assert_matches(operator.T.toarray(), s.constraint_jacobian(q).toarray().T, "constraint_terms (Φ_q)ᵀ")
 
 
 def test_rigid_motions_momentum_and_load_rates(system):

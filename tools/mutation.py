@@ -66,7 +66,7 @@ PHYSICS_TESTS = (
     "tests/test_solver.py", "tests/test_dynamics.py", "tests/test_simulation.py", "tests/test_linear.py",
     "tests/test_statespace.py", "tests/test_beating.py", "tests/test_layout.py", "tests/test_constraints.py",
     "tests/test_rigid_kernels.py", "tests/test_system_lagrangian.py", "tests/test_integrator_equations.py",
-    "tests/test_integrator_on_system.py",
+    "tests/test_integrator_on_system.py", "tests/test_system_state.py", "tests/test_integrator_failures.py",
 )
 KILLED = ("killed", "timeout")
 BEGIN, END = "<!-- mutation:begin -->", "<!-- mutation:end -->"
