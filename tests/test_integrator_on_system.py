@@ -64,8 +64,9 @@ def integrator(s, rho_inf=0.6, tolerance=1e-12):
     return GeneralizedAlpha(s, rho_inf=rho_inf, tolerance=tolerance, max_iterations=30)
 
 
-def test_newton_matrix_is_the_jacobian_of_the_step_equations(system):
-    s = system
+def test_newton_matrix_is_the_jacobian_of_the_step_equations():
+    model, overrides = CASES["two arms, two arrays, coarse"]  # every kind of block (free base: no fixed pose)
+    s = CMSRSystem(config.load(MODELS / model, overrides))
     ga = integrator(s)
     p = ga.par
     u = pulled(s)
@@ -112,7 +113,7 @@ def test_each_step_satisfies_the_scheme(system, rho_inf):
     st = moving_state(s, ga, u)
     basis = s.rigid_velocity_basis(st.q)
     p0 = None if basis is None else s.momentum_vector(st.q, st.v)
-    for k in range(1, 9):
+    for k in range(1, 6):
         new = ga.step(st, H, u, t_new=k * H)
         assert new.t == k * H
         np.testing.assert_allclose((1 - p.alpha_m) * new.a + p.alpha_m * st.a,

@@ -147,7 +147,7 @@ def run(modules: list[str], children: int, tests: list[str], path: str = "refere
     unknown = [m for m in modules if m not in MODULES]
     if unknown:
         raise SystemExit(f"{', '.join(unknown)}: not under mutation testing (one of {', '.join(MODULES)})")
-    outside = [t for t in tests if t not in PHYSICS_TESTS]
+    outside = [t for t in tests if t.split("::")[0] not in PHYSICS_TESTS]  # files, or tests in them
     if outside:
         raise SystemExit(f"{', '.join(outside)}: not among the physics tests (PHYSICS_TESTS)")
     scratch = prepare(modules, tests, path)
@@ -229,7 +229,13 @@ def _record_kill(results: dict, entry: dict, name: str, outcome: str, tests: lis
     print(f"[mutation] {outcome} {name}", flush=True)
 
 
-def recheck(module: str, tests: list[str], unchecked: bool = False) -> None:
+def _selected(name: str, functions: list[str] | None) -> bool:
+    """Mutant ``name`` is of one of ``functions`` (names as :func:`_function` gives them without the
+    module, e.g. ``CMSRSystem._build_arrays``), or no selection is given."""
+    return functions is None or _function(name)[len(name.rpartition(".x")[0]) + 1:] in functions
+
+
+def recheck(module: str, tests: list[str], unchecked: bool = False, functions: list[str] | None = None) -> None:
     """Run ``tests`` (test files added or changed since the run) against every mutant of
     ``module`` the run did not kill (with ``unchecked`` also those it did not reach), in the run's
     own mutated copy (``build/mutation``: the copy of that run, with the module's source unchanged
@@ -251,7 +257,7 @@ def recheck(module: str, tests: list[str], unchecked: bool = False) -> None:
         raise SystemExit(f"{', '.join(tests)} fail without a mutant: fix them first")
     limit = max(60.0, 10.0 * (time.perf_counter() - start))  # as mutmut: a mutant that hangs the tests is caught
     for name, status in list(entry["outcomes"].items()):
-        if status in KILLED or (status == "not checked" and not unchecked):
+        if status in KILLED or (status == "not checked" and not unchecked) or not _selected(name, functions):
             continue
         try:
             code = subprocess.run(command, cwd=mutants_dir, env={**env, "MUTANT_UNDER_TEST": name},
@@ -283,7 +289,7 @@ def _mutated_source(source: str, shown: str) -> str:
     return source
 
 
-def recheck_by_source(module: str, tests: list[str]) -> None:
+def recheck_by_source(module: str, tests: list[str], functions: list[str] | None = None) -> None:
     """Apply every mutant of ``module`` that the stored run did not kill to a plain copy of the
     source (``build/mutation-source``) and run ``tests`` on it in a fresh process.  This reaches
     what mutmut's trampolines cannot: code that runs at import (module constants built by a
@@ -311,7 +317,8 @@ def recheck_by_source(module: str, tests: list[str]) -> None:
         raise SystemExit(f"{', '.join(tests)} fail without a mutant: fix them first")
     limit = max(60.0, 10.0 * (time.perf_counter() - start))
     target, original = copy / module, (copy / module).read_text()
-    survivors = shown(SCRATCH, [m for m, s in entry["outcomes"].items() if s not in KILLED + ("not checked",)])
+    survivors = shown(SCRATCH, [m for m, s in entry["outcomes"].items()
+                                if s not in KILLED + ("not checked",) and _selected(m, functions)])
     for name, function_diff in survivors.items():
         target.write_text(_mutated_source(original, function_diff))
         try:
@@ -417,6 +424,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--tests", nargs="+", required=True, metavar="TEST_FILE")
     p.add_argument("--unchecked", action="store_true",
                    help="also run them against the mutants a stopped run did not reach")
+    p.add_argument("--functions", nargs="+", metavar="FUNCTION",
+                   help="only the mutants of these functions (e.g. CMSRSystem._build_arrays)")
     p.add_argument("--by-source", action="store_true",
                    help="apply each mutant to a plain copy of the source and test it in a fresh process "
                         "(reaches code that runs at import)")
@@ -428,9 +437,9 @@ def main(argv: list[str] | None = None) -> int:
         collect(args.modules)
     elif args.command == "recheck":
         if args.by_source:
-            recheck_by_source(args.module, args.tests)
+            recheck_by_source(args.module, args.tests, args.functions)
         else:
-            recheck(args.module, args.tests, args.unchecked)
+            recheck(args.module, args.tests, args.unchecked, args.functions)
     report()
     return 0
 
