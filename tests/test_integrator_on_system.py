@@ -202,3 +202,28 @@ def test_divergence_names_the_step_and_leaves_the_matrix_to_be_re_formed(system)
     assert ga._lu is None  # the next step forms a fresh matrix
     new = ga.step(st, H, u)
     assert ga.last_info.refactorizations >= 1 and np.all(np.isfinite(new.q))
+
+
+def test_a_restart_keeps_the_momentum_record_and_takes_the_new_external_rate(free_base):
+    # GeneralizedAlpha.restart: at a jump of the held inputs the state keeps t, q, v and the momentum
+    # p, and the momentum's recurrences restart from the new external rate; cable tensions are
+    # internal, so after a tension jump the momentum stays conserved
+    s = free_base
+    ga = integrator(s)
+    st = moving_state(s, ga, s.make_inputs())
+    st = ga.step(st, H, s.make_inputs())
+    p0 = s.momentum_vector(st.q, st.v)
+    pushed = s.make_inputs(base_force=np.array([2.0, -1.0, 0.5]), base_torque=np.array([0.0, 0.3, 0.1]))
+    jumped = ga.restart(st, s.make_inputs(), pushed, H)
+    assert jumped.q is st.q and jumped.v is st.v and jumped.t == st.t
+    rate = s.external_momentum_rate(st.q, pushed)
+    assert np.abs(rate).min() > 0
+    np.testing.assert_array_equal(jumped.momentum[0], st.momentum[0])
+    np.testing.assert_array_equal(jumped.momentum[1:], np.stack([rate, rate]))
+    assert not np.allclose(jumped.dv, st.dv)  # the accelerations take the new load
+    u = pulled(s)
+    st = ga.restart(st, s.make_inputs(), u, H)
+    np.testing.assert_array_equal(st.momentum[1:], 0.0)
+    for _ in range(3):
+        st = ga.step(st, H, u)
+        np.testing.assert_allclose(s.momentum_vector(st.q, st.v), p0, rtol=0, atol=1e-12 * np.abs(p0).max())

@@ -68,7 +68,7 @@ PHYSICS_TESTS = (
     "tests/test_rigid_kernels.py", "tests/test_system_lagrangian.py", "tests/test_integrator_equations.py",
     "tests/test_integrator_on_system.py", "tests/test_system_state.py", "tests/test_integrator_failures.py",
 )
-KILLED = ("killed", "timeout")
+KILLED = ("killed", "timeout", "crashed")
 BEGIN, END = "<!-- mutation:begin -->", "<!-- mutation:end -->"
 
 
@@ -118,7 +118,11 @@ def outcomes(scratch: Path, module: str) -> dict[str, str]:
     from mutmut.stats import status_by_exit_code
 
     meta = json.loads((scratch / "mutants" / f"{module}.meta").read_text())
-    return {name: status_by_exit_code[code] for name, code in sorted(meta["exit_code_by_key"].items())}
+
+    def status(code):  # a test process killed by SIGSEGV or SIGABRT (a compiled kernel's bad access): crashed
+        return "crashed" if code in (-11, -6) else status_by_exit_code[code]
+
+    return {name: status(code) for name, code in sorted(meta["exit_code_by_key"].items())}
 
 
 _SHOW = """import json, sys
@@ -168,7 +172,7 @@ def run_tests() -> list[str]:
 
 
 # the merged status of a mutant over the kernel paths: the first of these that a path reports
-_PRECEDENCE = ("killed", "timeout", "survived", "no tests", "not checked")
+_PRECEDENCE = (*KILLED, "suspicious", "survived", "no tests", "not checked")
 
 
 def _paths(entry: dict) -> dict:
@@ -354,7 +358,9 @@ def render(results: dict, why: dict[str, str]) -> str:
         score = f"{100.0 * killed / scored:.1f} %" if scored else "n/a"
         fresh = "yes" if r["source_sha256"] == source_digest(module) else "**no: re-run**"
         done = f"{checked}" if checked == len(status) else f"{checked} of {len(status)} (run stopped early)"
-        killed_text = f"{killed} ({counts['timeout']} by the time limit)" if counts["timeout"] else f"{killed}"
+        how = [f"{counts[k]} {what}" for k, what in (("timeout", "by the time limit"), ("crashed", "crashed the tests"))
+               if counts[k]]
+        killed_text = f"{killed} ({', '.join(how)})" if how else f"{killed}"
         rows.append(f"| `{module}` | {done} | {killed_text} | {counts['survived']} | {counts['no tests']} "
                     f"| {equivalent} | {score} | {r['date']}, {r['commit']}; current source: {fresh} "
                     f"| {_test_files(r)} |")
