@@ -21,9 +21,10 @@ import numpy as np
 import pytest
 import scipy.sparse as sp
 
-from cmsr_fmu.integrator import GAParameters, GeneralizedAlpha
+from cmsr_fmu.integrator import GAParameters, GeneralizedAlpha, _newton_matrix
 
 from .test_integrator import GRAV, LEN, M_P, Pendulum
+from .test_system_lagrangian import derivative
 
 DAMPING = 0.4
 
@@ -196,3 +197,61 @@ def test_the_momentum_projection_keeps_momentum_exact():
                 np.testing.assert_allclose(p[3:], p0[3:], rtol=0, atol=1e-13)
             assert np.abs(system.constraint(st.q)).max() < 1e-10
             assert np.abs(system.constraint_jacobian(st.q) @ st.v).max() < 1e-9
+
+
+def assert_newton_matrix_is_the_step_jacobian(s, ga, st, h, u, newton_matrix, seed=7):
+    """The iteration matrix ``newton_matrix(q, v, dv, lam, coefficients) -> (S, D)`` of a step of ``h``
+    from ``st`` is the Jacobian of the step's scaled GGL equations in ``x = [q, β h² λ, μ, w]``
+    (integrator.py's module docstring), with ``a+ = (q - q̂ - w)/(β h²)``, ``v+ = v̂ + γ h a+`` and
+    ``(1 - α_f) v̇+ = (1 - α_m) a+ + α_m a - α_f v̇``::
+
+        F = [β h² r(q, v+, v̇+) + Φ_q(q)ᵀ β h² λ,  Φ(q),  Φ_q(q) v+ / γ',  w - Φ_q(q)ᵀ μ],
+
+    at ``μ = 0``, where the curvature term ``∂(Φ_qᵀ μ)/∂q`` the matrix leaves out vanishes; ``D`` is
+    its damping-mass block ``∂F_1/∂q - β h² ∂(r + Φ_qᵀ λ)/∂q``.  Central differences of the
+    system's residual and constraints, at an iterate off the predictor and off the manifold."""
+    p = ga.par
+    n_q, n_c = s.n_q, s.n_c
+    bh2, gamma_p = p.beta * h * h, p.gamma / (p.beta * h)
+    q_hat = st.q + h * st.v + h * h * (0.5 - p.beta) * st.a
+    v_hat = st.v + h * (1.0 - p.gamma) * st.a
+
+    def velocities(q, w):
+        a1 = (q - q_hat - w) / bh2
+        dv = ((1.0 - p.alpha_m) * a1 + p.alpha_m * st.a - p.alpha_f * st.dv) / (1.0 - p.alpha_f)
+        return v_hat + h * p.gamma * a1, dv
+
+    def equations(x):
+        q, scaled_lam, mu, w = np.split(x, np.cumsum([n_q, n_c, n_c]))
+        v, dv = velocities(q, w)
+        Pq = s.constraint_jacobian(q)
+        return np.concatenate([bh2 * s.residual(q, v, dv, u) + Pq.T @ scaled_lam, s.constraint(q),
+                               Pq @ v / gamma_p, w - Pq.T @ mu])
+
+    rng = np.random.default_rng(seed)
+    q = st.q + 1e-4 * np.abs(st.q).max() * rng.standard_normal(n_q)
+    lam = st.lam + np.abs(st.lam).max() * rng.standard_normal(n_c)
+    v, dv = velocities(q, np.zeros(n_q))
+    coefficients = ((1.0 - p.alpha_m) / (1.0 - p.alpha_f), p.gamma * h, bh2, gamma_p)
+    S, damping_mass = newton_matrix(q, v, dv, lam, coefficients)
+    reference = derivative(equations, np.concatenate([q, bh2 * lam, np.zeros(n_c), np.zeros(n_q)]), 1e-7)
+    # central differences of step 1e-7 on entries up to ~1e3: truncation ~1e-11, round-off ~1e-8
+    scale = np.abs(reference).max()
+    err = np.abs(S.toarray() - reference).max()
+    assert err <= 1e-7 * scale, f"Newton matrix vs ∂F/∂x: {err:.3e} (scale {scale:.3e})"
+    block = reference[:n_q, :n_q] - bh2 * derivative(lambda y: s.residual(y, v, dv, u)
+                                                     + s.constraint_jacobian(y).T @ lam, q, 1e-7)
+    np.testing.assert_allclose(damping_mass.toarray(), block, rtol=0, atol=1e-7 * scale)
+
+
+def test_pendulum_newton_matrix_is_the_jacobian_of_the_step_equations():
+    # the sparse-matrix form of the Newton matrix, for systems without local blocks
+    system = DampedPendulum()
+    ga = GeneralizedAlpha(system, rho_inf=0.6, tolerance=1e-13, max_iterations=30)
+    u = 2.0
+    st = ga.step(ga.initial_state(0.0, LEN * np.array([np.sin(1.0), -np.cos(1.0)]), np.array([0.3, 0.2]), u), 0.01, u)
+    assert_newton_matrix_is_the_step_jacobian(
+        system, ga, st, 0.01, u,
+        lambda q, v, dv, lam, coefficients: _newton_matrix(
+            *system.iteration_matrices(q, v, dv, lam, u), system.constraint_jacobian(q),
+            system.constraint_velocity_jacobian(q, v), *coefficients))

@@ -31,7 +31,8 @@ from cmsr_fmu.integrator import GeneralizedAlpha, NewtonDivergence, StepInfo
 from cmsr_fmu.system import CMSRSystem
 
 from .conftest import MODELS
-from .test_system_lagrangian import CASES, derivative
+from .test_integrator_equations import assert_newton_matrix_is_the_step_jacobian
+from .test_system_lagrangian import CASES
 
 H = 1e-3
 
@@ -68,40 +69,11 @@ def test_newton_matrix_is_the_jacobian_of_the_step_equations():
     model, overrides = CASES["two arms, two arrays, coarse"]  # every kind of block (free base: no fixed pose)
     s = CMSRSystem(config.load(MODELS / model, overrides))
     ga = integrator(s)
-    p = ga.par
     u = pulled(s)
-    st = moving_state(s, ga, u)
-    rng = np.random.default_rng(7)
-    n_q, n_c = s.n_q, s.n_c
-    bh2, gamma_p = p.beta * H * H, p.gamma / (p.beta * H)
-    q_hat = st.q + H * st.v + H * H * (0.5 - p.beta) * st.a
-    v_hat = st.v + H * (1.0 - p.gamma) * st.a
-
-    def velocities(q, w):
-        a1 = (q - q_hat - w) / bh2
-        dv = ((1.0 - p.alpha_m) * a1 + p.alpha_m * st.a - p.alpha_f * st.dv) / (1.0 - p.alpha_f)
-        return v_hat + H * p.gamma * a1, dv
-
-    def equations(x):
-        q, scaled_lam, mu, w = np.split(x, np.cumsum([n_q, n_c, n_c]))
-        v, dv = velocities(q, w)
-        Pq = s.constraint_jacobian(q)
-        return np.concatenate([bh2 * s.residual(q, v, dv, u) + Pq.T @ scaled_lam, s.constraint(q),
-                               Pq @ v / gamma_p, w - Pq.T @ mu])
-
-    q = st.q + 1e-4 * rng.standard_normal(n_q)  # an iterate off the predictor and off the manifold
-    lam = st.lam + rng.standard_normal(n_c)
-    v, dv = velocities(q, np.zeros(n_q))
-    coefficients = ((1.0 - p.alpha_m) / (1.0 - p.alpha_f), p.gamma * H, bh2, gamma_p)
-    S, damping_mass = ga._newton_matrix_from_blocks(s.iteration_blocks(q, v, dv, lam, u), *coefficients)
-    x = np.concatenate([q, bh2 * lam, np.zeros(n_c), np.zeros(n_q)])
-    reference = derivative(equations, x, 1e-7)
-    err = np.abs(S.toarray() - reference).max()
-    # central differences of step 1e-7 on entries up to ~1e3: truncation ~1e-11, round-off ~1e-8
-    assert err <= 1e-7 * np.abs(reference).max(), f"Newton matrix vs ∂F/∂x: {err:.3e}"
-    block = reference[:n_q, :n_q] - bh2 * derivative(lambda y: s.residual(y, v, dv, u)
-                                                     + s.constraint_jacobian(y).T @ lam, q, 1e-7)
-    np.testing.assert_allclose(damping_mass.toarray(), block, rtol=0, atol=1e-7 * np.abs(reference).max())
+    assert_newton_matrix_is_the_step_jacobian(
+        s, ga, moving_state(s, ga, u), H, u,
+        lambda q, v, dv, lam, coefficients: ga._newton_matrix_from_blocks(s.iteration_blocks(q, v, dv, lam, u),
+                                                                          *coefficients))
 
 
 @pytest.mark.parametrize("rho_inf", [0.0, 0.9])

@@ -188,9 +188,7 @@ def _merge(entry: dict) -> None:
     names = sorted({m for run in paths.values() for m in run["outcomes"]})
     entry["outcomes"] = {m: min((run["outcomes"].get(m, "not checked") for run in paths.values()),
                                 key=_PRECEDENCE.index) for m in names}
-    latest = max(paths.values(), key=lambda run: run["date"])
-    entry.update(date=latest["date"], commit=latest["commit"],
-                 tests=sorted({t for run in paths.values() for t in run["tests"]}))
+    entry["tests"] = sorted({t for run in paths.values() for t in run["tests"]})
 
 
 def collect(modules: list[str], wall: float | None = None) -> None:
@@ -210,6 +208,7 @@ def collect(modules: list[str], wall: float | None = None) -> None:
             _paths(entry)
         entry["paths"][path] = {"date": time.strftime("%Y-%m-%d"), "commit": commit, "run_wall_s": wall,
                                 "tests": run_tests(), "outcomes": status}
+        entry.update(date=time.strftime("%Y-%m-%d"), commit=commit)  # of the latest run
         _merge(entry)
         entry["rechecked"] = {m: t for m, t in entry.get("rechecked", {}).items()  # kills a new run keeps
                               if entry["outcomes"][m] in KILLED}
