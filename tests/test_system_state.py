@@ -20,11 +20,11 @@ import pytest
 
 from cmsr_fmu import config
 from cmsr_fmu.rotations import quat_conj, quat_mul, rotate
-from cmsr_fmu.system import CMSRSystem, Inputs
+from cmsr_fmu.system import CMSRSystem, Inputs, cable_angles
 
 from .conftest import MODELS
 
-BASE_V, BASE_W, TIP_V = (0.02, -0.01, 0.03), (0.01, 0.03, -0.02), (0.0, 0.015, -0.01)
+BASE_V, BASE_W, TIP_V = (0.02, -0.01, 0.03), (0.01, 0.03, -0.02), (0.01, 0.015, -0.01)
 
 
 def rotation(axis, angle):
@@ -41,13 +41,17 @@ def angular_velocity(a, a_dot):
     return 2.0 * quat_mul(a_dot, quat_conj(a))[1:]
 
 
+def moving_system(pattern):
+    """Two arms of two 0.8 m modules with cables and disks, one array, every initial velocity set."""
+    return CMSRSystem(config.load(MODELS / "paper_case.toml", {
+        "array.count": 1, "arm.modules": 2, "arm.module_length": 0.8, "arm.cables_per_module": 3,
+        "base.initial_velocity": list(BASE_V), "base.initial_angular_velocity": list(BASE_W),
+        "arm.initial_tip_velocity": list(TIP_V), "arm.initial_velocity_pattern": pattern}))
+
+
 @pytest.fixture(scope="module")
 def moving():
-    """Two arms with cables and disks, one array, every initial velocity set, arms opposite."""
-    return CMSRSystem(config.load(MODELS / "paper_case.toml", {
-        "array.count": 1, "arm.modules": 2, "arm.cables_per_module": 3, "base.initial_velocity": list(BASE_V),
-        "base.initial_angular_velocity": list(BASE_W), "arm.initial_tip_velocity": list(TIP_V),
-        "arm.initial_velocity_pattern": "opposite"}))
+    return moving_system("opposite")
 
 
 @pytest.fixture(scope="module")
@@ -68,8 +72,9 @@ def moved(s, q, turn, shift):
     return q
 
 
-def test_initial_velocities_are_the_configured_field(moving):
-    s = moving
+@pytest.mark.parametrize("pattern", ["opposite", "same"])
+def test_initial_velocities_are_the_configured_field(moving, pattern):
+    s = moving if pattern == "opposite" else moving_system(pattern)
     q = moved(s, s.initial_positions(), rotation([1.0, 2.0, -0.5], 0.7), np.array([0.3, -0.2, 0.5]))
     v = s.initial_velocities(q)
     a0 = q[3:7]
@@ -79,7 +84,7 @@ def test_initial_velocities_are_the_configured_field(moving):
     np.testing.assert_allclose(a0 @ v[3:7], 0.0, atol=1e-16)  # tangent to the unit sphere
     np.testing.assert_array_equal(v[7:7 + s.n_eta], 0.0)  # arrays at rest relative to the base
     L = s.cfg.arm.modules * s.cfg.arm.module_length
-    for arm, sign in ((0, 1.0), (1, -1.0)):  # the 'opposite' pattern
+    for arm, sign in ((0, 1.0), (1, -1.0 if pattern == "opposite" else 1.0)):
         tip = sign * rotate(a0, np.array(TIP_V))
         for k in range(s.layout.n_nodes):
             d = s.node_dofs[s.node(arm, k)]
@@ -96,7 +101,8 @@ def test_initial_velocities_are_the_configured_field(moving):
 def test_without_a_tip_velocity_the_initial_field_is_a_rigid_motion(moving):
     s = moving
     rigid = CMSRSystem(config.load(MODELS / "paper_case.toml", {
-        "array.count": 1, "arm.modules": 2, "arm.cables_per_module": 3, "base.initial_velocity": list(BASE_V),
+        "array.count": 1, "arm.modules": 2, "arm.module_length": 0.8, "arm.cables_per_module": 3,
+        "base.initial_velocity": list(BASE_V),
         "base.initial_angular_velocity": list(BASE_W), "arm.initial_tip_velocity": [0.0, 0.0, 0.0]}))
     q = moved(s, s.initial_positions(), rotation([0.0, 1.0, 1.0], -0.4), np.array([1.0, 0.0, -0.5]))
     v = rigid.initial_velocities(q)
@@ -240,3 +246,111 @@ def test_inputs_compare_by_value():
     for changed in (Inputs(t + 1e-12, f, m), Inputs(t, f + 1e-12, m), Inputs(t, f, m + 1e-12),
                     Inputs(t, f, m, load_scale=0.5)):
         assert not u.same_as(changed) and not changed.same_as(u)
+
+
+def test_the_twist_inertia_is_lumped_half_an_element_to_each_node():
+    # The backbone's polar inertia ρ J_p l is lumped on the nodes, half an element to each end, and
+    # an element's twist stiffness is exactly GJ / l (element_strain_energy): the cantilever's
+    # torsion (tip without axial inertia) is then a clamped-free chain of N equal springs k with
+    # inertias J at the inner nodes and J/2 at the tip, whose frequencies are exactly
+    # ω_n = 2 sqrt(k / J) sin((2n - 1) π / (4N)) (the symmetric modes of the mirrored fixed-fixed
+    # chain of 2N springs).  The modal solver's accuracy, 1e-8, is the tolerance.
+    from cmsr_fmu.analysis import linear
+
+    s = CMSRSystem(config.load(MODELS / "cantilever_arm.toml"))
+    n, l, sec = s.layout.n_nodes - 1, s.layout.element_length, s.section
+    ma = linear.modal_analysis(s, n_modes=60)
+    torsion = [m.frequency for m in ma.coupled if m.deformation == "torsion"][:3]
+    chain = [2.0 * np.sqrt((sec.GJ / l) / (sec.rho_Jp * l)) * np.sin((2 * k - 1) * np.pi / (4 * n)) / (2 * np.pi)
+             for k in (1, 2, 3)]
+    assert torsion == pytest.approx(chain, rel=1e-8)
+
+
+def test_cable_lengths_of_a_straight_and_a_circular_arm(moving):
+    # model.md §9: the cables of module m run through the holes of every disk from the root to the
+    # module's end; cable c of a module sits at angle φ_c = π/2 + 2π c / n in the disk frame
+    # (cable 0 on +z), at the routing radius r.  Straight arm: each cable is as long as its modules.
+    # Arm bent into a circle of radius R toward +z: the holes of cable c ride on a circle of radius
+    # R - r sin φ_c, so each disk interval Δs holds a chord 2 (R - r sin φ_c) sin(Δs / 2R).
+    s = moving
+    q = s.initial_positions()
+    lay, arm = s.layout, s.cfg.arm
+    np.testing.assert_allclose(np.sort(np.mod(cable_angles(arm.cables_per_module), 2 * np.pi)),
+                               np.sort(np.mod(np.pi / 2 + 2 * np.pi * np.arange(arm.cables_per_module)
+                                              / arm.cables_per_module, 2 * np.pi)), rtol=0, atol=1e-15)
+    modules = np.repeat(np.arange(arm.modules), arm.cables_per_module)
+    for lengths in s.cable_lengths(q):
+        np.testing.assert_allclose(lengths, (modules + 1) * arm.module_length, rtol=1e-14)
+    R = 2.0
+    root, a_root = q[s.node_dofs[s.node(0, 0)][:3]], q[s.node_dofs[s.node(0, 0)][3:7]]
+    for k in range(lay.n_nodes):
+        d, arc = s.node_dofs[s.node(0, k)], k * lay.element_length
+        q[d[:3]] = root + rotate(a_root, R * np.array([np.sin(arc / R), 0.0, 1.0 - np.cos(arc / R)]))
+        q[d[3:7]] = quat_mul(a_root, rotation([0.0, 1.0, 0.0], -arc / R))  # tangent turning toward +z
+    spacing = arm.elements_per_interval * lay.element_length
+    intervals = (modules + 1) * (arm.disks_per_module + 1)
+    phi = np.tile(cable_angles(arm.cables_per_module), arm.modules)
+    chords = intervals * 2.0 * (R - arm.routing_radius * np.sin(phi)) * np.sin(spacing / (2 * R))
+    lengths = s.cable_lengths(q)
+    np.testing.assert_allclose(lengths[0], chords, rtol=1e-13)
+    np.testing.assert_allclose(lengths[1], (modules + 1) * arm.module_length, rtol=1e-14)  # the other arm
+
+
+def test_arrays_and_arms_are_mounted_where_the_configuration_says():
+    # array 0 spans +y from y = +root_offset, array 1 spans -y; a uniform plate's first moment about
+    # the base centroid is its mass times its centre, side (root_offset + length / 2) along y; arm k's
+    # root at (root_x, (k - (n - 1) / 2) root_spacing, 0)
+    s = CMSRSystem(config.load(MODELS / "paper_case.toml", {"array.root_offset": 0.8, "arm.root_spacing": 0.7,
+                                                           "arm.count": 3, "arm.disks_per_module": 1,
+                                                           "array.elements_span": 4, "array.elements_chord": 2,
+                                                           "array.n_modes": 2}))
+    ac = s.cfg.array
+    plate_mass = ac.density * ac.thickness * ac.length * ac.width
+    for inertia, side in zip(s.array_inertias, (1.0, -1.0), strict=True):
+        assert inertia.mass == pytest.approx(plate_mass, rel=1e-12)
+        np.testing.assert_allclose(inertia.first_moment, [0.0, side * plate_mass * (0.8 + 0.5 * ac.length), 0.0],
+                                   rtol=0, atol=1e-9 * plate_mass)
+    q = s.initial_positions()
+    for k in range(3):
+        np.testing.assert_allclose(q[s.node_dofs[s.node(k, 0)][:3]], [s.cfg.arm.root_x, (k - 1) * 0.7, 0.0],
+                                   rtol=0, atol=1e-15)
+
+
+@pytest.mark.parametrize("rotary", [False, True])
+def test_kinetic_energy_of_the_rigidly_turning_cantilever(rotary):
+    # The straight cantilever turning rigidly about its root at rate ω: the rod's translation gives
+    # ½ ω² ρA L³ / 3 about a transverse axis (the Hermite centerline holds the linear velocity field
+    # exactly), the tip mass ½ ω² m L², and the cross sections' rotary inertia, when switched on,
+    # ½ ω² ρI L with ρI = ρJ_p / 2 (circle); about the axis only the polar inertia ½ ω² ρJ_p L turns.
+    s = CMSRSystem(config.load(MODELS / "cantilever_arm.toml", {"arm.backbone.rotary_inertia": rotary}))
+    sec, L, tip = s.section, s.cfg.arm.module_length, s.cfg.arm.tip.mass
+    q = s.initial_positions()
+    root = q[s.node_dofs[0][:3]]
+    for axis in np.eye(3):
+        v = np.zeros(s.n_q)
+        for d in s.node_dofs:
+            v[d[:3]] = np.cross(axis, q[d[:3]] - root)
+            v[d[3:7]] = 0.5 * quat_mul(pure(axis), q[d[3:7]])
+        if axis[0]:  # the backbone axis
+            expected = 0.5 * sec.rho_Jp * L
+        else:
+            expected = 0.5 * (sec.rho_A * L**3 / 3 + tip * L**2 + (0.5 * sec.rho_Jp * L if rotary else 0.0))
+        assert s.energies(q, v)["arms.kinetic"] == pytest.approx(expected, rel=1e-12), axis
+
+
+def test_energy_totals_and_the_momentum_rate_of_each_load(moving):
+    s = moving
+    rng = np.random.default_rng(8)
+    q = s.initial_positions() + 0.01 * rng.standard_normal(s.n_q)
+    e = s.energies(q, rng.standard_normal(s.n_q))
+    assert e["arrays"] == pytest.approx(e["arrays.kinetic"] + e["arrays.elastic"], rel=1e-15)
+    assert e["arms"] == pytest.approx(e["arms.kinetic"] + e["arms.strain"], rel=1e-15)
+    assert e["base"] == e["base.kinetic"]
+    assert e["total"] == pytest.approx(e["base"] + e["arrays"] + e["arms"], rel=1e-15)
+    assert min(e["arrays.elastic"], e["arms.strain"], e["arrays.kinetic"]) > 0
+    q = moved(s, s.initial_positions(), rotation([1.0, 1.0, 0.0], 0.6), np.array([0.5, -1.0, 2.0]))
+    force, torque = np.array([1.0, -2.0, 0.5]), np.array([0.3, 0.1, -0.4])
+    for f, t in ((force, np.zeros(3)), (np.zeros(3), torque)):  # each alone: dL/dt = A0 f, dH/dt = r0 x A0 f + A0 τ
+        rate = s.external_momentum_rate(q, s.make_inputs(base_force=f, base_torque=t))
+        np.testing.assert_allclose(rate, np.concatenate([rotate(q[3:7], f), np.cross(q[:3], rotate(q[3:7], f))
+                                                         + rotate(q[3:7], t)]), rtol=0, atol=1e-14)
