@@ -132,6 +132,14 @@ def test_a_dead_load_does_its_virtual_work():
         assert load[d[3:7]] @ a == pytest.approx(0.0, abs=1e-15)  # no work along the norm direction
         for w in np.eye(3):  # Q_a · ȧ = m · ω for ȧ = ½ (0, ω) ⊗ a
             assert load[d[3:7]] @ (0.5 * quat_mul(pure(w), a)) == pytest.approx(scale * moment @ w, abs=1e-15)
+    # its tangent (the follower moment's stiffness) is the derivative of its residual
+    u = s.make_inputs()
+    zero_lam = np.zeros(s.n_c)
+    K = s.iteration_matrices(q, zero, zero, zero_lam, u)[2].toarray()
+    step = 1e-6
+    columns = [(s.residual(q + step * e, zero, zero, u) - s.residual(q - step * e, zero, zero, u)) / (2 * step)
+               for e in np.eye(s.n_q)]
+    np.testing.assert_allclose(K, np.array(columns).T, rtol=0, atol=1e-6 * np.abs(K).max())
 
 
 def test_strain_energy_parts_of_uniform_states(cantilever):
@@ -169,6 +177,15 @@ def test_strain_energy_parts_of_uniform_states(cantilever):
     q = q0 + 0.01 * rng.standard_normal(s.n_q)  # any state: the parts add up to the strain energy
     assert sum(s.backbone_strain_energy_parts(q).values()) == pytest.approx(
         s.energies(q, np.zeros(s.n_q))["arms.strain"], rel=1e-12)
+
+
+def test_a_model_without_arms_has_no_arm_mass():
+    s = CMSRSystem(config.load(MODELS / "paper_case.toml", {"arm.count": 0, "array.elements_span": 4,
+                                                           "array.elements_chord": 2, "array.n_modes": 2}))
+    masses = s.centers_of_mass(s.initial_positions())
+    assert masses["arms"][0] == 0.0
+    np.testing.assert_array_equal(masses["arms"][1], np.zeros(3))
+    assert masses["total"][0] == masses["base"][0] > 0
 
 
 def test_the_first_moment_changes_at_the_rate_of_the_momentum(moving):
@@ -266,13 +283,15 @@ def test_the_twist_inertia_is_lumped_half_an_element_to_each_node():
     assert torsion == pytest.approx(chain, rel=1e-8)
 
 
-def test_cable_lengths_of_a_straight_and_a_circular_arm(moving):
+@pytest.mark.parametrize("which", ["two arms with disks", "cantilever without disks"])
+def test_cable_lengths_of_a_straight_and_a_circular_arm(moving, cantilever, which):
     # model.md §9: the cables of module m run through the holes of every disk from the root to the
     # module's end; cable c of a module sits at angle φ_c = π/2 + 2π c / n in the disk frame
     # (cable 0 on +z), at the routing radius r.  Straight arm: each cable is as long as its modules.
     # Arm bent into a circle of radius R toward +z: the holes of cable c ride on a circle of radius
-    # R - r sin φ_c, so each disk interval Δs holds a chord 2 (R - r sin φ_c) sin(Δs / 2R).
-    s = moving
+    # R - r sin φ_c, so each disk interval Δs holds a chord 2 (R - r sin φ_c) sin(Δs / 2R) (the
+    # cantilever has no disks: one chord from root to tip).
+    s = moving if which.startswith("two") else cantilever
     q = s.initial_positions()
     lay, arm = s.layout, s.cfg.arm
     np.testing.assert_allclose(np.sort(np.mod(cable_angles(arm.cables_per_module), 2 * np.pi)),
@@ -293,7 +312,9 @@ def test_cable_lengths_of_a_straight_and_a_circular_arm(moving):
     chords = intervals * 2.0 * (R - arm.routing_radius * np.sin(phi)) * np.sin(spacing / (2 * R))
     lengths = s.cable_lengths(q)
     np.testing.assert_allclose(lengths[0], chords, rtol=1e-13)
-    np.testing.assert_allclose(lengths[1], (modules + 1) * arm.module_length, rtol=1e-14)  # the other arm
+    if s.n_arms > 1:
+        np.testing.assert_allclose(lengths[1], (modules + 1) * arm.module_length, rtol=1e-14)  # the other arm
+    np.testing.assert_allclose(cable_angles(1), [np.pi / 2], rtol=0, atol=0)  # a single cable on +z
 
 
 def test_arrays_and_arms_are_mounted_where_the_configuration_says():

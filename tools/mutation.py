@@ -397,7 +397,7 @@ def _test_files(entry: dict) -> str:
     """The runs' test files per kernel path, and those a recheck added."""
     def listed(names):
         return "all physics tests" if set(names) >= set(PHYSICS_TESTS) else ", ".join(
-            f"`{Path(t).stem}`" for t in names)
+            f"`{t.rsplit('/', 1)[-1].replace('.py', '')}`" for t in names)  # a file, or file::test
 
     runs = _paths(entry)
     text = "; ".join(f"{path}: {listed(run['tests'])}" for path, run in sorted(runs.items()))
