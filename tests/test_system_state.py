@@ -294,9 +294,9 @@ def test_cable_lengths_of_a_straight_and_a_circular_arm(moving, cantilever, whic
     s = moving if which.startswith("two") else cantilever
     q = s.initial_positions()
     lay, arm = s.layout, s.cfg.arm
-    np.testing.assert_allclose(np.sort(np.mod(cable_angles(arm.cables_per_module), 2 * np.pi)),
-                               np.sort(np.mod(np.pi / 2 + 2 * np.pi * np.arange(arm.cables_per_module)
-                                              / arm.cables_per_module, 2 * np.pi)), rtol=0, atol=1e-15)
+    documented = np.pi / 2 + 2 * np.pi * np.arange(arm.cables_per_module) / arm.cables_per_module  # in this order
+    np.testing.assert_allclose(np.mod(cable_angles(arm.cables_per_module) - documented + np.pi, 2 * np.pi) - np.pi,
+                               0.0, rtol=0, atol=1e-15)
     modules = np.repeat(np.arange(arm.modules), arm.cables_per_module)
     for lengths in s.cable_lengths(q):
         np.testing.assert_allclose(lengths, (modules + 1) * arm.module_length, rtol=1e-14)
@@ -308,7 +308,7 @@ def test_cable_lengths_of_a_straight_and_a_circular_arm(moving, cantilever, whic
         q[d[3:7]] = quat_mul(a_root, rotation([0.0, 1.0, 0.0], -arc / R))  # tangent turning toward +z
     spacing = arm.elements_per_interval * lay.element_length
     intervals = (modules + 1) * (arm.disks_per_module + 1)
-    phi = np.tile(cable_angles(arm.cables_per_module), arm.modules)
+    phi = np.tile(documented, arm.modules)
     chords = intervals * 2.0 * (R - arm.routing_radius * np.sin(phi)) * np.sin(spacing / (2 * R))
     lengths = s.cable_lengths(q)
     np.testing.assert_allclose(lengths[0], chords, rtol=1e-13)

@@ -221,9 +221,9 @@ def collect(modules: list[str], wall: float | None = None) -> None:
     RESULTS.write_text(json.dumps(results, indent=1, sort_keys=True) + "\n")
 
 
-def _record_kill(results: dict, entry: dict, name: str, outcome: str, tests: list[str]) -> None:
-    """A recheck killed mutant ``name``: stored under the scratch's kernel path, merged, saved."""
-    _paths(entry).setdefault(scratch_path(), {"date": time.strftime("%Y-%m-%d"), "commit": "", "run_wall_s": None,
+def _record_kill(results: dict, entry: dict, name: str, outcome: str, tests: list[str], path: str) -> None:
+    """A recheck on kernel ``path`` killed mutant ``name``: stored under that path, merged, saved."""
+    _paths(entry).setdefault(path, {"date": time.strftime("%Y-%m-%d"), "commit": "", "run_wall_s": None,
                                               "tests": [], "outcomes": {}})["outcomes"][name] = outcome
     _merge(entry)
     entry["diffs"].pop(name, None)
@@ -238,12 +238,14 @@ def _selected(name: str, functions: list[str] | None) -> bool:
     return functions is None or _function(name)[len(name.rpartition(".x")[0]) + 1:] in functions
 
 
-def recheck(module: str, tests: list[str], unchecked: bool = False, functions: list[str] | None = None) -> None:
+def recheck(module: str, tests: list[str], unchecked: bool = False, functions: list[str] | None = None,
+            path: str | None = None) -> None:
     """Run ``tests`` (test files added or changed since the run) against every mutant of
     ``module`` the run did not kill (with ``unchecked`` also those it did not reach), in the run's
     own mutated copy (``build/mutation``: the copy of that run, with the module's source unchanged
     since).  The tests must pass unmutated; a mutant they fail on, or run past the time limit
-    with, is recorded as killed, with the tests that killed it."""
+    with, is recorded as killed, with the tests that killed it.  ``path``: the kernel path to
+    run them on (default: the run's)."""
     results = json.loads(RESULTS.read_text())
     entry = results[module]
     if entry["source_sha256"] != source_digest(module):
@@ -252,9 +254,11 @@ def recheck(module: str, tests: list[str], unchecked: bool = False, functions: l
     if not (mutants_dir / f"{module}.meta").is_file():
         raise SystemExit(f"{mutants_dir} does not hold the run of {module}: run it again")
     shutil.copytree(ROOT / "tests", mutants_dir / "tests", dirs_exist_ok=True)
-    env = environment(scratch_path())
+    path = path or scratch_path()
+    env = environment(path)
     command = [sys.executable, "-m", "pytest", "-x", "-q", "-n", "0", "-p", "no:cacheprovider", "-m", "not slow",
                *tests]
+    subprocess.run(command, cwd=mutants_dir, env=env, capture_output=True)  # compiles (or loads) the kernels once
     start = time.perf_counter()
     if subprocess.run(command, cwd=mutants_dir, env=env, capture_output=True).returncode != 0:
         raise SystemExit(f"{', '.join(tests)} fail without a mutant: fix them first")
@@ -269,7 +273,7 @@ def recheck(module: str, tests: list[str], unchecked: bool = False, functions: l
         except subprocess.TimeoutExpired:
             outcome = "timeout"
         if outcome is not None:
-            _record_kill(results, entry, name, outcome, tests)
+            _record_kill(results, entry, name, outcome, tests, path)
 
 
 def _mutated_source(source: str, shown: str) -> str:
@@ -332,7 +336,7 @@ def recheck_by_source(module: str, tests: list[str], functions: list[str] | None
         finally:
             target.write_text(original)
         if outcome is not None:
-            _record_kill(results, entry, name, outcome, [*tests, "(applied to the source)"])
+            _record_kill(results, entry, name, outcome, [*tests, "(applied to the source)"], scratch_path())
 
 
 def reasons() -> dict[str, str]:
@@ -429,6 +433,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--tests", nargs="+", required=True, metavar="TEST_FILE")
     p.add_argument("--unchecked", action="store_true",
                    help="also run them against the mutants a stopped run did not reach")
+    p.add_argument("--compiled", action="store_true", help="run them with the compiled kernels on")
     p.add_argument("--functions", nargs="+", metavar="FUNCTION",
                    help="only the mutants of these functions (e.g. CMSRSystem._build_arrays)")
     p.add_argument("--by-source", action="store_true",
@@ -444,7 +449,7 @@ def main(argv: list[str] | None = None) -> int:
         if args.by_source:
             recheck_by_source(args.module, args.tests, args.functions)
         else:
-            recheck(args.module, args.tests, args.unchecked, args.functions)
+            recheck(args.module, args.tests, args.unchecked, args.functions, "compiled" if args.compiled else None)
     report()
     return 0
 
