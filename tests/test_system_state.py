@@ -19,17 +19,17 @@ import numpy as np
 import pytest
 
 from cmsr_fmu import config
-from cmsr_fmu.rotations import quat_conj, quat_mul, rotate
+from cmsr_fmu.rotations import quat_conj, quat_from_rotvec, quat_mul, rotate
 from cmsr_fmu.system import CMSRSystem, Inputs, cable_angles
 
 from .conftest import MODELS
+from .test_system_lagrangian import derivative
 
 BASE_V, BASE_W, TIP_V = (0.02, -0.01, 0.03), (0.01, 0.03, -0.02), (0.01, 0.015, -0.01)
 
 
 def rotation(axis, angle):
-    axis = np.asarray(axis, float) / np.linalg.norm(axis)
-    return np.concatenate([[np.cos(0.5 * angle)], np.sin(0.5 * angle) * axis])
+    return quat_from_rotvec(angle * np.asarray(axis, float) / np.linalg.norm(axis))
 
 
 def pure(w):
@@ -136,10 +136,8 @@ def test_a_dead_load_does_its_virtual_work():
     u = s.make_inputs()
     zero_lam = np.zeros(s.n_c)
     K = s.iteration_matrices(q, zero, zero, zero_lam, u)[2].toarray()
-    step = 1e-6
-    columns = [(s.residual(q + step * e, zero, zero, u) - s.residual(q - step * e, zero, zero, u)) / (2 * step)
-               for e in np.eye(s.n_q)]
-    np.testing.assert_allclose(K, np.array(columns).T, rtol=0, atol=1e-6 * np.abs(K).max())
+    np.testing.assert_allclose(K, derivative(lambda x: s.residual(x, zero, zero, u), q), rtol=0,
+                               atol=1e-6 * np.abs(K).max())
 
 
 def test_strain_energy_parts_of_uniform_states(cantilever):

@@ -1,7 +1,8 @@
 """Mutation testing of the physics modules with mutmut (issue 17.2).
 
     python tools/mutation.py run MODULE [MODULE ...] [--children 2] [--tests TEST_FILE ...] [--compiled]
-    python tools/mutation.py recheck MODULE --tests TEST_FILE [...] [--unchecked | --by-source]
+    python tools/mutation.py recheck MODULE --tests TEST_FILE [...] [--unchecked | --by-source] [--compiled]
+                                     [--functions FUNCTION ...]
     python tools/mutation.py report
 
 ``run`` copies the repository's tracked files to ``build/mutation/`` (git-ignored), configures
@@ -176,19 +177,21 @@ _PRECEDENCE = (*KILLED, "suspicious", "survived", "no tests", "not checked")
 
 
 def _paths(entry: dict) -> dict:
-    """The per-path runs of a module's entry (an entry from before ``paths`` was one reference run)."""
+    """The per-path runs of a module's entry (an entry from before ``paths`` was one reference run,
+    whose run fields move into it)."""
     if "paths" not in entry:
         entry["paths"] = {"reference": {k: entry[k] for k in ("date", "commit", "run_wall_s", "tests", "outcomes")}}
+    for k in ("run_wall_s", "tests"):  # per run only
+        entry.pop(k, None)
     return entry["paths"]
 
 
 def _merge(entry: dict) -> None:
-    """The entry's ``outcomes``, ``date``, ``commit`` and ``tests`` over its kernel paths."""
+    """The entry's ``outcomes`` over its kernel paths."""
     paths = _paths(entry)
     names = sorted({m for run in paths.values() for m in run["outcomes"]})
     entry["outcomes"] = {m: min((run["outcomes"].get(m, "not checked") for run in paths.values()),
                                 key=_PRECEDENCE.index) for m in names}
-    entry["tests"] = sorted({t for run in paths.values() for t in run["tests"]})
 
 
 def collect(modules: list[str], wall: float | None = None) -> None:
@@ -223,13 +226,45 @@ def collect(modules: list[str], wall: float | None = None) -> None:
 
 def _record_kill(results: dict, entry: dict, name: str, outcome: str, tests: list[str], path: str) -> None:
     """A recheck on kernel ``path`` killed mutant ``name``: stored under that path, merged, saved."""
-    _paths(entry).setdefault(path, {"date": time.strftime("%Y-%m-%d"), "commit": "", "run_wall_s": None,
-                                              "tests": [], "outcomes": {}})["outcomes"][name] = outcome
+    new_path = {"date": time.strftime("%Y-%m-%d"), "commit": "", "run_wall_s": None, "tests": [], "outcomes": {}}
+    _paths(entry).setdefault(path, new_path)["outcomes"][name] = outcome
     _merge(entry)
     entry["diffs"].pop(name, None)
     entry.setdefault("rechecked", {})[name] = list(tests)
     RESULTS.write_text(json.dumps(results, indent=1, sort_keys=True) + "\n")  # a stopped recheck keeps it
     print(f"[mutation] {outcome} {name}", flush=True)
+
+
+def _fresh_entry(module: str) -> tuple[dict, dict]:
+    """The stored results and ``module``'s entry, which must be of the module's current source."""
+    results = json.loads(RESULTS.read_text())
+    entry = results[module]
+    if entry["source_sha256"] != source_digest(module):
+        raise SystemExit(f"{module} changed since its run: run it again")
+    return results, entry
+
+
+def _pytest(tests: list[str]) -> list[str]:
+    return [sys.executable, "-m", "pytest", "-x", "-q", "-n", "0", "-p", "no:cacheprovider", "-m", "not slow", *tests]
+
+
+def _time_limit(command: list[str], cwd: Path, env: dict, tests: list[str]) -> float:
+    """As mutmut: 10x the unmutated tests' duration, at least 60 s (a mutant that hangs the tests
+    is caught); the tests run once before, to compile (or load) the kernels, and must pass."""
+    subprocess.run(command, cwd=cwd, env=env, capture_output=True)
+    start = time.perf_counter()
+    if subprocess.run(command, cwd=cwd, env=env, capture_output=True).returncode != 0:
+        raise SystemExit(f"{', '.join(tests)} fail without a mutant: fix them first")
+    return max(60.0, 10.0 * (time.perf_counter() - start))
+
+
+def _outcome(command: list[str], cwd: Path, env: dict, limit: float) -> str | None:
+    """``killed`` or ``timeout`` if the tests fail on the mutant ``env`` selects, else None."""
+    try:
+        code = subprocess.run(command, cwd=cwd, env=env, capture_output=True, timeout=limit).returncode
+    except subprocess.TimeoutExpired:
+        return "timeout"
+    return "killed" if code not in (0, 5) else None
 
 
 def _selected(name: str, functions: list[str] | None) -> bool:
@@ -246,33 +281,18 @@ def recheck(module: str, tests: list[str], unchecked: bool = False, functions: l
     since).  The tests must pass unmutated; a mutant they fail on, or run past the time limit
     with, is recorded as killed, with the tests that killed it.  ``path``: the kernel path to
     run them on (default: the run's)."""
-    results = json.loads(RESULTS.read_text())
-    entry = results[module]
-    if entry["source_sha256"] != source_digest(module):
-        raise SystemExit(f"{module} changed since its run: run it again")
+    results, entry = _fresh_entry(module)
     mutants_dir = SCRATCH / "mutants"
     if not (mutants_dir / f"{module}.meta").is_file():
         raise SystemExit(f"{mutants_dir} does not hold the run of {module}: run it again")
     shutil.copytree(ROOT / "tests", mutants_dir / "tests", dirs_exist_ok=True)
     path = path or scratch_path()
-    env = environment(path)
-    command = [sys.executable, "-m", "pytest", "-x", "-q", "-n", "0", "-p", "no:cacheprovider", "-m", "not slow",
-               *tests]
-    subprocess.run(command, cwd=mutants_dir, env=env, capture_output=True)  # compiles (or loads) the kernels once
-    start = time.perf_counter()
-    if subprocess.run(command, cwd=mutants_dir, env=env, capture_output=True).returncode != 0:
-        raise SystemExit(f"{', '.join(tests)} fail without a mutant: fix them first")
-    limit = max(60.0, 10.0 * (time.perf_counter() - start))  # as mutmut: a mutant that hangs the tests is caught
+    env, command = environment(path), _pytest(tests)
+    limit = _time_limit(command, mutants_dir, env, tests)
     for name, status in list(entry["outcomes"].items()):
         if status in KILLED or (status == "not checked" and not unchecked) or not _selected(name, functions):
             continue
-        try:
-            code = subprocess.run(command, cwd=mutants_dir, env={**env, "MUTANT_UNDER_TEST": name},
-                                  capture_output=True, timeout=limit).returncode
-            outcome = "killed" if code not in (0, 5) else None
-        except subprocess.TimeoutExpired:
-            outcome = "timeout"
-        if outcome is not None:
+        if (outcome := _outcome(command, mutants_dir, {**env, "MUTANT_UNDER_TEST": name}, limit)) is not None:
             _record_kill(results, entry, name, outcome, tests, path)
 
 
@@ -301,10 +321,7 @@ def recheck_by_source(module: str, tests: list[str], functions: list[str] | None
     source (``build/mutation-source``) and run ``tests`` on it in a fresh process.  This reaches
     what mutmut's trampolines cannot: code that runs at import (module constants built by a
     function), whose value mutmut's parent process computed once, before any mutant was chosen."""
-    results = json.loads(RESULTS.read_text())
-    entry = results[module]
-    if entry["source_sha256"] != source_digest(module):
-        raise SystemExit(f"{module} changed since its run: run it again")
+    results, entry = _fresh_entry(module)
     copy = ROOT / "build" / "mutation-source"
     if copy.exists():
         shutil.rmtree(copy)
@@ -317,22 +334,15 @@ def recheck_by_source(module: str, tests: list[str], functions: list[str] | None
                            check=True, capture_output=True, text=True).stdout.strip()
     if not Path(where).is_relative_to(copy):
         raise SystemExit(f"the copy's tests would import {where}, not the mutated copy")
-    command = [sys.executable, "-m", "pytest", "-x", "-q", "-n", "0", "-p", "no:cacheprovider", "-m", "not slow",
-               *tests]
-    start = time.perf_counter()
-    if subprocess.run(command, cwd=copy, env=env, capture_output=True).returncode != 0:
-        raise SystemExit(f"{', '.join(tests)} fail without a mutant: fix them first")
-    limit = max(60.0, 10.0 * (time.perf_counter() - start))
+    command = _pytest(tests)
+    limit = _time_limit(command, copy, env, tests)
     target, original = copy / module, (copy / module).read_text()
     survivors = shown(SCRATCH, [m for m, s in entry["outcomes"].items()
                                 if s not in KILLED + ("not checked",) and _selected(m, functions)])
     for name, function_diff in survivors.items():
         target.write_text(_mutated_source(original, function_diff))
         try:
-            code = subprocess.run(command, cwd=copy, env=env, capture_output=True, timeout=limit).returncode
-            outcome = "killed" if code not in (0, 5) else None
-        except subprocess.TimeoutExpired:
-            outcome = "timeout"
+            outcome = _outcome(command, copy, env, limit)
         finally:
             target.write_text(original)
         if outcome is not None:
