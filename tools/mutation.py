@@ -296,24 +296,36 @@ def recheck(module: str, tests: list[str], unchecked: bool = False, functions: l
             _record_kill(results, entry, name, outcome, tests, path)
 
 
+def _indent(line: str) -> int:
+    return len(line) - len(line.lstrip())
+
+
 def _mutated_source(source: str, shown: str) -> str:
-    """``source`` with a mutant applied, from the function diff ``mutmut show`` prints (its hunk
-    line numbers count from the function's first line, so each hunk is placed by its text; a
-    method is shown dedented and found at its class's indentation)."""
+    """``source`` with a mutant applied, from the function diff ``mutmut show`` prints.  Its hunk
+    line numbers count from the function's first line, so each hunk is placed by its text, compared
+    line by line without leading whitespace: a method is shown dedented, except the continuation
+    lines of its docstring.  Context lines are kept as in the source; an added line is shifted
+    as the removed line before it is (mutmut's hunks remove before they add)."""
+    lines = source.splitlines(keepends=True)
     for hunk in shown.split("\n@@")[1:]:
-        old, new = [], []
-        for line in hunk.split("\n", 1)[1].splitlines():
-            tag, text = line[:1], line[1:]
-            old += [text] if tag in (" ", "-") else []
-            new += [text] if tag in (" ", "+") else []
-        for indent in ("", "    "):
-            old_text = "".join(f"{indent}{ln}\n" if ln else "\n" for ln in old)
-            if source.count(old_text) == 1:
-                source = source.replace(old_text, "".join(f"{indent}{ln}\n" if ln else "\n" for ln in new))
-                break
-        else:
+        body = [(line[:1], line[1:]) for line in hunk.split("\n", 1)[1].splitlines()]
+        old = [text for tag, text in body if tag in (" ", "-")]
+        starts = [i for i in range(len(lines) - len(old) + 1)
+                  if all(lines[i + k].strip() == text.strip() for k, text in enumerate(old))]
+        if len(starts) != 1:
             raise ValueError("a hunk of the mutant does not match the source exactly once")
-    return source
+        start = starts[0]
+        new, k, shift = [], start, ""
+        for tag, text in body:
+            if tag == " ":
+                new.append(lines[k])
+            if tag == "-":  # the shift from the diff's indentation to the source's, at the replaced line
+                shift = " " * (_indent(lines[k]) - _indent(text))
+            if tag == "+":
+                new.append(f"{shift}{text}\n" if text else "\n")
+            k += tag in (" ", "-")
+        lines[start:start + len(old)] = new
+    return "".join(lines)
 
 
 def recheck_by_source(module: str, tests: list[str], functions: list[str] | None = None) -> None:
