@@ -139,9 +139,10 @@ class GeneralizedAlpha:
             self._group_of[g] = k
         self._kernels = compiled.iteration_kernels()  # None: the reference numpy iteration
         self._lu = None
+        self._order: PivotOrder | None = None  # the pivot order kept for the next factorizations
         self._shifts: dict = {}  # index arrays of the Newton matrix's blocks (_shifted)
         self._coordinates = np.arange(system.n_q)[:, None]  # one row per coordinate (the w rows)
-        self.jacobian_point: tuple | None = None  # (q, v, dv, lam, h, u) of the current matrix
+        self.jacobian_point: tuple | None = None  # (q, v, dv, lam, h, u, pivot order) of the current matrix
         self.last_info = StepInfo()
 
     # ----- consistent initial conditions -----
@@ -165,6 +166,7 @@ class GeneralizedAlpha:
         sol = kkt.solve(rhs)
         dv, lam = sol[: sys_.n_q], sol[sys_.n_q:]
         self._lu = None
+        self._order = None
         self.jacobian_point = None
         momentum = None
         if self._conserves_momentum(q0):
@@ -228,10 +230,12 @@ class GeneralizedAlpha:
         return v, np.array([p1, p_a1, rate1])
 
     # ----- iteration matrix -----
-    def _factorize(self, q, v, dv, lam, h, u) -> None:
+    def _factorize(self, q, v, dv, lam, h, u, order: PivotOrder | None = None) -> None:
         """Scaled Newton matrix of the stabilized index-2 (GGL) form, unknowns
         ``[Δq, β h² Δλ, Δμ, w]``; rows: dynamics x β h², position constraints, velocity
-        constraints / γ', ``w = Φ_qᵀ Δμ`` (see the module docstring)."""
+        constraints / γ', ``w = Φ_qᵀ Δμ`` (see the module docstring), factorized in ``order`` or
+        else the kept pivot order (:class:`SparseLU`).  The order used is part of the recorded
+        point, so that a restored state factorizes the same matrix the same way."""
         p, sys_ = self.par, self.system
         coefficients = ((1.0 - p.alpha_m) / (1.0 - p.alpha_f), p.gamma * h, p.beta * h * h, p.gamma / (p.beta * h))
         if hasattr(sys_, "iteration_blocks"):
@@ -240,12 +244,13 @@ class GeneralizedAlpha:
             S, damping_mass = _newton_matrix(*sys_.iteration_matrices(q, v, dv, lam, u), sys_.constraint_jacobian(q),
                                              sys_.constraint_velocity_jacobian(q, v), *coefficients)
         try:
-            self._lu = SparseLU(S, self._kernels)
+            self._lu = SparseLU(S, self._kernels, self._order if order is None else order)
         except RuntimeError as exc:  # scipy: "Factor is exactly singular"
-            self._lu = None
+            self._lu = self._order = None
             raise NewtonDivergence(float(np.nan), 0, float(np.nan), f"singular iteration matrix ({exc})") from None
+        self._order = self._lu.order
         self._damping_mass = damping_mass.tocsr()
-        self.jacobian_point = (q.copy(), v.copy(), dv.copy(), lam.copy(), float(h), u)
+        self.jacobian_point = (q.copy(), v.copy(), dv.copy(), lam.copy(), float(h), u, self._order)
 
     def _newton_matrix_from_blocks(self, blocks, c_m, gamma_h, beta_h2, gamma_p):
         """:func:`_newton_matrix` assembled from the system's local blocks in one pass (the system
@@ -285,8 +290,8 @@ class GeneralizedAlpha:
         return self._lu is not None and abs(self.jacobian_point[4] - h) <= 1e-6 * abs(h)
 
     def restore_jacobian(self, point: tuple | None) -> None:
-        """Re-form the iteration matrix at a recorded point (state restore)."""
-        self._lu = None
+        """Re-form the iteration matrix at a recorded point (state restore), in its pivot order."""
+        self._lu = self._order = None
         self.jacobian_point = None
         if point is not None:
             self._factorize(*point)
@@ -321,12 +326,12 @@ class GeneralizedAlpha:
                 return self._step(state, h, u, t1)
             except NewtonDivergence:
                 # the modified iteration may stall where Newton converges: retry once with full
-                # Newton (the matrix re-formed at every iteration)
-                self._lu = None
+                # Newton (the matrix re-formed at every iteration, in a new pivot order)
+                self._lu = self._order = None
             try:
                 return self._step(state, h, u, t1, full_newton=True)
             except NewtonDivergence as exc:
-                self._lu = None
+                self._lu = self._order = None
                 if np.isnan(exc.time):  # raised while factorizing: stamp the step's time
                     raise NewtonDivergence(t1, exc.iteration, exc.residual, exc.reason) from None
                 raise
@@ -377,20 +382,102 @@ class GeneralizedAlpha:
         return GAState(t=t1, q=q, v=v, dv=dv, a=a1, lam=lam, momentum=momentum)
 
 
-class SparseLU:
-    """SuperLU's factorization of a sparse matrix (``Pr A Pc = L U``) and its solve: SuperLU's own
-    triangular solves on the reference path (``kernels`` None), the compiled ones over its factors
-    (compiled/iteration.py ``lu_solve``, about twice as fast at this size) with the compiled
-    iteration module as ``kernels``."""
+class PivotOrder:
+    """The row and column permutations ``Pr A Pc = L U`` of one SuperLU factorization, kept to
+    factorize later matrices of the same pattern without a new ordering (compiled/sparse_lu.py):
+    row ``i`` and column ``j`` of ``A`` become row ``perm_r[i]`` and column ``perm_c[j]`` of
+    ``B = Pr A Pc`` (scipy's convention).
 
-    def __init__(self, matrix: sp.spmatrix, kernels=None):
-        self.lu = spla.splu(matrix)
+    Only the stored entries that have been nonzero in a factorized matrix (``active``) enter the
+    factors' patterns: the dense local blocks of the kernels store many entries that are zero for
+    every state (a clamped base, a constraint's unused coordinates), and on the cantilever they
+    would triple the factors.  A matrix with a new nonzero entry extends ``active``; an entry of
+    zero adds exact zeros to the arithmetic, so the factors' values do not depend on ``active``."""
+
+    def __init__(self, perm_r: np.ndarray, perm_c: np.ndarray, active: np.ndarray | None = None):
+        self.perm_r = np.ascontiguousarray(perm_r, dtype=np.int32)
+        self.perm_c = np.ascontiguousarray(perm_c, dtype=np.int32)
+        self.active = active
+        self._plan: tuple | None = None  # (indptr, indices, active) of A, the columns of B, the factors' patterns
+
+    def record(self) -> np.ndarray:
+        """``[perm_r, perm_c]`` as a (2, n) int64 array (the state record)."""
+        return np.array([self.perm_r, self.perm_c], dtype=np.int64)
+
+    def factorize(self, matrix: sp.csc_matrix, kernels, threshold: float) -> tuple | None:
+        """The factors of ``matrix`` in this order, in ``iteration.lu_solve``'s argument order, or None
+        when a pivot fails the threshold test (a new order is needed)."""
+        b_indptr, b_rows, b_source, patterns = self._plan_for(matrix, kernels)
+        l_indptr, l_indices, u_indptr, u_indices = patterns
+        l_data, u_data = np.empty(l_indices.size), np.empty(u_indices.size)
+        failed = kernels.lu_numeric(b_indptr, b_rows, b_source, matrix.data, l_indptr, l_indices, u_indptr,
+                                    u_indices, threshold, l_data, u_data, np.zeros(matrix.shape[0]))
+        if failed >= 0:
+            return None
+        return l_data, l_indices, l_indptr, u_data, u_indices, u_indptr, self.perm_r, self.perm_c
+
+    def _plan_for(self, matrix: sp.csc_matrix, kernels) -> tuple:
+        """The columns of ``B`` (rows, sources in ``matrix.data``) over the active entries and the
+        factors' patterns (:func:`compiled.sparse_lu.symbolic`), kept while the pattern holds."""
+        indptr, indices = matrix.indptr, matrix.indices
+        plan = self._plan
+        if plan is not None and not all(a is b or np.array_equal(a, b) for a, b in zip(plan[:2], (indptr, indices))):
+            plan = self.active = None  # another matrix pattern
+        active = self.active_entries(matrix)
+        if plan is not None and np.array_equal(active, self.active):
+            return plan[2:]
+        self.active = active
+        entries = np.flatnonzero(active)
+        b_column = self.perm_c[_column_of(indptr)[entries]]  # column perm_c[j] of B is column j of A
+        b_source = entries[np.argsort(b_column, kind="stable")]
+        b_indptr = np.concatenate([[0], np.cumsum(np.bincount(b_column, minlength=matrix.shape[1]))]).astype(np.int32)
+        b_rows = self.perm_r[indices[b_source]]
+        self._plan = (indptr, indices, b_indptr, b_rows, b_source,
+                      kernels.lu_symbolic(b_indptr, b_rows, matrix.shape[0]))
+        return self._plan[2:]
+
+    def active_entries(self, matrix: sp.csc_matrix) -> np.ndarray:
+        """The stored entries of ``matrix`` that are nonzero in it or were active before."""
+        nonzero = matrix.data != 0.0
+        return nonzero if self.active is None or self.active.shape != nonzero.shape else self.active | nonzero
+
+
+def _column_of(indptr: np.ndarray) -> np.ndarray:
+    """The column of every stored entry of a CSC matrix."""
+    return np.repeat(np.arange(indptr.size - 1), np.diff(indptr))
+
+
+class SparseLU:
+    """The LU factorization of a sparse matrix (``Pr A Pc = L U``) and its solve.  On the reference
+    path (``kernels`` None) SuperLU's own factorization and solves.  With the compiled iteration
+    module as ``kernels``: the compiled factorization in a kept :class:`PivotOrder` (a new one from
+    SuperLU when none is given or a pivot of the given one fails the threshold test) and the
+    compiled triangular solves (compiled/iteration.py ``lu_solve``)."""
+
+    # threshold partial pivoting: a kept order is used while every multiplier |l_ij| <= 1 / 0.01 (the
+    # usual u = 0.01 of sparse codes, e.g. HSL MA48; measured: the iteration counts equal those with
+    # SuperLU's own factors, and a new order is needed every ~25 factorizations on the cantilever)
+    pivot_threshold = 0.01
+
+    def __init__(self, matrix: sp.spmatrix, kernels=None, order: PivotOrder | None = None):
         self._kernels = kernels
-        if self._kernels is not None:
-            L, U = self.lu.L, self.lu.U
-            L.sort_indices()
-            U.sort_indices()
-            self._factors = (L.data, L.indices, L.indptr, U.data, U.indices, U.indptr, self.lu.perm_r, self.lu.perm_c)
+        self.order = None
+        if kernels is None:
+            self.lu = spla.splu(matrix)
+            return
+        matrix = sp.csc_matrix(matrix)
+        factors = None if order is None else order.factorize(matrix, kernels, self.pivot_threshold)
+        if factors is None:  # a new order, from the active entries (of the kept order and this matrix)
+            active = order.active_entries(matrix) if order is not None else matrix.data != 0.0
+            columns = np.bincount(_column_of(matrix.indptr)[active], minlength=matrix.shape[1])
+            lu = spla.splu(sp.csc_matrix((matrix.data[active], matrix.indices[active],
+                                          np.concatenate([[0], np.cumsum(columns)])), shape=matrix.shape))
+            order = PivotOrder(lu.perm_r, lu.perm_c, active)
+            factors = order.factorize(matrix, kernels, self.pivot_threshold)
+            if factors is None:  # SuperLU's own pivots fail only on a zero or non-finite pivot
+                raise RuntimeError("Factor is exactly singular or not finite")
+        self.order = order
+        self._factors = factors
 
     def solve(self, b: np.ndarray) -> np.ndarray:
         if self._kernels is None:

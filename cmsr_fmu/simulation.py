@@ -17,7 +17,7 @@ import numpy as np
 
 from .analysis.equilibrium import solve_equilibrium
 from .config import ModelConfig
-from .integrator import GAState, GeneralizedAlpha, NewtonDivergence, StepInfo
+from .integrator import GAState, GeneralizedAlpha, NewtonDivergence, PivotOrder, StepInfo
 from .outputs import XYZ, output_groups, output_names, output_values
 from .system import CMSRSystem, Inputs
 from .threads import single_threaded
@@ -238,6 +238,8 @@ class Simulation:
         layout.update({"t": ("f8", (1,)), "lam": ("f8", (n_c,)), "jacobian.lam": ("f8", (n_c,)),
                        "momentum": ("f8", (3, 6)), "inputs": ("f8", (n_in,)), "state_inputs": ("f8", (n_in,)),
                        "jacobian.h": ("f8", (1,)), "jacobian.inputs": ("f8", (n_in,)),
+                       # the Newton matrix's pivot order [perm_r, perm_c] (identity: none kept)
+                       "jacobian.order": ("i8", (2, 2 * (n_q + n_c))),
                        "flags": ("i8", (2,)),  # [momentum record present, Newton matrix point present]
                        "info": ("f8", (2,)),  # last step: correction, constraint residual
                        "counters": ("i8", (4,))})  # last step: iterations, re-formed matrices; steps, split steps
@@ -249,14 +251,16 @@ class Simulation:
         with :meth:`set_state` continues bitwise identically."""
         s, ga = self.state, self.integrator
         n_q, n_c = self.system.n_q, self.system.n_c
-        q_p, v_p, dv_p, lam_p, h_p, u_p = ga.jacobian_point or (np.zeros(n_q), np.zeros(n_q), np.zeros(n_q),
-                                                             np.zeros(n_c), 1.0, self.inputs)
+        q_p, v_p, dv_p, lam_p, h_p, u_p, order = ga.jacobian_point or (np.zeros(n_q), np.zeros(n_q), np.zeros(n_q),
+                                                                    np.zeros(n_c), 1.0, self.inputs, None)
+        identity = np.arange(2 * (n_q + n_c))
         info = ga.last_info
         record = {"t": np.array([s.t]), "q": s.q, "v": s.v, "dv": s.dv, "a": s.a, "lam": s.lam,
                   "momentum": np.zeros((3, 6)) if s.momentum is None else s.momentum,
                   "inputs": self._input_vector(self.inputs), "state_inputs": self._input_vector(self._state_inputs),
                   "jacobian.q": q_p, "jacobian.v": v_p, "jacobian.dv": dv_p, "jacobian.lam": lam_p,
                   "jacobian.h": np.array([h_p]), "jacobian.inputs": self._input_vector(u_p),
+                  "jacobian.order": np.array([identity, identity]) if order is None else order.record(),
                   "flags": np.array([s.momentum is not None, ga.jacobian_point is not None], dtype=np.int64),
                   "info": np.array([info.correction, info.constraint_residual]),
                   "counters": np.array([info.iterations, info.refactorizations, self.steps_taken, self.substeps],
@@ -288,6 +292,9 @@ class Simulation:
                             + ("fixed" if self.cfg.base.fixed else "free-floating") + " in this model)")
         if np.any(counters < 0):
             problems.append(f"counters = {counters.tolist()}: must be >= 0")
+        order = np.sort(record["jacobian.order"], axis=1)
+        if not np.array_equal(order, np.broadcast_to(np.arange(order.shape[1]), order.shape)):
+            problems.append("jacobian.order: each row must be a permutation of 0 ... n - 1")
         if not record["jacobian.h"][0] > 0:
             problems.append(f"jacobian.h = {record['jacobian.h'][0]!r}: must be > 0")
         n_t = self.inputs.tensions.size
@@ -320,7 +327,7 @@ class Simulation:
         point = None
         if has_point:
             point = (r["jacobian.q"], r["jacobian.v"], r["jacobian.dv"], r["jacobian.lam"], float(r["jacobian.h"][0]),
-                     self._inputs_from(r["jacobian.inputs"]))
+                     self._inputs_from(r["jacobian.inputs"]), PivotOrder(*r["jacobian.order"]))
         self.integrator.restore_jacobian(point)
 
     @staticmethod

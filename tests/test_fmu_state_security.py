@@ -198,6 +198,10 @@ def test_simulation_state_problems_name_each_defect():
     flags = good["flags"].copy()
     flags[0] = 1  # a momentum record for a fixed base
     assert "momentum record present (the base is fixed" in sim.state_problems(dict(good, flags=flags))[0]
+    order = good["jacobian.order"].copy()
+    order[1, 0] = order[1, 1]  # a repeated column: no permutation
+    assert sim.state_problems(dict(good, **{"jacobian.order": order})) == [
+        "jacobian.order: each row must be a permutation of 0 ... n - 1"]
     with pytest.raises(ValueError, match="not part of a CMSR state"):
         sim.set_state(dict(good, extra=np.zeros(1)))
     after = sim.get_state()

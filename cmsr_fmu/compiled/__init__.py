@@ -169,10 +169,14 @@ def _warm_up(module: ModuleType, iteration: ModuleType) -> bool:
     iteration.arm_energies(force, q, q)
     one, first, column = np.ones(1), np.zeros(1, dtype=np.int32), np.array([0, 1], dtype=np.int32)  # 1x1 L, U
     iteration.lu_solve(one, first, column, one, first, column, first, first, one, np.zeros(1))
+    patterns = iteration.lu_symbolic(column, first, 1)
+    iteration.lu_numeric(column, first, np.zeros(1, dtype=np.int64), one, *patterns, 0.1, np.zeros(1), np.zeros(1),
+                         np.zeros(1))
     iteration.rigid_velocity_basis(dofs[:, :3], dofs[:, 3:7], q, np.zeros((16, 6)))
     drivers = (module.add_group_momentum, module.add_cable_lengths, module.add_block_product, module.add_group_residual,
                module.group_jacobians, module.group_constraints, module.group_constraint_derivatives,
                iteration.constraint_terms, iteration.newton_iteration,
                iteration.momentum,
-               iteration.rigid_velocity_basis, iteration.lu_solve, iteration.arm_energies)
+               iteration.rigid_velocity_basis, iteration.lu_solve, iteration.lu_symbolic, iteration.lu_numeric,
+               iteration.arm_energies)
     return any(sum(d.stats.cache_misses.values()) for d in drivers)

@@ -30,6 +30,8 @@ from numba import njit
 from . import BACKBONE_ELASTIC, BACKBONE_INERTIA, BASE, NODE_BODIES
 from .backbone_kernels import backbone_strain_energy
 from .kernels import _force, add_group_momentum, add_group_residual, group_constraints
+from .sparse_lu import numeric as lu_numeric  # noqa: F401  (the factorization with a kept pivot order)
+from .sparse_lu import symbolic as lu_symbolic  # noqa: F401
 
 
 @njit(cache=True, error_model="numpy", inline="always")
