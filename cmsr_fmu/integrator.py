@@ -421,7 +421,8 @@ class PivotOrder:
         factors' patterns (:func:`compiled.sparse_lu.symbolic`), kept while the pattern holds."""
         indptr, indices = matrix.indptr, matrix.indices
         plan = self._plan
-        if plan is not None and not all(a is b or np.array_equal(a, b) for a, b in zip(plan[:2], (indptr, indices))):
+        if plan is not None and not all(a is b or np.array_equal(a, b)
+                                        for a, b in zip(plan[:2], (indptr, indices), strict=True)):
             plan = self.active = None  # another matrix pattern
         active = self.active_entries(matrix)
         if plan is not None and np.array_equal(active, self.active):

@@ -60,7 +60,8 @@ def test_factors_are_the_lu_of_the_permuted_matrix(kernels):
     pr = sp.csc_matrix((np.ones(n), (lu.order.perm_r, np.arange(n))))
     pc = sp.csc_matrix((np.ones(n), (np.arange(n), lu.order.perm_c)))
     lower, upper = factors(lu)
-    assert np.array_equal(np.diag(lower), np.ones(n)) and not np.any(np.triu(lower, 1)) and not np.any(np.tril(upper, -1))
+    assert np.array_equal(np.diag(lower), np.ones(n))
+    assert not np.any(np.triu(lower, 1)) and not np.any(np.tril(upper, -1))
     product = (pr @ a @ pc).toarray()
     assert np.max(np.abs(lower @ upper - product)) <= TOL * np.max(np.abs(product))
     assert np.max(np.abs(lower)) <= 1.0 / SparseLU.pivot_threshold  # the threshold test's bound
