@@ -118,10 +118,10 @@ class GeneralizedAlpha:
     The matrix is always a deterministic function of the recorded point ``jacobian_point``, so a
     restored state continues bitwise identically."""
 
-    # a factorization costs about as much as 20 compiled iterations (docs/solver.md): the matrix is
-    # kept while iterations at least halve the correction, and re-formed after slow steps
+    # a factorization costs about as much as 15 to 30 compiled iterations (docs/solver.md): the matrix
+    # is kept while iterations at least halve the correction, and re-formed after slow steps
     contraction_limit = 0.5
-    refresh_after = 8
+    refresh_after = 10
     # the constraints (unit quaternion norms, clamps in m) must also hold to this at the last
     # iterate: the position tolerance alone left norm errors of a few 1e-10 under modified Newton
     constraint_tolerance = 1e-10
@@ -220,14 +220,17 @@ class GeneralizedAlpha:
         sys_, par = self.system, self.par
         if state.momentum is None:
             return v, None
-        basis = sys_.rigid_velocity_basis(q)
         p, p_a, rate = state.momentum
         rate1 = sys_.external_momentum_rate(q, u)
         p_a1 = ((1.0 - par.alpha_f) * rate1 + par.alpha_f * rate - par.alpha_m * p_a) / (1.0 - par.alpha_m)
         p1 = p + h * ((1.0 - par.gamma) * p_a + par.gamma * p_a1)
-        moments = sys_.momentum_vector(q, np.vstack([basis.T, v]))  # of the six fields and of v, one call
-        v = v + basis @ np.linalg.solve(moments[:6].T, p1 - moments[6])
-        return v, np.array([p1, p_a1, rate1])
+        projected = getattr(sys_, "velocity_with_momentum", None)
+        projected = None if projected is None else projected(q, v, p1)  # compiled, or None
+        if projected is None:
+            basis = sys_.rigid_velocity_basis(q)
+            moments = sys_.momentum_vector(q, np.vstack([basis.T, v]))  # of the six fields and of v, one call
+            projected = v + basis @ np.linalg.solve(moments[:6].T, p1 - moments[6])
+        return projected, np.array([p1, p_a1, rate1])
 
     # ----- iteration matrix -----
     def _factorize(self, q, v, dv, lam, h, u, order: PivotOrder | None = None) -> None:
@@ -275,7 +278,7 @@ class GeneralizedAlpha:
         w = self._shifted(self._coordinates, w0)
         out.append((w, w, np.ones((n_q, 1, 1))))  # the w rows: w - Φ_qᵀ Δμ = 0
         n = w0 + n_q
-        return sp.csc_matrix(sys_.assemble(out, (n, n))), sys_.assemble(damping, (n_q, n_q))
+        return sys_.assemble(out, (n, n), compressed="column"), sys_.assemble(damping, (n_q, n_q))
 
     def _shifted(self, index: np.ndarray, offset: int) -> np.ndarray:
         """``index + offset``, the same array object every time (the system keys its sparsity

@@ -515,23 +515,26 @@ class CMSRSystem:
             self._with_inputs = (u, self._packed.with_inputs(self.groups, u))
         return self._with_inputs[1]
 
-    def assemble(self, blocks: list[tuple[np.ndarray, np.ndarray, np.ndarray]], shape) -> sp.csr_matrix:
-        """Sparse matrix from dense local blocks ``(rows (N, m), cols (N, n), data (N, m, n))``.
-        The scatter pattern depends only on the index tables, so it is computed once per
-        distinct block structure and reused (duplicates summed by ``bincount``)."""
-        key = (shape, tuple((id(r), id(c), d.shape) for r, c, d in blocks))
+    def assemble(self, blocks: list[tuple[np.ndarray, np.ndarray, np.ndarray]], shape,
+                 compressed: str = "row") -> sp.csr_matrix | sp.csc_matrix:
+        """Sparse matrix from dense local blocks ``(rows (N, m), cols (N, n), data (N, m, n))``, CSR
+        or, with ``compressed="column"``, CSC.  The scatter pattern depends only on the index tables,
+        so it is computed once per distinct block structure and reused (duplicates summed by
+        ``bincount``): every matrix of one structure shares the same index arrays."""
+        key = (shape, compressed, tuple((id(r), id(c), d.shape) for r, c, d in blocks))
         pattern = self._patterns.get(key)
         if pattern is None:
             rows = np.concatenate([np.broadcast_to(r[:, :, None], d.shape).ravel() for r, c, d in blocks])
             cols = np.concatenate([np.broadcast_to(c[:, None, :], d.shape).ravel() for r, c, d in blocks])
-            linear = rows.astype(np.int64) * shape[1] + cols
-            unique, slot = np.unique(linear, return_inverse=True)
-            indptr = np.searchsorted(unique // shape[1], np.arange(shape[0] + 1)).astype(np.int32)
-            pattern = (slot, (unique % shape[1]).astype(np.int32), indptr, len(unique))
+            major, minor, size = (rows, cols, shape[1]) if compressed == "row" else (cols, rows, shape[0])
+            unique, slot = np.unique(major.astype(np.int64) * size + minor, return_inverse=True)
+            indptr = np.searchsorted(unique // size, np.arange(shape[0 if compressed == "row" else 1] + 1))
+            pattern = (slot, (unique % size).astype(np.int32), indptr.astype(np.int32), len(unique))
             self._patterns[key] = pattern
         slot, indices, indptr, nnz = pattern
         data = np.bincount(slot, weights=np.concatenate([d.ravel() for _, _, d in blocks]), minlength=nnz)
-        return sp.csr_matrix((data, indices, indptr), shape=shape)
+        matrix = sp.csr_matrix if compressed == "row" else sp.csc_matrix
+        return matrix((data, indices, indptr), shape=shape)
 
     def iteration_blocks(self, q, v, dv, lam, u: Inputs):
         """The local blocks of the iteration matrices (integrator protocol, optional): ``force``, a list
@@ -664,12 +667,15 @@ class CMSRSystem:
 
     def energies(self, q, v) -> dict[str, float]:
         """Kinetic and strain energies per component (J)."""
-        base_T, arrays_T, arrays_U = base_body.floating_body_energies(q[:7 + self.n_eta], v[:7 + self.n_eta],
-                                                                      self.floating, self.Mb)
+        n, fb = 7 + self.n_eta, self.floating
         if (model := self._static_model()) is not None:
+            base_T, arrays_T, arrays_U = self.kernels.floating_body_energies(
+                *(np.ascontiguousarray(x[:n], dtype=float) for x in (q, v)), self.Mb, fb.base_mass, fb.base_inertia,
+                fb.modal_stiffness)
             arms_T, arms_U = model.kernels.arm_energies(model.force, *(np.ascontiguousarray(x, dtype=float)
                                                                        for x in (q, v)))
         else:
+            base_T, arrays_T, arrays_U = base_body.floating_body_energies(q[:n], v[:n], fb, self.Mb)
             qe, ve, qn, vn = self._arm_locals(q, v)
             arms_T = float(np.sum(bb.element_kinetic_energy(qe, ve, self.element_lengths, self.section))
                            + np.sum(bodies.rigid_body_kinetic_energy(qn, vn, self.node_mass, self.node_inertia)))
@@ -738,6 +744,15 @@ class CMSRSystem:
             basis[points[:, j], 3 + k] = b
         basis[quats, 3:] = 0.5 * np.swapaxes(E_matrix(q[quats]), -1, -2)
         return basis
+
+    def velocity_with_momentum(self, q, v, target) -> np.ndarray | None:
+        """The integrator's momentum projection ``v + R Λ⁻¹ (target - Rᵀ M v)`` in one compiled call
+        (integrator protocol, optional); None on the reference path (the integrator then forms it
+        from :meth:`rigid_velocity_basis` and :meth:`momentum_vector`)."""
+        if (model := self._static_model()) is None or self.cfg.base.fixed:
+            return None
+        return model.kernels.velocity_with_momentum(model.force, self._rigid_points, self._rigid_quats,
+                                                    *(np.ascontiguousarray(x, dtype=float) for x in (q, v, target)))
 
     def external_momentum_rate(self, q, u: Inputs) -> np.ndarray:
         """``[dL/dt, dH/dt]`` (6,) of the base force and torque (body frame, at the centroid)."""

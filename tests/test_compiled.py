@@ -151,6 +151,29 @@ def test_momentum_and_constraint_products_match_reference(system):
         assert_close(c, r, name)
 
 
+def test_momentum_projection_matches_reference(system):
+    """The compiled projection onto a momentum (system.velocity_with_momentum) against the
+    integrator's reference formula ``v + R Λ⁻¹ (p - Rᵀ M v)``; the result has that momentum."""
+    s = system
+    q, v, *_ = random_state(s, 12)
+    if s.cfg.base.fixed:
+        assert s.velocity_with_momentum(q, v, np.zeros(6)) is None  # no projection for a fixed base
+        return
+    target = s.momentum_vector(q, v) + np.random.default_rng(13).standard_normal(6)
+    fast = s.velocity_with_momentum(q, v, target)
+    kern, s.kernels = s.kernels, None
+    try:
+        assert s.velocity_with_momentum(q, v, target) is None
+        basis = s.rigid_velocity_basis(q)
+        moments = s.momentum_vector(q, np.vstack([basis.T, v]))
+        reference = v + basis @ np.linalg.solve(moments[:6].T, target - moments[6])
+        reached = s.momentum_vector(q, fast)
+    finally:
+        s.kernels = kern
+    assert_close(fast, reference, "projected velocity")
+    assert_close(reached, target, "momentum of the projected velocity")
+
+
 def test_simulation_same_both_ways(monkeypatch):
     """0.1 s of the paper case with a cable pull: the two paths follow the same trajectory (the
     Newton iterations see round-off-level differences, far below the stop rule's 1e-13)."""

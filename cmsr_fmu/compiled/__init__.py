@@ -155,6 +155,7 @@ def _warm_up(module: ModuleType, iteration: ModuleType) -> bool:
     module.add_block_product(dofs[:, :1], dofs[:, :4], jac, np.zeros((16, 2)), True, np.zeros((16, 2)))
     module.add_group_momentum(module.NODE_BODIES, q, np.ones((2, 16)), dofs[:, :7], params, np.zeros((2, 6)))
     module.add_cable_lengths(q, dofs[:, :14], params[:, :3], np.zeros(1, dtype=np.int64), np.zeros(1))
+    module.floating_body_energies(q, q, np.eye(15), 1.0, np.ones(3), np.ones(9))  # base + 9 modes
     index = np.ones(1, dtype=np.int64)  # one group of each, as system.PackedModel packs them
     force = (index * module.CABLES, index * 14, index * 4, index, dofs[0, :14].copy(), np.ones(4))
     cons = (index * module.UNIT_NORM, index * 4, index, index * 0, index, dofs[0, :4].copy(), np.zeros(0))
@@ -173,10 +174,16 @@ def _warm_up(module: ModuleType, iteration: ModuleType) -> bool:
     iteration.lu_numeric(column, first, np.zeros(1, dtype=np.int64), one, *patterns, 0.1, np.zeros(1), np.zeros(1),
                          np.zeros(1))
     iteration.rigid_velocity_basis(dofs[:, :3], dofs[:, 3:7], q, np.zeros((16, 6)))
-    drivers = (module.add_group_momentum, module.add_cable_lengths, module.add_block_product, module.add_group_residual,
+    try:  # compiles; the cables carry no momentum, so this model's locked inertia is singular
+        iteration.velocity_with_momentum(force, dofs[:, :3], dofs[:, 3:7], q, q, np.ones(6))
+    except np.linalg.LinAlgError:
+        pass
+    drivers = (module.add_group_momentum, module.add_cable_lengths, module.floating_body_energies,
+               module.add_block_product, module.add_group_residual,
                module.group_jacobians, module.group_constraints, module.group_constraint_derivatives,
                iteration.constraint_terms, iteration.newton_iteration,
                iteration.momentum,
-               iteration.rigid_velocity_basis, iteration.lu_solve, iteration.lu_symbolic, iteration.lu_numeric,
+               iteration.rigid_velocity_basis, iteration.velocity_with_momentum, iteration.lu_solve,
+               iteration.lu_symbolic, iteration.lu_numeric,
                iteration.arm_energies)
     return any(sum(d.stats.cache_misses.values()) for d in drivers)

@@ -244,6 +244,23 @@ def rigid_velocity_basis(points, quats, q, basis):
         basis[quats[b, 2], 5] += 0.5 * v[0]
 
 
+@njit(cache=True, error_model="numpy")
+def velocity_with_momentum(force, points, quats, q, v, target):
+    """``v + R Λ⁻¹ (target - Rᵀ M v)``, ``Λ = Rᵀ M R`` (integrator._project_momentum): the
+    smallest change of ``v`` in the mass metric that gives it the momentum ``target`` (6,), with
+    ``R`` the rigid-motion fields of :func:`rigid_velocity_basis` and the momenta of :func:`momentum`."""
+    n_q = q.size
+    basis = np.empty((n_q, 6))
+    rigid_velocity_basis(points, quats, q, basis)
+    fields = np.empty((7, n_q))
+    fields[:6] = basis.T
+    fields[6] = v
+    moments = np.empty((7, 6))
+    momentum(force, q, fields, moments)
+    weights = np.linalg.solve(np.ascontiguousarray(moments[:6].T), target - moments[6])
+    return v + basis @ weights
+
+
 # ----- sparse triangular solves over SuperLU's factors --------------------------------------
 @njit(cache=True, error_model="numpy")
 def lu_solve(l_data, l_indices, l_indptr, u_data, u_indices, u_indptr, perm_r, perm_c, b, x):

@@ -185,6 +185,33 @@ def base(q, v, dv, p, out):
 
 
 @njit(cache=True, error_model="numpy")
+def floating_body_energies(q, v, Mb, base_mass, base_inertia, modal_stiffness):
+    """``(base kinetic, arrays kinetic, arrays elastic)`` (base.floating_body_energies): ``1/2 νᵀ M_b ν``
+    less the base's own ``1/2 m_B |u|² + 1/2 wᵀ J_B w``, and ``1/2 Σ ω_j² η_j²``."""
+    n = q.size - 7
+    nu = np.empty(6 + n)
+    a = q[3:7]
+    u = _rotate(a[0], -a[1], -a[2], -a[3], v[0], v[1], v[2])
+    w = _G_times(a, v, 3)
+    for i in range(3):
+        nu[i] = u[i]
+        nu[3 + i] = 2.0 * w[i]
+    for j in range(n):
+        nu[6 + j] = v[7 + j]
+    total = 0.0
+    for i in range(6 + n):
+        for j in range(6 + n):
+            total += 0.5 * nu[i] * Mb[i, j] * nu[j]
+    own = 0.0
+    for i in range(3):
+        own += 0.5 * (base_mass * nu[i] * nu[i] + base_inertia[i] * nu[3 + i] * nu[3 + i])
+    elastic = 0.0
+    for j in range(n):
+        elastic += 0.5 * modal_stiffness[j] * q[7 + j] * q[7 + j]
+    return own, total - own, elastic
+
+
+@njit(cache=True, error_model="numpy")
 def _force(kind, q, v, dv, p, out):
     if kind == BASE:
         base(q, v, dv, p, out)
