@@ -140,6 +140,7 @@ class GeneralizedAlpha:
         self._kernels = compiled.iteration_kernels()  # None: the reference numpy iteration
         self._lu = None
         self._order: PivotOrder | None = None  # the pivot order kept for the next factorizations
+        self._structure: tuple | None = None  # (a Newton matrix, its entries not zero by structure)
         self._shifts: dict = {}  # index arrays of the Newton matrix's blocks (_shifted)
         self._coordinates = np.arange(system.n_q)[:, None]  # one row per coordinate (the w rows)
         self.jacobian_point: tuple | None = None  # (q, v, dv, lam, h, u, pivot order) of the current matrix
@@ -239,21 +240,50 @@ class GeneralizedAlpha:
         constraints / γ', ``w = Φ_qᵀ Δμ`` (see the module docstring), factorized in ``order`` or
         else the kept pivot order (:class:`SparseLU`).  The order used is part of the recorded
         point, so that a restored state factorizes the same matrix the same way."""
-        p, sys_ = self.par, self.system
+        p = self.par
         coefficients = ((1.0 - p.alpha_m) / (1.0 - p.alpha_f), p.gamma * h, p.beta * h * h, p.gamma / (p.beta * h))
-        if hasattr(sys_, "iteration_blocks"):
-            S, damping_mass = self._newton_matrix_from_blocks(sys_.iteration_blocks(q, v, dv, lam, u), *coefficients)
-        else:
-            S, damping_mass = _newton_matrix(*sys_.iteration_matrices(q, v, dv, lam, u), sys_.constraint_jacobian(q),
-                                             sys_.constraint_velocity_jacobian(q, v), *coefficients)
+        S, damping_mass = self._newton_matrix(q, v, dv, lam, u, coefficients)
+        structure = self._structure_of(S, coefficients)
         try:
-            self._lu = SparseLU(S, self._kernels, self._order if order is None else order)
+            self._lu = SparseLU(S, self._kernels, self._order if order is None else order, structure)
         except RuntimeError as exc:  # scipy: "Factor is exactly singular"
             self._lu = self._order = None
             raise NewtonDivergence(float(np.nan), 0, float(np.nan), f"singular iteration matrix ({exc})") from None
         self._order = self._lu.order
         self._damping_mass = damping_mass.tocsr()
         self.jacobian_point = (q.copy(), v.copy(), dv.copy(), lam.copy(), float(h), u, self._order)
+
+    def _newton_matrix(self, q, v, dv, lam, u, coefficients) -> tuple[sp.csc_matrix, sp.spmatrix]:
+        sys_ = self.system
+        if hasattr(sys_, "iteration_blocks"):
+            return self._newton_matrix_from_blocks(sys_.iteration_blocks(q, v, dv, lam, u), *coefficients)
+        S, damping_mass = _newton_matrix(*sys_.iteration_matrices(q, v, dv, lam, u), sys_.constraint_jacobian(q),
+                                         sys_.constraint_velocity_jacobian(q, v), *coefficients)
+        return S.tocsc(), damping_mass
+
+    def _structure_of(self, S: sp.csc_matrix, coefficients) -> np.ndarray | None:
+        """The stored entries of the Newton matrix that are not zero by structure (:class:`SparseLU`):
+        those nonzero at the system's ``generic_point()`` (a random state, rates and inputs), found
+        once per pattern, so that the factors are a function of the matrix alone; None (all entries)
+        on the reference path or without a generic point."""
+        generic = getattr(self.system, "generic_point", None)
+        if self._kernels is None or generic is None:
+            return None
+        if self._structure is None or not _same_pattern(self._structure[0], S):
+            probe, _ = self._newton_matrix(*generic(), coefficients)
+            if not _same_pattern(probe, S):  # another block structure: no shared pattern
+                return None
+            self._structure = (S, probe.data != 0.0)
+        stray = (S.data != 0.0) & ~self._structure[1]
+        if stray.any():
+            # mathematically zero entries that round-off makes nonzero (1e-40 seen) are left out of the
+            # factors; a real one (not expected at a generic point) joins the structure, in a new order
+            column_max = np.maximum.reduceat(np.abs(S.data), S.indptr[:-1])[_column_of(S.indptr)]
+            real = stray & (np.abs(S.data) > 1e-12 * column_max)
+            if real.any():
+                self._structure = (S, self._structure[1] | real)
+                self._order = None
+        return self._structure[1]
 
     def _newton_matrix_from_blocks(self, blocks, c_m, gamma_h, beta_h2, gamma_p):
         """:func:`_newton_matrix` assembled from the system's local blocks in one pass (the system
@@ -389,28 +419,22 @@ class PivotOrder:
     """The row and column permutations ``Pr A Pc = L U`` of one SuperLU factorization, kept to
     factorize later matrices of the same pattern without a new ordering (compiled/sparse_lu.py):
     row ``i`` and column ``j`` of ``A`` become row ``perm_r[i]`` and column ``perm_c[j]`` of
-    ``B = Pr A Pc`` (scipy's convention).
+    ``B = Pr A Pc`` (scipy's convention)."""
 
-    Only the stored entries that have been nonzero in a factorized matrix (``active``) enter the
-    factors' patterns: the dense local blocks of the kernels store many entries that are zero for
-    every state (a clamped base, a constraint's unused coordinates), and on the cantilever they
-    would triple the factors.  A matrix with a new nonzero entry extends ``active``; an entry of
-    zero adds exact zeros to the arithmetic, so the factors' values do not depend on ``active``."""
-
-    def __init__(self, perm_r: np.ndarray, perm_c: np.ndarray, active: np.ndarray | None = None):
+    def __init__(self, perm_r: np.ndarray, perm_c: np.ndarray):
         self.perm_r = np.ascontiguousarray(perm_r, dtype=np.int32)
         self.perm_c = np.ascontiguousarray(perm_c, dtype=np.int32)
-        self.active = active
-        self._plan: tuple | None = None  # (indptr, indices, active) of A, the columns of B, the factors' patterns
+        self._plan: tuple | None = None  # (A, structure), the columns of B, the factors' patterns
 
     def record(self) -> np.ndarray:
         """``[perm_r, perm_c]`` as a (2, n) int64 array (the state record)."""
         return np.array([self.perm_r, self.perm_c], dtype=np.int64)
 
-    def factorize(self, matrix: sp.csc_matrix, kernels, threshold: float) -> tuple | None:
-        """The factors of ``matrix`` in this order, in ``iteration.lu_solve``'s argument order, or None
-        when a pivot fails the threshold test (a new order is needed)."""
-        b_indptr, b_rows, b_source, patterns = self._plan_for(matrix, kernels)
+    def factorize(self, matrix: sp.csc_matrix, structure: np.ndarray, kernels, threshold: float) -> tuple | None:
+        """The factors of ``matrix`` over its stored entries ``structure`` (the others are zero) in
+        this order, in ``iteration.lu_solve``'s argument order, or None when a pivot fails the
+        threshold test (a new order is needed)."""
+        b_indptr, b_rows, b_source, patterns = self._plan_for(matrix, structure, kernels)
         l_indptr, l_indices, u_indptr, u_indices = patterns
         l_data, u_data = np.empty(l_indices.size), np.empty(u_indices.size)
         failed = kernels.lu_numeric(b_indptr, b_rows, b_source, matrix.data, l_indptr, l_indices, u_indptr,
@@ -419,31 +443,27 @@ class PivotOrder:
             return None
         return l_data, l_indices, l_indptr, u_data, u_indices, u_indptr, self.perm_r, self.perm_c
 
-    def _plan_for(self, matrix: sp.csc_matrix, kernels) -> tuple:
-        """The columns of ``B`` (rows, sources in ``matrix.data``) over the active entries and the
-        factors' patterns (:func:`compiled.sparse_lu.symbolic`), kept while the pattern holds."""
+    def _plan_for(self, matrix: sp.csc_matrix, structure: np.ndarray, kernels) -> tuple:
+        """The columns of ``B`` (rows, sources in ``matrix.data``) over ``structure`` and the factors'
+        patterns (:func:`compiled.sparse_lu.symbolic`), kept while pattern and structure hold."""
         indptr, indices = matrix.indptr, matrix.indices
         plan = self._plan
-        if plan is not None and not all(a is b or np.array_equal(a, b)
-                                        for a, b in zip(plan[:2], (indptr, indices), strict=True)):
-            plan = self.active = None  # another matrix pattern
-        active = self.active_entries(matrix)
-        if plan is not None and np.array_equal(active, self.active):
+        if plan is not None and _same_pattern(plan[0], matrix) and (plan[1] is structure
+                                                                   or np.array_equal(plan[1], structure)):
             return plan[2:]
-        self.active = active
-        entries = np.flatnonzero(active)
+        entries = np.flatnonzero(structure)
         b_column = self.perm_c[_column_of(indptr)[entries]]  # column perm_c[j] of B is column j of A
         b_source = entries[np.argsort(b_column, kind="stable")]
         b_indptr = np.concatenate([[0], np.cumsum(np.bincount(b_column, minlength=matrix.shape[1]))]).astype(np.int32)
         b_rows = self.perm_r[indices[b_source]]
-        self._plan = (indptr, indices, b_indptr, b_rows, b_source,
-                      kernels.lu_symbolic(b_indptr, b_rows, matrix.shape[0]))
+        self._plan = (matrix, structure, b_indptr, b_rows, b_source, kernels.lu_symbolic(b_indptr, b_rows,
+                                                                                         matrix.shape[0]))
         return self._plan[2:]
 
-    def active_entries(self, matrix: sp.csc_matrix) -> np.ndarray:
-        """The stored entries of ``matrix`` that are nonzero in it or were active before."""
-        nonzero = matrix.data != 0.0
-        return nonzero if self.active is None or self.active.shape != nonzero.shape else self.active | nonzero
+
+def _same_pattern(a: sp.csc_matrix, b: sp.csc_matrix) -> bool:
+    """Two CSC matrices store the same entries."""
+    return all(x is y or np.array_equal(x, y) for x, y in ((a.indptr, b.indptr), (a.indices, b.indices)))
 
 
 def _column_of(indptr: np.ndarray) -> np.ndarray:
@@ -456,28 +476,36 @@ class SparseLU:
     path (``kernels`` None) SuperLU's own factorization and solves.  With the compiled iteration
     module as ``kernels``: the compiled factorization in a kept :class:`PivotOrder` (a new one from
     SuperLU when none is given or a pivot of the given one fails the threshold test) and the
-    compiled triangular solves (compiled/iteration.py ``lu_solve``)."""
+    compiled triangular solves (compiled/iteration.py ``lu_solve``).
+
+    ``structure`` (bool over the stored entries, default all) marks the entries that can be
+    nonzero: the dense local blocks of the kernels store many entries that are zero for every
+    state (a clamped base, a constraint's unused coordinates; on the cantilever half of them, which
+    would triple the factors), and SuperLU orders and the factors cover only the marked ones: the
+    others are taken as zero."""
 
     # threshold partial pivoting: a kept order is used while every multiplier |l_ij| <= 1 / 0.01 (the
     # usual u = 0.01 of sparse codes, e.g. HSL MA48; measured: the iteration counts equal those with
     # SuperLU's own factors, and a new order is needed every ~25 factorizations on the cantilever)
     pivot_threshold = 0.01
 
-    def __init__(self, matrix: sp.spmatrix, kernels=None, order: PivotOrder | None = None):
+    def __init__(self, matrix: sp.spmatrix, kernels=None, order: PivotOrder | None = None,
+                 structure: np.ndarray | None = None):
         self._kernels = kernels
         self.order = None
         if kernels is None:
             self.lu = spla.splu(matrix)
             return
         matrix = sp.csc_matrix(matrix)
-        factors = None if order is None else order.factorize(matrix, kernels, self.pivot_threshold)
-        if factors is None:  # a new order, from the active entries (of the kept order and this matrix)
-            active = order.active_entries(matrix) if order is not None else matrix.data != 0.0
-            columns = np.bincount(_column_of(matrix.indptr)[active], minlength=matrix.shape[1])
-            lu = spla.splu(sp.csc_matrix((matrix.data[active], matrix.indices[active],
+        if structure is None:
+            structure = np.ones(matrix.nnz, dtype=bool)
+        factors = None if order is None else order.factorize(matrix, structure, kernels, self.pivot_threshold)
+        if factors is None:  # a new order, of the structure's entries
+            columns = np.bincount(_column_of(matrix.indptr)[structure], minlength=matrix.shape[1])
+            lu = spla.splu(sp.csc_matrix((matrix.data[structure], matrix.indices[structure],
                                           np.concatenate([[0], np.cumsum(columns)])), shape=matrix.shape))
-            order = PivotOrder(lu.perm_r, lu.perm_c, active)
-            factors = order.factorize(matrix, kernels, self.pivot_threshold)
+            order = PivotOrder(lu.perm_r, lu.perm_c)
+            factors = order.factorize(matrix, structure, kernels, self.pivot_threshold)
             if factors is None:  # SuperLU's own pivots fail only on a zero or non-finite pivot
                 raise RuntimeError("Factor is exactly singular or not finite")
         self.order = order

@@ -619,6 +619,17 @@ class CMSRSystem:
         return self.assemble(blocks, (self.n_c, self.n_q))
 
     # ----- initial conditions (model.md §3, paper Fig. 7) ---------------------------------
+    def generic_point(self, seed: int = 0) -> tuple:
+        """``(q, v, dv, λ, u)`` random (near the initial positions, with positive cable tensions and
+        base loads): an entry of the iteration matrices that is zero here is zero by structure
+        (integrator protocol, optional: the Newton matrix's sparsity)."""
+        rng = np.random.default_rng(seed)
+        q = self.initial_positions() + 0.02 * rng.standard_normal(self.n_q)
+        v, dv = rng.standard_normal((2, self.n_q))
+        u = self.make_inputs(tensions=rng.uniform(0.5, 5.0, (self.n_arms, self.cfg.cables_per_arm)),
+                             base_force=rng.standard_normal(3), base_torque=rng.standard_normal(3))
+        return q, v, dv, rng.standard_normal(self.n_c), u
+
     def initial_positions(self) -> np.ndarray:
         """Base at the origin with identity attitude, arrays undeformed, arms straight along
         their mount axes with unstrained backbones."""

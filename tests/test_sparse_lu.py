@@ -15,8 +15,11 @@ import scipy.sparse.linalg as spla
 
 pytest.importorskip("numba")
 
-from cmsr_fmu import compiled  # noqa: E402
+from cmsr_fmu import compiled, config  # noqa: E402
 from cmsr_fmu.integrator import PivotOrder, SparseLU  # noqa: E402
+from cmsr_fmu.simulation import Simulation  # noqa: E402
+
+from .conftest import MODELS  # noqa: E402
 
 TOL = 1e-12
 
@@ -89,29 +92,50 @@ def test_a_failing_pivot_asks_superlu_for_a_new_order(kernels):
     b = a.tolil()
     b[row, col] *= 1e-6  # that pivot, small
     b = sp.csc_matrix(b)
-    assert order.factorize(b, kernels, SparseLU.pivot_threshold) is None
+    assert order.factorize(b, np.ones(b.nnz, dtype=bool), kernels, SparseLU.pivot_threshold) is None
     fresh = SparseLU(b, kernels, order)
     assert fresh.order is not order
     assert_solves(fresh, b, 7)
 
 
-def test_entries_zero_in_every_matrix_stay_out_of_the_factors(kernels):
-    """Stored zeros (the dense local blocks' structural zeros) do not fill the factors; an entry
-    that becomes nonzero later joins them; the factors' values do not depend on the stored zeros."""
+def test_entries_zero_by_structure_stay_out_of_the_factors(kernels):
+    """Stored zeros marked as such (the dense local blocks' structural zeros) do not fill the
+    factors and do not change their values; entries outside the structure are taken as zero."""
     a = pivoting_matrix(8)
     padded = sp.csc_matrix(abs(a) + sp.csc_matrix(np.kron(np.eye(6), np.ones((10, 10)))))  # 10x10 blocks stored
     columns = np.repeat(np.arange(a.shape[1]), np.diff(padded.indptr))
     padded.data = a.toarray()[padded.indices, columns]  # a's values, with many stored zeros
     assert padded.nnz > a.nnz + 300 and np.array_equal(padded.toarray(), a.toarray())
-    lean, stored = SparseLU(a, kernels), SparseLU(padded, kernels)
-    assert stored._factors[0].size <= lean._factors[0].size + a.shape[0]
-    same_order = SparseLU(padded, kernels, PivotOrder(lean.order.perm_r, lean.order.perm_c))
-    x_lean, x_padded = (lu.solve(np.arange(a.shape[0], dtype=float)) for lu in (lean, same_order))
-    assert np.array_equal(x_lean, x_padded)  # bitwise: the zeros only add exact zeros
+    structure = padded.data != 0.0
+    lean, marked = SparseLU(a, kernels), SparseLU(padded, kernels, structure=structure)
+    assert marked._factors[0].size == lean._factors[0].size and marked._factors[3].size == lean._factors[3].size
+    unmarked = SparseLU(padded, kernels, PivotOrder(lean.order.perm_r, lean.order.perm_c))  # every stored entry
+    assert unmarked._factors[0].size > lean._factors[0].size
+    x_lean, x_padded = (lu.solve(np.arange(a.shape[0], dtype=float)) for lu in (lean, unmarked))
+    assert np.array_equal(x_lean, x_padded)  # bitwise: the stored zeros only add exact zeros
     later = padded.copy()
-    zero = int(np.flatnonzero(later.data == 0.0)[0])
-    later.data[zero] = 0.5  # a stored zero becomes nonzero
-    assert_solves(SparseLU(later, kernels, stored.order), later, 9)
+    later.data[np.flatnonzero(~structure)[0]] = 1e-40  # round-off where the structure says zero: left out
+    x_marked, x_later = (lu.solve(np.ones(a.shape[0])) for lu in (marked, SparseLU(later, kernels, marked.order,
+                                                                                    structure)))
+    assert np.array_equal(x_marked, x_later)
+
+
+def test_the_integrator_factorizes_over_the_structure_of_its_system():
+    """The Newton matrix's structure is what is nonzero at the system's generic point; on the
+    clamped cantilever that leaves out the clamped base's entries, and no matrix of a run has a
+    nonzero above round-off outside it (the structure was not extended)."""
+    cfg = config.load(MODELS / "cantilever_arm.toml")
+    sim = Simulation(cfg)
+    sim.set_inputs(tensions=np.full((1, cfg.cables_per_arm), 0.5))
+    sim.advance(0.2)
+    ga = sim.integrator
+    matrix, structure = ga._structure
+    p, h = ga.par, cfg.solver.step
+    coefficients = ((1.0 - p.alpha_m) / (1.0 - p.alpha_f), p.gamma * h, p.beta * h * h, p.gamma / (p.beta * h))
+    probe, _ = ga._newton_matrix(*sim.system.generic_point(), coefficients)
+    assert np.array_equal(structure, probe.data != 0.0)
+    assert structure.sum() < 0.9 * structure.size
+    assert ga._lu._factors[0].size + ga._lu._factors[3].size < 2.0 * structure.sum()
 
 
 def test_singular_and_non_finite_matrices_are_refused(kernels):
@@ -123,4 +147,4 @@ def test_singular_and_non_finite_matrices_are_refused(kernels):
     b = pivoting_matrix(11)
     order = SparseLU(b, kernels).order
     b.data[0] = np.nan
-    assert order.factorize(b, kernels, SparseLU.pivot_threshold) is None
+    assert order.factorize(b, np.ones(b.nnz, dtype=bool), kernels, SparseLU.pivot_threshold) is None
