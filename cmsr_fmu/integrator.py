@@ -383,31 +383,30 @@ class GeneralizedAlpha:
         mu = np.zeros(n_c)
         info = StepInfo()
         stale = not self._matrix_for_step(h) or self.last_info.iterations > self.refresh_after
-        previous = np.inf
         iteration = self._iteration(state, u, q_hat, v_hat, h)
         iteration.start(q, v)  # Φ, Φ_q and the accelerations at the current iterate, carried along
-        for it in range(1, self.max_iterations + 1):
+        # the constraints are checked at the new iterate rather than by one more iteration: with a
+        # stale matrix they are off by (Φ_q - Φ_q,stale) Δq
+        policy = (self.constraint_tolerance, self.contraction_limit, full_newton)
+        first, previous = 1, np.inf
+        while True:
             if stale:
                 self._factorize(q, v, iteration.dv, lam, h, u)
                 info.refactorizations += 1
-                stale = False
-            norm, constraint_residual, converged = iteration.iterate(q, v, lam, mu)  # in place
-            if not np.isfinite(norm):
-                raise NewtonDivergence(t1, it, norm, "non-finite correction")
-            info.iterations = it
+            # iterations in place until converged, failed, or the matrix must be re-formed
+            status, info.iterations, norm, constraint_residual, previous = iteration.run(
+                q, v, lam, mu, first, self.max_iterations, previous, policy)
             info.correction = norm
-            theta = norm / previous if it > 1 else np.inf
-            # the constraints are checked at the new iterate rather than by one more iteration:
-            # with a stale matrix they are off by (Φ_q - Φ_q,stale) Δq
-            if constraint_residual <= self.constraint_tolerance and converged:
+            if status == compiled.CONVERGED:
                 break
-            if norm > 1e3 * previous and it > 2:
-                raise NewtonDivergence(t1, it, norm, "correction growing")
-            stale = full_newton or (it > 1 and theta > self.contraction_limit)
-            previous = norm
-        else:
-            raise NewtonDivergence(t1, self.max_iterations, info.correction,
-                                   f"no convergence to {self.tolerance:g} in {self.max_iterations} iterations")
+            if status == compiled.NON_FINITE:
+                raise NewtonDivergence(t1, info.iterations, norm, "non-finite correction")
+            if status == compiled.GROWING:
+                raise NewtonDivergence(t1, info.iterations, norm, "correction growing")
+            if status == compiled.EXHAUSTED:
+                raise NewtonDivergence(t1, self.max_iterations, norm,
+                                       f"no convergence to {self.tolerance:g} in {self.max_iterations} iterations")
+            stale, first = True, info.iterations + 1  # REFACTOR
         a1, dv = iteration.a1, iteration.dv
         info.constraint_residual = constraint_residual
         self.last_info = info
@@ -541,6 +540,26 @@ class _NumpyIteration:
         self.r3, self.Pq = self.integrator.system.constraint_terms(q)
         self.a1, self.dv = _accelerations(self.integrator.par, self.state, self.v_hat, self.h, v)
 
+    def run(self, q, v, lam, mu, first, last, previous, policy):
+        """Iterations ``first ... last`` with the integrator's policy until converged, failed or the
+        matrix must be re-formed: the reference of compiled/iteration.py ``newton_iterations``
+        (same arguments and result)."""
+        constraint_tolerance, contraction_limit, full_newton = policy
+        norm = residual = np.nan
+        for it in range(first, last + 1):
+            norm, residual, converged = self.iterate(q, v, lam, mu)
+            if not np.isfinite(norm):
+                return compiled.NON_FINITE, it, norm, residual, previous
+            if residual <= constraint_tolerance and converged:
+                return compiled.CONVERGED, it, norm, residual, previous
+            if norm > 1e3 * previous and it > 2:
+                return compiled.GROWING, it, norm, residual, previous
+            stale = full_newton or (it > 1 and norm > contraction_limit * previous)
+            previous = norm
+            if stale and it < last:
+                return compiled.REFACTOR, it, norm, residual, previous
+        return compiled.EXHAUSTED, last, norm, residual, previous
+
     def iterate(self, q, v, lam, mu):
         n_q, n_c, Pq, bh2, gamma_p = self.n_q, self.n_c, self.Pq, self.bh2, self.gamma_p
         Pq_mu, Pq_lam = (Pq.T @ np.column_stack([mu, lam])).T
@@ -581,13 +600,21 @@ class _CompiledIteration:
         self.a1, self.dv = _accelerations(self.integrator.par, self.state, self.v_hat, self.h, v)
 
     def iterate(self, q, v, lam, mu):
+        """One iteration: a run of one, without the constraint check in the verdict."""
+        status, _, norm, residual, _ = self.run(q, v, lam, mu, 1, 1, np.inf, (np.inf, np.inf, False))
+        return norm, residual, status == compiled.CONVERGED
+
+    def run(self, q, v, lam, mu, first, last, previous, policy):
+        """:meth:`_NumpyIteration.run` in one compiled call (``newton_iterations``)."""
+        return self.kernels.newton_iterations(*self._arguments(q, v, lam, mu), first, last, previous, policy)
+
+    def _arguments(self, q, v, lam, mu) -> tuple:
         integrator = self.integrator
         d = integrator._damping_mass
-        return self.kernels.newton_iteration(
-            self.model.force, self.model.cons, self.jac, self.phi, integrator._lu._factors,
-            (d.data, d.indices, d.indptr), q, v, self.dv, self.a1, lam, mu, self.q_hat, self.v_hat, self.state.a,
-            self.state.dv, self.coefficients, integrator._group_of, len(integrator._groups), integrator.tolerance,
-            self.r1, self.rhs)
+        return (self.model.force, self.model.cons, self.jac, self.phi, integrator._lu._factors,
+                (d.data, d.indices, d.indptr), q, v, self.dv, self.a1, lam, mu, self.q_hat, self.v_hat, self.state.a,
+                self.state.dv, self.coefficients, integrator._group_of, len(integrator._groups), integrator.tolerance,
+                self.r1, self.rhs)
 
 
 def _newton_matrix(M, C, K, Pq, Z, c_m, gamma_h, beta_h2, gamma_p) -> tuple[sp.csc_matrix, sp.spmatrix]:

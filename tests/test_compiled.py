@@ -317,6 +317,49 @@ def test_newton_iteration_matches_reference(system):
     assert np.array_equal(q1, bad[0])
 
 
+def test_newton_iteration_runs_match_reference(system):
+    """A run of iterations in one compiled call (``newton_iterations``) against the reference loop
+    (``_NumpyIteration.run``) from a step's predictor with a matrix formed there: the same ending
+    (converged; re-form after the first iteration in full Newton; out of iterations with one
+    allowed; a non-finite correction), at the same iteration, with the same iterate to 1e-12 of the
+    positions' size (the rounding of the two paths, as in the single-iteration test above)."""
+    s = system
+    u = s.make_inputs(tensions=np.full((s.n_arms, s.cfg.cables_per_arm), 0.3))
+    integrator = GeneralizedAlpha(s, rho_inf=0.6, tolerance=1e-10, max_iterations=20)
+    q0 = s.initial_positions()
+    state = integrator.initial_state(0.0, q0, s.initial_velocities(q0), u)
+    h, p = 0.005, integrator.par
+    q_hat = state.q + h * state.v + h * h * (0.5 - p.beta) * state.a
+    v_hat = state.v + h * (1.0 - p.gamma) * state.a
+    a1 = (p.alpha_f * state.dv - p.alpha_m * state.a) / (1.0 - p.alpha_m)
+    start = [q_hat + p.beta * h * h * a1, v_hat + h * p.gamma * a1, state.lam.copy(), np.zeros(s.n_c)]
+    dv = (1.0 - p.alpha_m) / (1.0 - p.alpha_f) * a1 + (p.alpha_m * state.a - p.alpha_f * state.dv) / (1.0 - p.alpha_f)
+    integrator._factorize(start[0], start[1], dv, start[2], h, u)
+    model = s.packed_model(u)
+
+    def run(iteration, last, full_newton, iterate):
+        q, v, lam, mu = (x.copy() for x in iterate)
+        iteration.start(q, v)
+        result = iteration.run(q, v, lam, mu, 1, last, np.inf, (integrator.constraint_tolerance, 0.5, full_newton))
+        return result, q
+
+    bad = [x.copy() for x in start]
+    bad[1][0] = np.nan
+    cases = (((20, False, start), compiled.CONVERGED), ((20, True, start), compiled.REFACTOR),
+             ((1, False, start), compiled.EXHAUSTED), ((20, False, bad), compiled.NON_FINITE))
+    for args, expected in cases:
+        (status, it, norm, residual, previous), q = run(_CompiledIteration(integrator, state, model, q_hat, v_hat, h),
+                                                        *args)
+        kern, s.kernels = s.kernels, None
+        try:
+            reference, q_ref = run(_NumpyIteration(integrator, state, u, q_hat, v_hat, h), *args)
+        finally:
+            s.kernels = kern
+        assert status == expected == reference[0] and it == reference[1], (expected, status, it, reference)
+        assert status == compiled.NON_FINITE or abs(norm - reference[2]) <= TOL * np.max(np.abs(q_ref))
+        assert status == compiled.NON_FINITE or np.max(np.abs(q - q_ref)) <= TOL * np.max(np.abs(q_ref))
+
+
 def test_dead_loads_run_the_numpy_iteration(monkeypatch):
     """A system with a group that has no compiled twin (a dead load) is not packed: its steps take
     the numpy iteration, with the compiled group kernels, and give the same motion as the

@@ -54,12 +54,22 @@ def schedules(draw):
     return list(zip(steps, values, strict=True)), split
 
 
+@pytest.fixture(scope="module")
+def compiled_tiny_fmu() -> Path:
+    """The tiny FMU, instantiated once before the timed runs: the first instance of a new build
+    compiles its kernels (up to a minute on a fresh machine), which the 60 s limit of a run is not
+    about."""
+    fmu = tiny_fmu()
+    Driver(fmu, "warm-up").free()
+    return fmu
+
+
 @settings(derandomize=True, database=None, deadline=timedelta(seconds=60), max_examples=12, phases=PHASES)
 @given(schedules(), st.sampled_from([45e6, 90e6]))
-def test_state_round_trips_at_random_times_continue_bitwise(plan, modulus):
+def test_state_round_trips_at_random_times_continue_bitwise(compiled_tiny_fmu, plan, modulus):
     schedule, split = plan
     with time_limit(60):
-        fmu = tiny_fmu()
+        fmu = compiled_tiny_fmu
         d = Driver(fmu, "original", start_values={"arm.backbone.E": modulus})
         other = Driver(fmu, "other", start_values={"arm.backbone.E": 60e6, "base.mass": 33.0})
         bare = Driver(fmu, "bare", initialize=False)  # instantiated only: the state brings everything

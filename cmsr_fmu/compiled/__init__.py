@@ -27,6 +27,8 @@ from types import ModuleType
 # kinds of compiled force and constraint items (dispatched in kernels._force / kernels._constraint)
 BASE, NODE_BODIES, BACKBONE_INERTIA, BACKBONE_ELASTIC, CABLES = range(5)
 UNIT_NORM, ROOT_CLAMP, FIXED_POSE = range(3)
+# how a run of Newton iterations ends (integrator._step, iteration.newton_iterations)
+CONVERGED, REFACTOR, NON_FINITE, GROWING, EXHAUSTED = range(5)
 
 LOGGER = logging.getLogger("cmsr_fmu")
 ENV_VAR = "CMSR_FMU_COMPILED"
@@ -163,9 +165,9 @@ def _warm_up(module: ModuleType, iteration: ModuleType) -> bool:
     csr = (np.zeros(0), np.zeros(0, dtype=np.int32), np.zeros(q.size + 1, dtype=np.int32))
     iteration.constraint_terms(cons, q, phi, jac)
     eye = (np.ones(34), np.arange(34, dtype=np.int32), np.arange(35, dtype=np.int32))  # L = U = I (34 x 34)
-    iteration.newton_iteration(force, cons, jac, phi, (*eye, *eye, eye[1], eye[1]), csr, q.copy(), q.copy(),
-                               q.copy(), q.copy(), phi.copy(), phi.copy(), q, q, q, q, (0.5, 0.5, 0.5, 1.0, 1.0, 1.0),
-                               np.zeros(q.size, dtype=np.int64), 1, 1e-10, r1, rhs)
+    iteration.newton_iterations(force, cons, jac, phi, (*eye, *eye, eye[1], eye[1]), csr, q.copy(), q.copy(),
+                                q.copy(), q.copy(), phi.copy(), phi.copy(), q, q, q, q, (0.5, 0.5, 0.5, 1.0, 1.0, 1.0),
+                                np.zeros(q.size, dtype=np.int64), 1, 1e-10, r1, rhs, 1, 2, np.inf, (1e-10, 0.5, False))
     iteration.momentum(force, q, np.ones((2, 16)), np.zeros((2, 6)))
     iteration.arm_energies(force, q, q)
     one, first, column = np.ones(1), np.zeros(1, dtype=np.int32), np.array([0, 1], dtype=np.int32)  # 1x1 L, U
@@ -174,14 +176,11 @@ def _warm_up(module: ModuleType, iteration: ModuleType) -> bool:
     iteration.lu_numeric(column, first, np.zeros(1, dtype=np.int64), one, *patterns, 0.1, np.zeros(1), np.zeros(1),
                          np.zeros(1))
     iteration.rigid_velocity_basis(dofs[:, :3], dofs[:, 3:7], q, np.zeros((16, 6)))
-    try:  # compiles; the cables carry no momentum, so this model's locked inertia is singular
-        iteration.velocity_with_momentum(force, dofs[:, :3], dofs[:, 3:7], q, q, np.ones(6))
-    except np.linalg.LinAlgError:
-        pass
+    iteration.velocity_with_momentum(force, dofs[:, :3], dofs[:, 3:7], q, q, np.ones(6))  # (no momentum: NaN)
     drivers = (module.add_group_momentum, module.add_cable_lengths, module.floating_body_energies,
                module.add_block_product, module.add_group_residual,
                module.group_jacobians, module.group_constraints, module.group_constraint_derivatives,
-               iteration.constraint_terms, iteration.newton_iteration,
+               iteration.constraint_terms, iteration.newton_iterations,
                iteration.momentum,
                iteration.rigid_velocity_basis, iteration.velocity_with_momentum, iteration.lu_solve,
                iteration.lu_symbolic, iteration.lu_numeric,

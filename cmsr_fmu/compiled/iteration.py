@@ -27,7 +27,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from . import BACKBONE_ELASTIC, BACKBONE_INERTIA, BASE, NODE_BODIES
+from . import BACKBONE_ELASTIC, BACKBONE_INERTIA, BASE, CONVERGED, EXHAUSTED, GROWING, NODE_BODIES, NON_FINITE, REFACTOR
 from .backbone_kernels import backbone_strain_energy
 from .kernels import _force, add_group_momentum, add_group_residual, group_constraints
 from .sparse_lu import numeric as lu_numeric  # noqa: F401  (the factorization with a kept pivot order)
@@ -154,7 +154,7 @@ def newton_update(cons, jac, phi, sol, q, v, lam, mu, r1, bh2, gamma_p, group_of
 
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def newton_iteration(force, cons, jac, phi, factors, damping, q, v, dv, a1, lam, mu, q_hat, v_hat, a_old, dv_old,
                      coefficients, group_of, n_groups, tolerance, r1, rhs):
     """One whole Newton iteration in place: :func:`newton_rhs`, the triangular solves
@@ -172,6 +172,36 @@ def newton_iteration(force, cons, jac, phi, factors, damping, q, v, dv, a1, lam,
         a1[i] = (v[i] - v_hat[i]) / (h * gamma)
         dv[i] = ((1.0 - alpha_m) * a1[i] + alpha_m * a_old[i] - alpha_f * dv_old[i]) / (1.0 - alpha_f)
     return result
+
+
+@njit(cache=True, error_model="numpy")
+def newton_iterations(force, cons, jac, phi, factors, damping, q, v, dv, a1, lam, mu, q_hat, v_hat, a_old, dv_old,
+                      coefficients, group_of, n_groups, tolerance, r1, rhs, first, last, previous, policy):
+    """Newton iterations ``first, first + 1, ... <= last`` (:func:`newton_iteration` each) with the
+    integrator's policy (``_step``; ``policy = (constraint tolerance, contraction limit, full
+    Newton)``), until the stop rule holds with the constraints (CONVERGED), a correction is not
+    finite (NON_FINITE) or grows 1000-fold (GROWING), the matrix must be re-formed (REFACTOR: an
+    iteration contracted by less than the limit, or every iteration in full Newton) or ``last``
+    is reached (EXHAUSTED).  Returns ``(status, iteration, correction norm, max |Φ|, previous
+    correction norm)``."""
+    constraint_tolerance, contraction_limit, full_newton = policy
+    norm = residual = np.nan
+    for it in range(first, last + 1):
+        norm, residual, converged = newton_iteration(force, cons, jac, phi, factors, damping, q, v, dv, a1, lam, mu,
+                                                     q_hat, v_hat, a_old, dv_old, coefficients, group_of, n_groups,
+                                                     tolerance, r1, rhs)
+        if not np.isfinite(norm):
+            return NON_FINITE, it, norm, residual, previous
+        if residual <= constraint_tolerance and converged:
+            return CONVERGED, it, norm, residual, previous
+        if norm > 1e3 * previous and it > 2:
+            return GROWING, it, norm, residual, previous
+        stale = full_newton or (it > 1 and norm > contraction_limit * previous)
+        previous = norm
+        if stale and it < last:
+            return REFACTOR, it, norm, residual, previous
+    return EXHAUSTED, last, norm, residual, previous
+
 
 # ----- momentum projection (integrator._project_momentum, docs/solver.md) ---------------------
 @njit(cache=True, error_model="numpy")
@@ -248,17 +278,41 @@ def rigid_velocity_basis(points, quats, q, basis):
 def velocity_with_momentum(force, points, quats, q, v, target):
     """``v + R Λ⁻¹ (target - Rᵀ M v)``, ``Λ = Rᵀ M R`` (integrator._project_momentum): the
     smallest change of ``v`` in the mass metric that gives it the momentum ``target`` (6,), with
-    ``R`` the rigid-motion fields of :func:`rigid_velocity_basis` and the momenta of :func:`momentum`."""
+    ``R`` the rigid-motion fields of :func:`rigid_velocity_basis` and the momenta of :func:`momentum`.
+    ``Λ``, the locked inertia of the whole system, is symmetric positive definite: Cholesky."""
     n_q = q.size
     basis = np.empty((n_q, 6))
     rigid_velocity_basis(points, quats, q, basis)
     fields = np.empty((7, n_q))
-    fields[:6] = basis.T
-    fields[6] = v
+    for i in range(n_q):  # loops: slice assignments take seconds to compile
+        for k in range(6):
+            fields[k, i] = basis[i, k]
+        fields[6, i] = v[i]
     moments = np.empty((7, 6))
-    momentum(force, q, fields, moments)
-    weights = np.linalg.solve(np.ascontiguousarray(moments[:6].T), target - moments[6])
-    return v + basis @ weights
+    momentum(force, q, fields, moments)  # row k: the momentum of field k; Λ[i, k] = moments[k, i]
+    chol = np.zeros((6, 6))
+    for i in range(6):
+        for k in range(i + 1):
+            s = moments[k, i]
+            for m in range(k):
+                s -= chol[i, m] * chol[k, m]
+            chol[i, k] = np.sqrt(s) if i == k else s / chol[k, k]
+    weights = np.empty(6)
+    for i in range(6):  # Λ x = target - Rᵀ M v: forward, then backward
+        s = target[i] - moments[6, i]
+        for m in range(i):
+            s -= chol[i, m] * weights[m]
+        weights[i] = s / chol[i, i]
+    for i in range(5, -1, -1):
+        s = weights[i]
+        for m in range(i + 1, 6):
+            s -= chol[m, i] * weights[m]
+        weights[i] = s / chol[i, i]
+    out = v.copy()
+    for i in range(n_q):
+        for k in range(6):
+            out[i] += basis[i, k] * weights[k]
+    return out
 
 
 # ----- sparse triangular solves over SuperLU's factors --------------------------------------

@@ -404,7 +404,8 @@ def base_momentum(q, v, p, out):
     w = _G_times(q[3:7], v, 3)
     for i in range(3):
         nu[i], nu[3 + i] = u[i], 2.0 * w[i]
-    nu[6:] = v[7:]
+    for j in range(6, nb):  # a loop: the first slice assignment of a process takes seconds to compile
+        nu[j] = v[j + 1]
     mom = np.zeros(6)
     for i in range(6):
         for j in range(nb):

@@ -31,7 +31,8 @@ def _grown(values, size):
     if size <= values.size:
         return values
     out = np.empty(max(size, 2 * values.size), dtype=values.dtype)
-    out[: values.size] = values
+    for i in range(values.size):  # a loop: a slice assignment takes seconds to compile
+        out[i] = values[i]
     return out
 
 
@@ -46,24 +47,18 @@ def symbolic(b_indptr, b_indices, n):
     u_indices = np.empty(4 * b_indices.size + n, dtype=np.int32)
     mark = np.full(n, -1, dtype=np.int64)
     stack = np.empty(n, dtype=np.int64)
-    reach = np.empty(n, dtype=np.int64)
     for j in range(n):
-        size = 0
         top = 0
         mark[j] = j  # the pivot: always in the pattern
-        reach[size] = j
-        size += 1
         for p in range(b_indptr[j], b_indptr[j + 1]):
             i = b_indices[p]
             if mark[i] != j:
                 mark[i] = j
                 stack[top] = i
                 top += 1
-        while top > 0:  # depth-first over the columns of L before j
+        while top > 0:  # depth-first over the columns of L before j: every reached row is marked j
             top -= 1
             k = stack[top]
-            reach[size] = k
-            size += 1
             if k < j:
                 for p in range(l_indptr[k] + 1, l_indptr[k + 1]):
                     i = l_indices[p]
@@ -71,14 +66,17 @@ def symbolic(b_indptr, b_indices, n):
                         mark[i] = j
                         stack[top] = i
                         top += 1
-        rows = np.sort(reach[:size])  # each row once: rows are marked when first pushed
-        split = np.searchsorted(rows, j)
-        n_u, n_l = split + 1, rows.size - split
-        u_indices = _grown(u_indices, u_indptr[j] + n_u)
-        l_indices = _grown(l_indices, l_indptr[j] + n_l)
-        u_indices[u_indptr[j]:u_indptr[j] + split] = rows[:split]
-        u_indices[u_indptr[j] + split] = j
-        l_indices[l_indptr[j]:l_indptr[j] + n_l] = rows[split:]
+        u_indices = _grown(u_indices, u_indptr[j] + j + 1)
+        l_indices = _grown(l_indices, l_indptr[j] + n - j)
+        n_u = n_l = 0
+        for i in range(n):  # the marked rows in order (O(n) per column, once per pivot order)
+            if mark[i] == j:
+                if i <= j:  # U's rows, the pivot last
+                    u_indices[u_indptr[j] + n_u] = i
+                    n_u += 1
+                if i >= j:  # L's rows, the pivot first
+                    l_indices[l_indptr[j] + n_l] = i
+                    n_l += 1
         u_indptr[j + 1] = u_indptr[j] + n_u
         l_indptr[j + 1] = l_indptr[j] + n_l
     return l_indptr, l_indices[: l_indptr[n]].copy(), u_indptr, u_indices[: u_indptr[n]].copy()
