@@ -67,8 +67,9 @@ def measure_both(model: str, stop_time: float, repeats: int) -> dict:
 
 
 PROFILED = {  # where a step's time goes: function name -> label
-    "newton_iteration": "Newton iterations (one compiled call each: residual, constraints, triangular solves, update)",
-    "_factorize": "Newton matrix: complex-step tangents, assembly, sparse LU",
+    "newton_iterations": "Newton iterations (compiled runs of them: residual, constraints, triangular solves, "
+                         "update, stop rule)",
+    "_factorize": "Newton matrix: complex-step tangents, assembly, sparse LU in the kept pivot order",
     "_project_momentum": "momentum projection",
 }
 
@@ -90,7 +91,7 @@ def profile(model: str, stop_time: float) -> dict:
     for (_, _, name), (_, _, _, ct, _) in stats.items():
         if name in PROFILED:
             shares[PROFILED[name]] = shares.get(PROFILED[name], 0.0) + ct / total
-    shares["Python around them: predictor, stop rule, calls (the rest)"] = max(0.0, 1.0 - sum(shares.values()))
+    shares["Python around them: predictor, step bookkeeping, calls (the rest)"] = max(0.0, 1.0 - sum(shares.values()))
     return shares
 
 

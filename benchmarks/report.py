@@ -32,6 +32,7 @@ RUNS = {  # result file -> command line (script relative to the repository)
     "peers.json": ["benchmarks/bench_peers.py", "--repeats", "5"],
     "fmu.json": ["benchmarks/bench_fmu.py", "--stop-time", "40", "--comm-step", "0.01"],
     "core.json": ["benchmarks/bench_core.py", "--stop-time", "4", "--repeats", "3", "--scaling", "1,2,4,8"],
+    "paper_run.json": ["benchmarks/bench_paper.py", "--repeats", "3"],  # a full `cmsr paper` run
     "fmu_overhead.json": ["examples/fmu_overhead.py", "--model", str(MODELS / "paper_case.toml"),
                           "--model", str(MODELS / "cantilever_arm.toml"), "--steps", "400"],
     "sweep_workers.json": ["benchmarks/bench_sweep.py"],  # docs/cli/sweep.md: one worker against two
@@ -162,15 +163,17 @@ def render(results: Path) -> str:
         out += ["## Where the time goes", "",
                 "cProfile of compiled paper-case steps (`bench_core.py`), shares of the stepping time:", "",
                 table(["part", "share [%]"], [[k, 100.0 * v] for k, v in core["profile"].items()]), "",
-                "A Newton iteration is one compiled call over the packed model of all force and constraint "
-                "groups (cmsr_fmu/compiled/iteration.py): residual, constraints and their Jacobian, the "
-                "right-hand side, the triangular solves over SuperLU's factors, the update and the stop rule.  "
-                "A new Newton matrix takes the complex-step tangents inside the compiled group loops, their "
-                "assembly from local blocks into a cached sparsity pattern and SuperLU's factorization; it is "
-                "re-formed only when the iterations slow down (docs/solver.md, modified Newton).  The "
-                "momentum projection's rigid-motion basis and momenta are compiled too.  Left for the next "
-                "step (issue 12): analytic tangents and a compiled assembly of the Newton matrix, and the "
-                "Python of the step around the iterations.", ""]
+                "The Newton iterations of a step run in one compiled call over the packed model of all force "
+                "and constraint groups (cmsr_fmu/compiled/iteration.py): per iteration the residual, the "
+                "constraints and their Jacobian, the right-hand side, the triangular solves, the update and "
+                "the stop rule, until the step converges or the matrix must be re-formed.  A new Newton matrix "
+                "takes the complex-step tangents inside the compiled group loops, their assembly from local "
+                "blocks into a cached sparsity pattern, and a compiled sparse LU in a pivot order kept from "
+                "an earlier SuperLU factorization (cmsr_fmu/compiled/sparse_lu.py; SuperLU orders anew only "
+                "when a pivot fails the threshold test); it is re-formed only when the iterations slow down "
+                "(docs/solver.md, modified Newton).  The momentum projection is one compiled call.  Left: "
+                "analytic tangents (the complex-step tangents are most of a new matrix) and fewer "
+                "iterations per step.", ""]
 
     # --- targets
     ratio4 = next((r["ratio"] for r in sc if r["k"] == 4), float("nan"))
@@ -199,6 +202,13 @@ def render(results: Path) -> str:
                  verdict(paper_overhead["overhead_percent"] <= 5)],
                 ["peak RSS <= 300 MB", f"{fmu['fmu']['peak_rss_mb']:.0f} MB",
                  verdict(fmu["fmu"]["peak_rss_mb"] <= 300)]]
+    if (results / "paper_run.json").exists():
+        paper_run = json.loads((results / "paper_run.json").read_text())
+        lo, hi = paper_run["wall_range_s"]
+        targets.append([f"a full `cmsr paper` run <= 2 minutes (`benchmarks/bench_paper.py`, {paper_run['date']}, "
+                        f"median of {paper_run['repeats']}, compiled kernels cached)",
+                        f"{paper_run['wall_median_s']:.0f} s ({lo:.0f}-{hi:.0f} s)",
+                        verdict(paper_run["wall_median_s"] <= 120.0)])
     if "warm_start_s" in fmu:
         targets += [["warm FMU start (instantiate to the end of the first doStep) <= 1 s",
                      f"{fmu['warm_start_s']:.2f} s", verdict(fmu["warm_start_s"] <= 1.0)],
