@@ -182,6 +182,9 @@ class CMSRSlaveCore:
         self._parameter_keys = [(key, np.array(vrs), self._table[vrs[0]].index != ())
                                 for key, vrs in by_source.items() if self._table[vrs[0]].causality == "parameter"]
         self._types = np.array([v.type for v in self._table])
+        # value-reference lists read before, all of them valid: (kind, vrs) -> (index, reads an output);
+        # a master reads the same list at every step, so it is checked once
+        self._valid_reads: dict[tuple, tuple[np.ndarray, bool]] = {}
         for vr, v in enumerate(self._table):
             self.register_variable(self._fmi_variable(v, getter=lambda vr=vr: self._values[vr],
                                                       setter=lambda x, vr=vr: self.set_real([vr], [x])),
@@ -336,6 +339,12 @@ class CMSRSlaveCore:
     def _get(self, vrs: list[int], kind: str) -> np.ndarray:
         """Values of ``vrs`` read as ``kind`` ("Real" or "Integer"); a reference that is unknown or
         of the other type is reported as an error and reads as NaN (Real) or 0 (Integer)."""
+        key = (kind, tuple(vrs))
+        if (known_list := self._valid_reads.get(key)) is not None:
+            index, reads_output = known_list
+            if reads_output and not self._outputs_valid:
+                self._refresh_outputs()
+            return self._values[index]
         index = np.asarray(vrs, dtype=int)
         known = (index >= 0) & (index < len(self._table))
         wrong = known.copy()
@@ -346,6 +355,8 @@ class CMSRSlaveCore:
                       f"unknown value reference {vr} (this FMU has 0..{len(self._table) - 1})")
             self._report(f"{where}: {reason}; {'NaN' if kind == 'Real' else '0'} returned", Status.error)
         good = index[known & ~wrong]
+        if good.size == index.size and len(self._valid_reads) < 64:
+            self._valid_reads[key] = (good, bool(self._is_output[good].any()))
         if not self._outputs_valid and self._is_output[good].any():
             self._refresh_outputs()
         values = np.full(len(index), math.nan if kind == "Real" else 0.0)
