@@ -181,8 +181,9 @@ def render(results: Path) -> str:
     if {"cmsr-fmu", "Exudyn"} <= set(by):
         c, e = by["cmsr-fmu"], by["Exudyn"]
         targets += [["shared beam: cmsr-fmu wall time <= Exudyn's",
-                     f"{c['wall_median']:.2f} s vs {e['wall_median']:.2f} s "
-                     f"({c['wall_median'] / e['wall_median']:.1f}x slower)",
+                     f"{c['wall_median']:.2f} s vs {e['wall_median']:.2f} s ("
+                     + (f"{c['wall_median'] / e['wall_median']:.2f}x slower)" if c["wall_median"] > e["wall_median"]
+                        else f"{e['wall_median'] / c['wall_median']:.2f}x faster)"),
                      verdict(c["wall_median"] <= e["wall_median"])],
                     ["shared beam: first-frequency error <= Exudyn's",
                      f"{abs(c['f1_error_pct']):.3f} % vs {abs(e['f1_error_pct']):.3f} %",
