@@ -606,15 +606,13 @@ class _CompiledIteration:
 
     def run(self, q, v, lam, mu, first, last, previous, policy):
         """:meth:`_NumpyIteration.run` in one compiled call (``newton_iterations``)."""
-        return self.kernels.newton_iterations(*self._arguments(q, v, lam, mu), first, last, previous, policy)
-
-    def _arguments(self, q, v, lam, mu) -> tuple:
         integrator = self.integrator
         d = integrator._damping_mass
-        return (self.model.force, self.model.cons, self.jac, self.phi, integrator._lu._factors,
-                (d.data, d.indices, d.indptr), q, v, self.dv, self.a1, lam, mu, self.q_hat, self.v_hat, self.state.a,
-                self.state.dv, self.coefficients, integrator._group_of, len(integrator._groups), integrator.tolerance,
-                self.r1, self.rhs)
+        return self.kernels.newton_iterations(
+            self.model.force, self.model.cons, self.jac, self.phi, integrator._lu._factors,
+            (d.data, d.indices, d.indptr), q, v, self.dv, self.a1, lam, mu, self.q_hat, self.v_hat, self.state.a,
+            self.state.dv, self.coefficients, integrator._group_of, len(integrator._groups), integrator.tolerance,
+            self.r1, self.rhs, first, last, previous, policy)
 
 
 def _newton_matrix(M, C, K, Pq, Z, c_m, gamma_h, beta_h2, gamma_p) -> tuple[sp.csc_matrix, sp.spmatrix]:

@@ -115,9 +115,4 @@ def output_names(cfg: ModelConfig) -> list[str]:
 
 def output_values(groups: list[OutputGroup], system, q: np.ndarray, v: np.ndarray, info) -> np.ndarray:
     """All outputs of ``groups`` at ``(q, v)`` with the last step's ``info`` (``StepInfo``)."""
-    out = np.empty(sum(len(g.outputs) for g in groups))
-    start = 0
-    for g in groups:
-        out[start:start + len(g.outputs)] = g.value(system, q, v, info)
-        start += len(g.outputs)
-    return out
+    return np.concatenate([np.asarray(g.value(system, q, v, info), dtype=float).ravel() for g in groups])

@@ -184,20 +184,25 @@ def base(q, v, dv, p, out):
         out[7 + j] = dmom[6 + j] + p[off + j] * v[7 + j] + p[off + n + j] * q[7 + j]
 
 
+@njit(cache=True, error_model="numpy", inline="always")
+def _quasi_velocity(q, v):
+    """``ν = [A0ᵀ ṙ0, 2 G(a0) ȧ0, η̇]`` of base + arrays (base.quasi_velocities), local ``[r0, a0, η]``."""
+    nu = np.empty(q.size - 1)
+    u = _rotate(q[3], -q[4], -q[5], -q[6], v[0], v[1], v[2])
+    w = _G_times(q[3:7], v, 3)
+    for i in range(3):
+        nu[i], nu[3 + i] = u[i], 2.0 * w[i]
+    for j in range(6, nu.size):  # a loop: the first slice assignment of a process takes seconds to compile
+        nu[j] = v[j + 1]
+    return nu
+
+
 @njit(cache=True, error_model="numpy")
 def floating_body_energies(q, v, Mb, base_mass, base_inertia, modal_stiffness):
     """``(base kinetic, arrays kinetic, arrays elastic)`` (base.floating_body_energies): ``1/2 νᵀ M_b ν``
     less the base's own ``1/2 m_B |u|² + 1/2 wᵀ J_B w``, and ``1/2 Σ ω_j² η_j²``."""
     n = q.size - 7
-    nu = np.empty(6 + n)
-    a = q[3:7]
-    u = _rotate(a[0], -a[1], -a[2], -a[3], v[0], v[1], v[2])
-    w = _G_times(a, v, 3)
-    for i in range(3):
-        nu[i] = u[i]
-        nu[3 + i] = 2.0 * w[i]
-    for j in range(n):
-        nu[6 + j] = v[7 + j]
+    nu = _quasi_velocity(q, v)
     total = 0.0
     for i in range(6 + n):
         for j in range(6 + n):
@@ -399,13 +404,7 @@ def base_momentum(q, v, p, out):
     """Base + arrays (base.floating_body_momentum): ``A0 p_u`` and ``r0 x A0 p_u + A0 p_w`` with
     ``p = M_b ν`` (parameters as :func:`base`)."""
     nb = q.size - 1
-    nu = np.empty(nb)
-    u = _rotate(q[3], -q[4], -q[5], -q[6], v[0], v[1], v[2])
-    w = _G_times(q[3:7], v, 3)
-    for i in range(3):
-        nu[i], nu[3 + i] = u[i], 2.0 * w[i]
-    for j in range(6, nb):  # a loop: the first slice assignment of a process takes seconds to compile
-        nu[j] = v[j + 1]
+    nu = _quasi_velocity(q, v)
     mom = np.zeros(6)
     for i in range(6):
         for j in range(nb):

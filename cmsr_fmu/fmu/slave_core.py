@@ -340,8 +340,8 @@ class CMSRSlaveCore:
         """Values of ``vrs`` read as ``kind`` ("Real" or "Integer"); a reference that is unknown or
         of the other type is reported as an error and reads as NaN (Real) or 0 (Integer)."""
         key = (kind, tuple(vrs))
-        if (known_list := self._valid_reads.get(key)) is not None:
-            index, reads_output = known_list
+        if (checked := self._valid_reads.get(key)) is not None:
+            index, reads_output = checked
             if reads_output and not self._outputs_valid:
                 self._refresh_outputs()
             return self._values[index]
