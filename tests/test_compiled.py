@@ -229,9 +229,34 @@ def test_compiled_code_cached_across_processes_and_package_folders(tmp_path):
         assert out.returncode == 0, out.stderr
         assert str(root) in out.stdout  # the copy was the one imported
     assert "compiled the cmsr-fmu kernels in" in outputs[0].stderr
-    assert "HITS 0" in outputs[0].stdout
+    # the tangent drivers came from the helper process, through the cache (two cores or more)
+    if len(os.sched_getaffinity(0)) >= 2:
+        assert "in two processes" in outputs[0].stderr
+        assert "HITS 0" not in outputs[0].stdout
+    else:
+        assert "HITS 0" in outputs[0].stdout
     assert "compiled the cmsr-fmu kernels" not in outputs[1].stderr
     assert "HITS 0" not in outputs[1].stdout
+
+
+def test_a_failed_compile_helper_is_logged_and_leaves_the_work_here(caplog):
+    """A helper process that fails (or is not needed) does not stop the first compilation: its
+    exit status and last line are logged, and this process compiles the tangents itself."""
+    helper = subprocess.Popen([sys.executable, "-c", "import sys; sys.exit('no numba here')"],
+                              stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    with caplog.at_level(logging.INFO, logger="cmsr_fmu"):
+        assert not compiled._helper_finished(helper)
+    assert "the compile helper failed (exit 1: no numba here)" in caplog.text
+    ok = subprocess.Popen([sys.executable, "-c", "pass"], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    assert compiled._helper_finished(ok)
+
+
+def test_no_compile_helper_once_the_tangents_are_cached(tmp_path, monkeypatch):
+    monkeypatch.setitem(compiled._state, "cache_folder", tmp_path)
+    (tmp_path / compiled._TANGENTS_DONE).touch()
+    assert compiled._start_helper() is None
+    monkeypatch.setitem(compiled._state, "cache_folder", None)
+    assert compiled._start_helper() is None
 
 
 def test_degenerate_state_gives_non_finite_tangents_not_an_exception():

@@ -11,8 +11,14 @@ compiled sources (this folder's files and the reference modules whose
 constants they read): an FMU is extracted to a new folder at every start, and numba's own cache
 is keyed by the source file's folder, so it would compile again each time.  The digest also
 invalidates the whole cache when any compiled source changes (numba does not track the
-functions a cached function calls).  The first compilation on a machine is logged with its
-duration.
+functions a cached function calls).  Only the *drivers* (the functions Python calls) are cached;
+the kernels under them are compiled into each driver.  The first compilation on a machine is
+logged with its duration.  It runs in two processes when the machine has two cores or more: a
+helper process compiles the complex-step tangent drivers (the complex twins of every kernel,
+about 40 % of the work) into the cache while this one compiles the rest, then this one loads
+them (:func:`compile_tangents`).  The two never compile the same cached function, so they never
+write the same cache index.  Without a helper (one core, no Python executable found, the helper
+failed) this process compiles everything itself.
 """
 
 from __future__ import annotations
@@ -20,6 +26,10 @@ from __future__ import annotations
 import hashlib
 import logging
 import os
+import re
+import shutil
+import subprocess
+import sys
 import time
 from pathlib import Path
 from types import ModuleType
@@ -50,8 +60,9 @@ def source_digest() -> str:
     return digest.hexdigest()[:20]
 
 
-def _install_locator() -> None:
-    """Put the cache of this folder's numba functions in the user cache, under the source digest."""
+def _install_locator(folder: Path | None = None) -> None:
+    """Put the cache of this folder's numba functions in the user cache, under the source digest
+    (or in ``folder``, the one a parent process chose)."""
     from numba.core import caching
 
     from .. import cache
@@ -59,7 +70,8 @@ def _install_locator() -> None:
     digest = source_digest()
     # cached code refers to its modules by name: the package's import name is part of the key (an FMU
     # bundles this package renamed after its code id, and must not import an installed cmsr_fmu)
-    folder = cache.cache_dir("numba") / f"{__name__.split('.')[0]}-{digest}"
+    if folder is None:
+        folder = cache.cache_dir("numba") / f"{__name__.split('.')[0]}-{digest}"
 
     class Locator(caching._SourceFileBackedLocatorMixin, caching._CacheLocator):
         def __init__(self, py_func, py_file):
@@ -104,11 +116,15 @@ def load() -> ModuleType | None:
     from . import iteration
     from . import kernels as module
 
+    helper = _start_helper()
     compiled = _warm_up(module, iteration)
+    helped = helper is not None and _helper_finished(helper)
+    compiled = _warm_up_tangents(module) or compiled or helped
     where = _state.get("cache_folder", "memory only")
     if compiled:
+        processes = "in two processes; " if helped else ""
         _state["status"] = (f"compiled the cmsr-fmu kernels in {time.perf_counter() - start:.1f} s (first run on "
-                            f"this machine; cached in {where})")
+                            f"this machine; {processes}cached in {where})")
         LOGGER.info(_state["status"])
     else:
         _state["status"] = f"compiled kernels loaded from {where} in {time.perf_counter() - start:.2f} s"
@@ -138,22 +154,96 @@ def _switched_off() -> bool:
     return os.environ.get(ENV_VAR, "1").strip().lower() in ("0", "false", "no", "off")
 
 
-def _warm_up(module: ModuleType, iteration: ModuleType) -> bool:
-    """Call every driver once with the argument types the system uses, so that compilation (or
-    loading from the cache) happens here and not in the first step; True if anything compiled."""
+# ----- the first compilation, in two processes ---------------------------------------------
+_TANGENTS_DONE = "tangents-compiled"  # marker in the cache folder: the tangent drivers are cached
+HELPER_TIMEOUT = 600.0  # s; then this process compiles the tangents itself
+
+
+def compile_tangents(folder: str) -> None:
+    """The helper process's work: compile the complex-step tangent drivers into the cache ``folder``."""
+    _install_locator(Path(folder))
+    from . import kernels
+
+    _warm_up_tangents(kernels)
+
+
+def _python_executable() -> str | None:
+    """A Python interpreter for the helper process: this process's own (an FMU runs inside a host
+    program, whose executable may be the host itself), else one of the same version on the PATH."""
+    for candidate in (sys.executable, getattr(sys, "_base_executable", None)):
+        if candidate and re.fullmatch(r"python[0-9.]*(\.exe)?", Path(candidate).name, re.IGNORECASE):
+            return candidate
+    return shutil.which(f"python{sys.version_info.major}.{sys.version_info.minor}")
+
+
+def _start_helper() -> subprocess.Popen | None:
+    """Start the helper process of a first compilation (module docstring), or None: the tangents are
+    cached already, there is no cache folder, one core only, or no Python executable."""
+    folder = _state.get("cache_folder")
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
+    python = _python_executable()
+    if folder is None or (folder / _TANGENTS_DONE).exists() or cores < 2 or python is None:
+        return None
+    package = __name__.split(".")[0]
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join(p for p in sys.path if p)}  # finds this very package
+    code = f"import {package}.compiled as c; c.compile_tangents({str(folder)!r})"
+    try:
+        return subprocess.Popen([python, "-c", code], env=env, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
+                                stderr=subprocess.PIPE)
+    except OSError as exc:
+        LOGGER.info("compiling in one process: the helper did not start (%s)", exc)
+        return None
+
+
+def _helper_finished(helper: subprocess.Popen) -> bool:
+    """Wait for the helper; True if it compiled the tangents, else logged (and this process compiles them)."""
+    try:
+        _, err = helper.communicate(timeout=HELPER_TIMEOUT)
+    except subprocess.TimeoutExpired:
+        helper.kill()
+        helper.communicate()
+        LOGGER.info("the compile helper took more than %.0f s: compiling the tangents here", HELPER_TIMEOUT)
+        return False
+    if helper.returncode != 0:
+        last = err.decode(errors="replace").strip().splitlines()[-1:] or [""]
+        LOGGER.info("the compile helper failed (exit %s: %s): compiling the tangents here", helper.returncode, last[0])
+        return False
+    return True
+
+
+def _warm_up_tangents(module: ModuleType) -> bool:
+    """Call the complex-step tangent drivers once (compiled, or loaded from the cache); True if
+    anything compiled.  Marks the cache folder when they are cached."""
     import numpy as np
 
     q = np.linspace(0.1, 1.6, 16)  # a generic state (no zero length or norm)
     dofs = np.arange(16, dtype=np.int64)[None, :]
     params = np.ones((1, 4))
     which = np.zeros(1, dtype=np.int64)
-    module.add_group_residual(module.CABLES, q, q, q, dofs[:, :14], params, np.zeros(16))
     module.group_jacobians(module.CABLES, q, q, q, dofs[:, :14], params, which, np.zeros((1, 1, 14, 14)))
-    phi, jac = np.zeros((1, 1)), np.zeros((1, 1, 4))
-    module.group_constraints(module.UNIT_NORM, q, dofs[:, :4], params, phi, jac)
+    phi = np.zeros((1, 1))
     module.group_constraint_derivatives(module.UNIT_NORM, q, dofs[:, :4], params, phi, True, np.zeros((1, 4, 4)))
     module.group_constraint_derivatives(module.UNIT_NORM, q, dofs[:, :4], params, np.zeros((1, 4)), False,
                                         np.zeros((1, 1, 4)))
+    folder = _state.get("cache_folder")
+    if folder is not None and folder.is_dir():
+        (folder / _TANGENTS_DONE).touch()
+    drivers = (module.group_jacobians, module.group_constraint_derivatives)
+    return any(sum(d.stats.cache_misses.values()) for d in drivers)
+
+
+def _warm_up(module: ModuleType, iteration: ModuleType) -> bool:
+    """Call every driver but the tangents' (:func:`_warm_up_tangents`) once with the argument types
+    the system uses, so that compilation (or loading from the cache) happens here and not in the
+    first step; True if anything compiled."""
+    import numpy as np
+
+    q = np.linspace(0.1, 1.6, 16)  # a generic state (no zero length or norm)
+    dofs = np.arange(16, dtype=np.int64)[None, :]
+    params = np.ones((1, 4))
+    module.add_group_residual(module.CABLES, q, q, q, dofs[:, :14], params, np.zeros(16))
+    phi, jac = np.zeros((1, 1)), np.zeros((1, 1, 4))
+    module.group_constraints(module.UNIT_NORM, q, dofs[:, :4], params, phi, jac)
     module.add_block_product(dofs[:, :1], dofs[:, :4], jac, np.zeros((16, 2)), True, np.zeros((16, 2)))
     module.add_group_momentum(module.NODE_BODIES, q, np.ones((2, 16)), dofs[:, :7], params, np.zeros((2, 6)))
     module.add_cable_lengths(q, dofs[:, :14], params[:, :3], np.zeros(1, dtype=np.int64), np.zeros(1))
@@ -178,8 +268,7 @@ def _warm_up(module: ModuleType, iteration: ModuleType) -> bool:
     iteration.rigid_velocity_basis(dofs[:, :3], dofs[:, 3:7], q, np.zeros((16, 6)))
     iteration.velocity_with_momentum(force, dofs[:, :3], dofs[:, 3:7], q, q, np.ones(6))  # (no momentum: NaN)
     drivers = (module.add_group_momentum, module.add_cable_lengths, module.floating_body_energies,
-               module.add_block_product, module.add_group_residual,
-               module.group_jacobians, module.group_constraints, module.group_constraint_derivatives,
+               module.add_block_product, module.add_group_residual, module.group_constraints,
                iteration.constraint_terms, iteration.newton_iterations,
                iteration.momentum,
                iteration.rigid_velocity_basis, iteration.velocity_with_momentum, iteration.lu_solve,

@@ -39,43 +39,43 @@ del _N0
 
 
 # ----- small complex-safe helpers on tuples (3-vectors, quaternions) ---------------------------
-@njit(cache=True, error_model="numpy", inline="always")
+@njit(error_model="numpy", inline="always")
 def _dot(x, y):
     """Non-conjugating ``x · y`` of 3-vectors."""
     return x[0] * y[0] + x[1] * y[1] + x[2] * y[2]
 
 
-@njit(cache=True, error_model="numpy", inline="always")
+@njit(error_model="numpy", inline="always")
 def _dot4(x, y):
     """Non-conjugating ``x · y`` of 4-vectors."""
     return x[0] * y[0] + x[1] * y[1] + x[2] * y[2] + x[3] * y[3]
 
 
-@njit(cache=True, error_model="numpy", inline="always")
+@njit(error_model="numpy", inline="always")
 def _cross(x, y):
     """``x x y``."""
     return (x[1] * y[2] - x[2] * y[1], x[2] * y[0] - x[0] * y[2], x[0] * y[1] - x[1] * y[0])
 
 
-@njit(cache=True, error_model="numpy", inline="always")
+@njit(error_model="numpy", inline="always")
 def _scale(s, x):
     """``s x``."""
     return (s * x[0], s * x[1], s * x[2])
 
 
-@njit(cache=True, error_model="numpy", inline="always")
+@njit(error_model="numpy", inline="always")
 def _lin2(a, x, b, y):
     """``a x + b y``."""
     return (a * x[0] + b * y[0], a * x[1] + b * y[1], a * x[2] + b * y[2])
 
 
-@njit(cache=True, error_model="numpy", inline="always")
+@njit(error_model="numpy", inline="always")
 def _acc2(acc, a, x, b, y):
     """``acc + a x + b y``."""
     return (acc[0] + a * x[0] + b * y[0], acc[1] + a * x[1] + b * y[1], acc[2] + a * x[2] + b * y[2])
 
 
-@njit(cache=True, error_model="numpy", inline="always")
+@njit(error_model="numpy", inline="always")
 def _comb3(c0, c1, c2, x0, x1, x2):
     """``Σ_b c_b x_b`` of three 3-vectors."""
     return (
@@ -85,7 +85,7 @@ def _comb3(c0, c1, c2, x0, x1, x2):
     )
 
 
-@njit(cache=True, error_model="numpy", inline="always")
+@njit(error_model="numpy", inline="always")
 def _comb4(c0, c1, c2, c3, x0, x1, x2, x3):
     """``Σ_b c_b x_b`` of four 3-vectors."""
     return (
@@ -95,14 +95,14 @@ def _comb4(c0, c1, c2, c3, x0, x1, x2, x3):
     )
 
 
-@njit(cache=True, error_model="numpy", inline="always")
+@njit(error_model="numpy", inline="always")
 def _axis_e1(a):
     """``f(a) = A(a) e1`` (model.md §2, first column of A)."""
     a0, a1, a2, a3 = a
     return (a0 * a0 + a1 * a1 - a2 * a2 - a3 * a3, 2.0 * (a1 * a2 + a0 * a3), 2.0 * (a1 * a3 - a0 * a2))
 
 
-@njit(cache=True, error_model="numpy", inline="always")
+@njit(error_model="numpy", inline="always")
 def _F_times(a, x):
     """``F(a) x`` with ``F = ∂f/∂a`` (3, 4)."""
     a0, a1, a2, a3 = a
@@ -114,7 +114,7 @@ def _F_times(a, x):
     )
 
 
-@njit(cache=True, error_model="numpy", inline="always")
+@njit(error_model="numpy", inline="always")
 def _FT_times(a, g):
     """``F(a)ᵀ g`` (4,) for a 3-vector ``g``."""
     a0, a1, a2, a3 = a
@@ -127,14 +127,14 @@ def _FT_times(a, g):
     )
 
 
-@njit(cache=True, error_model="numpy", inline="always")
+@njit(error_model="numpy", inline="always")
 def _P_times(a):
     """``P a`` with ``q1 = a_i · (P a_j)`` the first vector component of ``a_i* ⊗ a_j``."""
     return (a[1], -a[0], -a[3], a[2])
 
 
 # ----- element geometry shared by the elastic force and the strain energy ------------------------
-@njit(cache=True, error_model="numpy", inline="always")
+@njit(error_model="numpy", inline="always")
 def _element_frame(q, l):
     """Nodal quantities of an element: ``a_i``, ``a_j``, the chord ``d``, ``f(a_i)``, ``f(a_j)``,
     ``1 + ε_i``, ``1 + ε_j``, ``l t_i``, ``l t_j``, the holonomy reference ``u = t_i / |t_i|`` and
@@ -156,7 +156,7 @@ def _element_frame(q, l):
     return ai, aj, d, fi, fj, onei, onej, _scale(l, ti), _scale(l, _scale(onej, fj)), u, ti_n
 
 
-@njit(cache=True, error_model="numpy", inline="always")
+@njit(error_model="numpy", inline="always")
 def _gauss_point(g, lti, d, ltj, u):
     """At Gauss point ``g``: ``p = r_ξ``, ``p_ξ = r_ξξ`` of ``r(ξ) = r_i + H2 l t_i + H3 d + H4 l t_j``,
     ``c = p x p_ξ``, ``|p|²``, ``|c|²``, ``|p|``, ``u·p``, ``D = |p| (|p| + u·p)`` and the Fuller holonomy
@@ -171,7 +171,7 @@ def _gauss_point(g, lti, d, ltj, u):
     return px, pxx, c, n2, _dot(c, c), n, m, den, _dot(u, c) / den
 
 
-@njit(cache=True, error_model="numpy", inline="always")
+@njit(error_model="numpy", inline="always")
 def _relative_rotation(ai, aj):
     """``P a_i``, ``P a_j`` and the first two components ``q0 = a_i·a_j``, ``q1 = a_i·(P a_j)`` of
     ``a_i* ⊗ a_j``: the relative twist about the tangent is ``2 arctan(q1/q0)``."""
@@ -179,7 +179,7 @@ def _relative_rotation(ai, aj):
     return _P_times(ai), paj, _dot4(ai, aj), _dot4(ai, paj)
 
 
-@njit(cache=True, error_model="numpy")
+@njit(error_model="numpy")
 def backbone_strain_energy(q, p):
     """``U = 1/2 ∫ [EA ε² + EI κ_b² + GJ κ_t²] ds`` of one element (backbone.element_strain_energy),
     ``p = [l, EA, EI, GJ]``: the energy whose gradient is :func:`backbone_elastic`."""
@@ -198,7 +198,7 @@ def backbone_strain_energy(q, p):
 
 
 # ----- force items ---------------------------------------------------------------------------
-@njit(cache=True, error_model="numpy")
+@njit(error_model="numpy")
 def backbone_elastic(q, v, dv, p, out):
     """``out = +∂U/∂q`` of ``U = 1/2 ∫ [EA ε² + EI κ_b² + GJ κ_t²] ds`` (model.md §6;
     ``-backbone.element_elastic_force``), ``p = [l, EA, EI, GJ]``; ``v``, ``dv`` unused."""
@@ -281,7 +281,7 @@ def backbone_elastic(q, v, dv, p, out):
     out[15] = _dot(fj, gtj)
 
 
-@njit(cache=True, error_model="numpy", inline="always")
+@njit(error_model="numpy", inline="always")
 def _tangent_acceleration(q, v, dv, k):
     """``d²t/dt² = (1+eps) F(a) ä + ε̈ f(a) + γ_t`` of the node at ``q[k:k+8]`` (model.md §6):
     ``B q̈`` plus the velocity term ``γ_t = 2 ε̇ F(a) ȧ + (1+eps) F(ȧ) ȧ``."""
@@ -301,7 +301,7 @@ def _tangent_acceleration(q, v, dv, k):
     )
 
 
-@njit(cache=True, error_model="numpy", inline="always")
+@njit(error_model="numpy", inline="always")
 def _mass_row(a, rl, sa, l, e0, e1, e2, e3):
     """Row ``a`` of ``m ë``: ``Σ_b (ρA l) s_a s_b ∫ H_a H_b dξ  ë_b`` (``s = [1, l, 1, l]``)."""
     return _comb4(
@@ -316,7 +316,7 @@ def _mass_row(a, rl, sa, l, e0, e1, e2, e3):
     )
 
 
-@njit(cache=True, error_model="numpy", inline="always")
+@njit(error_model="numpy", inline="always")
 def _node_force(q, k, yr, yt, out):
     """``out[k:k+8] = Bᵀ`` of the node covector ``[yr, yt]``: ``∂r/∂r = I``,
     ``∂t/∂a = (1 + eps) F(a)``, ``∂t/∂eps = f(a)``."""
@@ -330,7 +330,7 @@ def _node_force(q, k, yr, yt, out):
     out[k + 7] = _dot(_axis_e1(a), yt)
 
 
-@njit(cache=True, error_model="numpy")
+@njit(error_model="numpy")
 def backbone_inertia(q, v, dv, p, out):
     """``out = Bᵀ M_e (B q̈ + γ)``, the translational inertia force of the element (model.md §6;
     ``backbone.element_inertia_force``), ``p = [l, ρA]``."""

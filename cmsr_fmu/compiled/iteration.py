@@ -34,7 +34,7 @@ from .sparse_lu import numeric as lu_numeric  # noqa: F401  (the factorization w
 from .sparse_lu import symbolic as lu_symbolic  # noqa: F401
 
 
-@njit(cache=True, error_model="numpy", inline="always")
+@njit(error_model="numpy", inline="always")
 def residual(force, q, v, dv, r):
     """``r = M(q) dv - Q(q, v)`` of every force group (system.residual)."""
     kind, n_loc, n_par, count, dofs, params = force
@@ -64,7 +64,7 @@ def constraint_terms(cons, q, phi, jac):
         j0 += items * m * n
 
 
-@njit(cache=True, error_model="numpy", inline="always")
+@njit(error_model="numpy", inline="always")
 def _add_product(cons, jac, x, transposed, out):
     """``out += Φ_q x`` (n_c,), or with ``transposed`` ``out += Φ_qᵀ x`` (n_q,), from the flat blocks."""
     kind, n_loc, n_rows, n_par, count, dofs, params = cons
@@ -86,7 +86,7 @@ def _add_product(cons, jac, x, transposed, out):
         j0 += count[g] * m * n
 
 
-@njit(cache=True, error_model="numpy", inline="always")
+@njit(error_model="numpy", inline="always")
 def newton_rhs(force, cons, jac, phi, q, v, dv, a1, lam, mu, q_hat, bh2, gamma_p, d_data, d_indices, d_indptr,
                r1, rhs):
     """The right-hand side ``-[β h² r2 + D r1, Φ, (r4 + γ' Φ_q r1)/γ', 0]`` of the scaled GGL Newton
@@ -114,7 +114,7 @@ def newton_rhs(force, cons, jac, phi, q, v, dv, a1, lam, mu, q_hat, bh2, gamma_p
     rhs[n_q + 2 * n_c:] = 0.0
 
 
-@njit(cache=True, error_model="numpy", inline="always")
+@njit(error_model="numpy", inline="always")
 def newton_update(cons, jac, phi, sol, q, v, lam, mu, r1, bh2, gamma_p, group_of, n_groups, tolerance):
     """Apply the Newton correction ``sol = [Δq, β h² Δλ, Δμ, w]`` in place:
     ``v += γ' (Δq - Φ_qᵀ Δμ + r1)`` (with the old ``Φ_q``), ``q += Δq``, ``λ += Δλ``, ``μ += Δμ``;
@@ -154,7 +154,7 @@ def newton_update(cons, jac, phi, sol, q, v, lam, mu, r1, bh2, gamma_p, group_of
 
 
 
-@njit(cache=True, error_model="numpy", inline="always")
+@njit(error_model="numpy", inline="always")
 def newton_iteration(force, cons, jac, phi, factors, damping, q, v, dv, a1, lam, mu, q_hat, v_hat, a_old, dv_old,
                      coefficients, group_of, n_groups, tolerance, r1, rhs):
     """One whole Newton iteration in place: :func:`newton_rhs`, the triangular solves

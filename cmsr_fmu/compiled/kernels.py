@@ -29,7 +29,7 @@ _INT0 = np.ascontiguousarray(GAUSS_WEIGHTS @ hermite_shape(GAUSS_POINTS, 0))  # 
 
 
 # ----- quaternion algebra on 4-vectors (model.md §2), complex-safe --------------------------
-@njit(cache=True, error_model="numpy", inline="always")
+@njit(error_model="numpy", inline="always")
 def _rotate(a0, v0, v1, v2, h0, h1, h2):
     """``A(a) h`` as a tuple, ``a = [a0, v]``: ``(a0² - v·v) h + 2 v (v·h) + 2 a0 v x h``."""
     s = a0 * a0 - (v0 * v0 + v1 * v1 + v2 * v2)
@@ -39,7 +39,7 @@ def _rotate(a0, v0, v1, v2, h0, h1, h2):
             s * h2 + vh * v2 + 2.0 * a0 * (v0 * h1 - v1 * h0))
 
 
-@njit(cache=True, error_model="numpy", inline="always")
+@njit(error_model="numpy", inline="always")
 def _rotate_directional(a0, v0, v1, v2, c0, w0, w1, w2, h0, h1, h2):
     """``∂(A(a) h)/∂a · c``, ``c = [c0, w]`` (rotations.rotate_directional):
     ``2 [(a0 c0 - v·w) h + v (w·h) + w (v·h) + (a0 w + c0 v) x h]``."""
@@ -52,7 +52,7 @@ def _rotate_directional(a0, v0, v1, v2, c0, w0, w1, w2, h0, h1, h2):
             2.0 * (s * h2 + v2 * wh + w2 * vh + x0 * h1 - x1 * h0))
 
 
-@njit(cache=True, error_model="numpy", inline="always")
+@njit(error_model="numpy", inline="always")
 def _rotate_gradient(a, h0, h1, h2, e0, e1, e2, sign, out, at):
     """``out[at:at+4] = sign ∂(e · A(a) h)/∂a`` (rotations.rotate_gradient)."""
     a0, v0, v1, v2 = a[0], a[1], a[2], a[3]
@@ -67,7 +67,7 @@ def _rotate_gradient(a, h0, h1, h2, e0, e1, e2, sign, out, at):
     out[at + 3] = s2 * (-v2 * eh + e2 * vh + h2 * ve + a0 * x2)
 
 
-@njit(cache=True, error_model="numpy", inline="always")
+@njit(error_model="numpy", inline="always")
 def _G_times(a, b, at):
     """``G(a) b[at:at+4]``: ``-v b0 + a0 b_v - v x b_v`` (body angular velocity / 2)."""
     a0, v0, v1, v2 = a[0], a[1], a[2], a[3]
@@ -77,7 +77,7 @@ def _G_times(a, b, at):
             -v2 * b0 + a0 * b3 - (v0 * b2 - v1 * b1))
 
 
-@njit(cache=True, error_model="numpy", inline="always")
+@njit(error_model="numpy", inline="always")
 def _add_GT_times(a, y0, y1, y2, scale, out, at):
     """``out[at:at+4] += scale G(a)ᵀ y``: ``G(a)ᵀ y = [-v·y, a0 y + v x y]``."""
     a0, v0, v1, v2 = a[0], a[1], a[2], a[3]
@@ -88,7 +88,7 @@ def _add_GT_times(a, y0, y1, y2, scale, out, at):
 
 
 # ----- force items ---------------------------------------------------------------------------
-@njit(cache=True, error_model="numpy")
+@njit(error_model="numpy")
 def node_bodies(q, v, dv, p, out):
     """Rigid body on a node (model.md §2, §7; bodies.rigid_body_inertia_force), local ``[r, a]``,
     ``p = [m, J_axial, J_t, J_t]``: ``[m r̈, 4 Gᵀ J G ä + 8 G(ȧ)ᵀ J G ȧ]``."""
@@ -103,7 +103,7 @@ def node_bodies(q, v, dv, p, out):
     _add_GT_times(da, p[1] * w[0], p[2] * w[1], p[3] * w[2], 8.0, out, 3)
 
 
-@njit(cache=True, error_model="numpy", inline="always")
+@njit(error_model="numpy", inline="always")
 def _segment_vector(q, h0, h1, h2):
     """``p_k+1 - p_k`` of a cable segment (cables.segment_vector), local ``[r_k, a_k, r_k+1, a_k+1]``."""
     b = _rotate(q[3], q[4], q[5], q[6], h0, h1, h2)
@@ -111,7 +111,7 @@ def _segment_vector(q, h0, h1, h2):
     return q[7] + c[0] - q[0] - b[0], q[8] + c[1] - q[1] - b[1], q[9] + c[2] - q[2] - b[2]
 
 
-@njit(cache=True, error_model="numpy")
+@njit(error_model="numpy")
 def cables(q, v, dv, p, out):
     """Cable segment (model.md §9; cables.segment_residual), local ``[r_k, a_k, r_k+1, a_k+1]``,
     ``p = [T, h (3)]``: ``+T ∂ℓ/∂q`` with ``ℓ = |r_k+1 + A(a_k+1) h - r_k - A(a_k) h|``."""
@@ -137,7 +137,7 @@ def add_cable_lengths(q, dofs, holes, cable_of_segment, out):
         out[cable_of_segment[s]] += np.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
 
 
-@njit(cache=True, error_model="numpy")
+@njit(error_model="numpy")
 def base(q, v, dv, p, out):
     """Base + arrays (model.md §4, §5; base.floating_body_residual), local ``[r0, a0, η (n)]``,
     ``p = [f (3), τ (3), M_b ((6+n)², row-major), 2ζω (n), ω² (n)]``."""
@@ -184,7 +184,7 @@ def base(q, v, dv, p, out):
         out[7 + j] = dmom[6 + j] + p[off + j] * v[7 + j] + p[off + n + j] * q[7 + j]
 
 
-@njit(cache=True, error_model="numpy", inline="always")
+@njit(error_model="numpy", inline="always")
 def _quasi_velocity(q, v):
     """``ν = [A0ᵀ ṙ0, 2 G(a0) ȧ0, η̇]`` of base + arrays (base.quasi_velocities), local ``[r0, a0, η]``."""
     nu = np.empty(q.size - 1)
@@ -216,7 +216,7 @@ def floating_body_energies(q, v, Mb, base_mass, base_inertia, modal_stiffness):
     return own, total - own, elastic
 
 
-@njit(cache=True, error_model="numpy")
+@njit(error_model="numpy")
 def _force(kind, q, v, dv, p, out):
     if kind == BASE:
         base(q, v, dv, p, out)
@@ -233,7 +233,7 @@ def _force(kind, q, v, dv, p, out):
 
 
 # ----- constraint items (model.md §8; constraints.py) ---------------------------------------
-@njit(cache=True, error_model="numpy")
+@njit(error_model="numpy")
 def unit_norm(q, p, phi, jac):
     """``a·a - 1`` and ``2 aᵀ``."""
     phi[0] = q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3] - 1.0
@@ -241,7 +241,7 @@ def unit_norm(q, p, phi, jac):
         jac[0, i] = 2.0 * q[i]
 
 
-@njit(cache=True, error_model="numpy")
+@njit(error_model="numpy")
 def root_clamp(q, p, phi, jac):
     """``[r1 - r0 - A(a0) d_m, a1 - a0 ⊗ a_m]`` on ``[r0, a0, r1, a1]``, ``p = [d_m (3), a_m (4)]``."""
     a0 = q[3:7]
@@ -283,7 +283,7 @@ def root_clamp(q, p, phi, jac):
     jac[2, 5] += 2.0 * s0 * h0
 
 
-@njit(cache=True, error_model="numpy")
+@njit(error_model="numpy")
 def fixed_pose(q, p, phi, jac):
     """``[r0, a0] - reference`` and ``I`` (the base held in inertial space)."""
     jac[:, :] = 0.0
@@ -292,7 +292,7 @@ def fixed_pose(q, p, phi, jac):
         jac[i, i] = 1.0
 
 
-@njit(cache=True, error_model="numpy")
+@njit(error_model="numpy")
 def _constraint(kind, q, p, phi, jac):
     if kind == UNIT_NORM:
         unit_norm(q, p, phi, jac)
@@ -399,7 +399,7 @@ def add_block_product(rows, cols, data, x, transpose, out):
 
 
 # ----- momentum (real only: the momentum projection, docs/solver.md) ---------------------------
-@njit(cache=True, error_model="numpy")
+@njit(error_model="numpy")
 def base_momentum(q, v, p, out):
     """Base + arrays (base.floating_body_momentum): ``A0 p_u`` and ``r0 x A0 p_u + A0 p_w`` with
     ``p = M_b ν`` (parameters as :func:`base`)."""
@@ -414,7 +414,7 @@ def base_momentum(q, v, p, out):
     _linear_angular(q[0], q[1], q[2], lin, spin, out)
 
 
-@njit(cache=True, error_model="numpy")
+@njit(error_model="numpy")
 def body_momentum(q, v, p, out):
     """Rigid body on a node (bodies.rigid_body_momentum): ``m ṙ`` and ``r x m ṙ + A(a) J w'``."""
     w = _G_times(q[3:7], v, 3)
@@ -422,7 +422,7 @@ def body_momentum(q, v, p, out):
     _linear_angular(q[0], q[1], q[2], (p[0] * v[0], p[0] * v[1], p[0] * v[2]), spin, out)
 
 
-@njit(cache=True, error_model="numpy")
+@njit(error_model="numpy")
 def element_momentum(q, v, p, out):
     """Backbone element (backbone.element_momentum), parameters ``[l, ρA]``: ``ρA l Σ_a (∫N_a) ė_a``
     and ``Σ_ab m_ab e_a x ė_b`` over ``e = [r_i, t_i, r_j, t_j]``, ``N = [H1, l H2, H3, l H4]``."""
@@ -453,7 +453,7 @@ def element_momentum(q, v, p, out):
         out[5] += e[a, 0] * m1 - e[a, 1] * m0
 
 
-@njit(cache=True, error_model="numpy", inline="always")
+@njit(error_model="numpy", inline="always")
 def _linear_angular(r0, r1, r2, lin, spin, out):
     """``out = [L, r x L + spin]``."""
     out[0], out[1], out[2] = lin[0], lin[1], lin[2]

@@ -25,7 +25,7 @@ import numpy as np
 from numba import njit
 
 
-@njit(cache=True)
+@njit
 def _grown(values, size):
     """``values`` in an array of at least ``size`` entries (doubling)."""
     if size <= values.size:
