@@ -487,6 +487,10 @@ class SparseLU:
     # usual u = 0.01 of sparse codes, e.g. HSL MA48; measured: the iteration counts equal those with
     # SuperLU's own factors, and a new order is needed every ~25 factorizations on the cantilever)
     pivot_threshold = 0.01
+    # SuperLU's ordering for a new pivot order: minimum degree on the pattern of A + Aᵀ (the Newton
+    # matrix is nearly structurally symmetric), diagonal pivots preferred at the same threshold;
+    # measured: 28 % (paper case) and 35 % (cantilever) fewer factor entries than its default, COLAMD
+    ordering = {"permc_spec": "MMD_AT_PLUS_A", "diag_pivot_thresh": pivot_threshold}
 
     def __init__(self, matrix: sp.spmatrix, kernels=None, order: PivotOrder | None = None,
                  structure: np.ndarray | None = None):
@@ -502,7 +506,8 @@ class SparseLU:
         if factors is None:  # a new order, of the structure's entries
             columns = np.bincount(_column_of(matrix.indptr)[structure], minlength=matrix.shape[1])
             lu = spla.splu(sp.csc_matrix((matrix.data[structure], matrix.indices[structure],
-                                          np.concatenate([[0], np.cumsum(columns)])), shape=matrix.shape))
+                                          np.concatenate([[0], np.cumsum(columns)])), shape=matrix.shape),
+                           **self.ordering)
             order = PivotOrder(lu.perm_r, lu.perm_c)
             factors = order.factorize(matrix, structure, kernels, self.pivot_threshold)
             if factors is None:  # SuperLU's own pivots fail only on a zero or non-finite pivot

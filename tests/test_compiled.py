@@ -50,12 +50,17 @@ def system(request):
     return s
 
 
-def random_state(s: CMSRSystem, seed: int):
+def random_state(s: CMSRSystem, seed: int, slack: bool = False):
+    """A random state, rates and inputs; with ``slack`` every other cable has no tension at all (the
+    compiled cable kernel skips those segments)."""
     rng = np.random.default_rng(seed)
     q = s.initial_positions() + 0.02 * rng.standard_normal(s.n_q)
     v, dv = rng.standard_normal(s.n_q), rng.standard_normal(s.n_q)
     lam = rng.standard_normal(s.n_c)
-    u = s.make_inputs(tensions=rng.uniform(0.0, 5.0, (s.n_arms, s.cfg.cables_per_arm)),
+    tensions = rng.uniform(0.0, 5.0, (s.n_arms, s.cfg.cables_per_arm))
+    if slack:
+        tensions[:, ::2] = 0.0
+    u = s.make_inputs(tensions=tensions,
                       base_force=rng.standard_normal(3), base_torque=rng.standard_normal(3))
     return q, v, dv, lam, u
 
@@ -66,10 +71,10 @@ def assert_close(compiled_value, reference, what, floor=0.0):
     assert err <= TOL * scale, f"{what}: compiled differs from the reference by {err:.3e} (scale {scale:.3e})"
 
 
-@pytest.mark.parametrize("seed", [0, 1])
-def test_force_groups_match_reference(system, seed):
+@pytest.mark.parametrize(("seed", "slack"), [(0, False), (1, False), (2, True)])
+def test_force_groups_match_reference(system, seed, slack):
     s = system
-    q, v, dv, lam, u = random_state(s, seed)
+    q, v, dv, lam, u = random_state(s, seed, slack)
     for g in s.groups:
         if g.compiled_kind is None:
             continue

@@ -114,12 +114,17 @@ def _segment_vector(q, h0, h1, h2):
 @njit(error_model="numpy")
 def cables(q, v, dv, p, out):
     """Cable segment (model.md §9; cables.segment_residual), local ``[r_k, a_k, r_k+1, a_k+1]``,
-    ``p = [T, h (3)]``: ``+T ∂ℓ/∂q`` with ``ℓ = |r_k+1 + A(a_k+1) h - r_k - A(a_k) h|``."""
+    ``p = [T, h (3)]``: ``+T ∂ℓ/∂q`` with ``ℓ = |r_k+1 + A(a_k+1) h - r_k - A(a_k) h|``; a slack
+    segment (``T = 0``, most of them in a run that pulls one cable) is skipped: zero, exactly."""
+    t = p[0]
+    if t == 0.0:
+        for i in range(14):
+            out[i] = 0.0
+        return
     h0, h1, h2 = p[1], p[2], p[3]
     d0, d1, d2 = _segment_vector(q, h0, h1, h2)
     inv = 1.0 / np.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
     e0, e1, e2 = d0 * inv, d1 * inv, d2 * inv  # unit vector from hole k to hole k+1
-    t = p[0]
     out[0], out[1], out[2] = -t * e0, -t * e1, -t * e2
     out[7], out[8], out[9] = t * e0, t * e1, t * e2
     _rotate_gradient(q[3:7], h0, h1, h2, e0, e1, e2, -t, out, 3)
