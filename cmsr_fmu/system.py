@@ -61,6 +61,9 @@ class ForceGroup:
     # the compiled twin (cmsr_fmu/compiled/kernels.py): its kind and its parameters (N, n_p)
     compiled_kind: int | None = None
     packed: Callable[[Inputs], np.ndarray] | None = None
+    # the items that contribute at inputs u (bool (N,)); the others are exactly zero there (a slack
+    # cable segment) and the compiled Newton iteration leaves them out.  None: all of them
+    active: Callable[[Inputs], np.ndarray] | None = None
 
 
 @dataclass(eq=False)
@@ -90,23 +93,32 @@ class PackedModel:
 
     @staticmethod
     def of(groups: list[ForceGroup], constraint_groups: list[ConstraintGroup], kernels, u: Inputs) -> PackedModel:
-        def table(gs, *columns):
-            return tuple(np.array([col(g) for g in gs], dtype=np.int64) for col in columns)
-
-        flat_dofs = [_index(np.concatenate([g.dofs.ravel() for g in gs] or [np.zeros(0)]))
-                     for gs in (groups, constraint_groups)]
-        kind, n_loc, n_par, count = table(groups, lambda g: g.compiled_kind, lambda g: g.dofs.shape[1],
-                                          lambda g: g.packed(u).shape[1], lambda g: len(g.dofs))
-        force = (kind, n_loc, n_par, count, flat_dofs[0], np.zeros(0))
-        cons = table(constraint_groups, lambda c: c.compiled_kind, lambda c: c.dofs.shape[1],
-                     lambda c: c.rows.shape[1], lambda c: c.packed.shape[1], lambda c: len(c.dofs))
+        cons = _table(constraint_groups, lambda c: c.compiled_kind, lambda c: c.dofs.shape[1],
+                      lambda c: c.rows.shape[1], lambda c: c.packed.shape[1], lambda c: len(c.dofs))
+        dofs = _index(np.concatenate([c.dofs.ravel() for c in constraint_groups] or [np.zeros(0)]))
         params = np.ascontiguousarray(np.concatenate([c.packed.ravel() for c in constraint_groups] or [np.zeros(0)]))
         jac_size = int(sum(c.rows.size * c.dofs.shape[1] for c in constraint_groups))
-        return PackedModel(force, (*cons, flat_dofs[1], params), jac_size, kernels)
+        return PackedModel(PackedModel._force(groups, u), (*cons, dofs, params), jac_size, kernels)
 
     def with_inputs(self, groups: list[ForceGroup], u: Inputs) -> PackedModel:
-        params = np.ascontiguousarray(np.concatenate([np.ravel(g.packed(u)) for g in groups]), dtype=float)
-        return replace(self, force=(*self.force[:5], params))
+        return replace(self, force=PackedModel._force(groups, u))
+
+    @staticmethod
+    def _force(groups: list[ForceGroup], u: Inputs) -> tuple:
+        """The force groups' table at inputs ``u``, with only their active items."""
+        items = [slice(None) if g.active is None else np.flatnonzero(g.active(u)) for g in groups]
+        dofs = [g.dofs[i] for g, i in zip(groups, items, strict=True)]
+        params = [np.asarray(g.packed(u), dtype=float)[i] for g, i in zip(groups, items, strict=True)]
+        table = _table(zip(groups, dofs, params, strict=True), lambda g: g[0].compiled_kind, lambda g: g[1].shape[1],
+                       lambda g: g[2].shape[1], lambda g: len(g[1]))
+        return (*table, _index(np.concatenate([d.ravel() for d in dofs] or [np.zeros(0)])),
+                np.ascontiguousarray(np.concatenate([p.ravel() for p in params] or [np.zeros(0)])))
+
+
+def _table(items, *columns) -> tuple[np.ndarray, ...]:
+    """One int64 column per function of the items (the packed model's group tables)."""
+    items = list(items)
+    return tuple(np.array([col(g) for g in items], dtype=np.int64) for col in columns)
 
 
 class BlockOperator:
@@ -432,7 +444,8 @@ class CMSRSystem:
                           lambda q, v, dv, t, h: cables.segment_residual(q, t, h),
                           lambda u: (u.tensions.reshape(-1)[which], holes_arr),
                           uses_v=False, uses_dv=False, compiled_kind=compiled.CABLES,
-                          packed=lambda u: np.column_stack([u.tensions.reshape(-1)[which], holes_arr]))
+                          packed=lambda u: np.column_stack([u.tensions.reshape(-1)[which], holes_arr]),
+                          active=lambda u: u.tensions.reshape(-1)[which] != 0.0)  # slack segments: zero
 
     def _constraint_groups(self) -> list[ConstraintGroup]:
         groups = []

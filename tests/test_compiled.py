@@ -284,7 +284,8 @@ def test_newton_iteration_matches_reference(system):
     """The compiled Newton iteration (cmsr_fmu/compiled/iteration.py ``newton_iteration``) against
     the integrator's numpy algebra on the reference kernels, over the iterations of a step from
     its predictor (a step of 5 ms from the model's initial state with random cable tensions up to
-    0.5 N and base loads).  Each iteration starts both ways from the reference's iterate: the
+    0.5 N, every other cable slack, and base loads; the packed model holds only the taut cables'
+    segments).  Each iteration starts both ways from the reference's iterate: the
     updated ``q, v, λ, μ``, the accelerations, the correction norm, the constraints at the new
     iterate and the stop rule's verdict (not converged at first, converged at the same iteration
     both ways).  Velocities and accelerations follow the positions through ``γ/(β h)`` and
@@ -296,8 +297,9 @@ def test_newton_iteration_matches_reference(system):
     changes nothing."""
     s = system
     rng = np.random.default_rng(6)
-    u = s.make_inputs(tensions=rng.uniform(0.0, 0.5, (s.n_arms, s.cfg.cables_per_arm)),
-                      base_force=rng.standard_normal(3), base_torque=rng.standard_normal(3))
+    tensions = rng.uniform(0.0, 0.5, (s.n_arms, s.cfg.cables_per_arm))
+    tensions[:, ::2] = 0.0
+    u = s.make_inputs(tensions=tensions, base_force=rng.standard_normal(3), base_torque=rng.standard_normal(3))
     integrator = GeneralizedAlpha(s, rho_inf=0.6, tolerance=1e-10, max_iterations=20)
     q0 = s.initial_positions()
     state = integrator.initial_state(0.0, q0, s.initial_velocities(q0), u)
@@ -310,6 +312,9 @@ def test_newton_iteration_matches_reference(system):
     dv = (1.0 - p.alpha_m) / (1.0 - p.alpha_f) * a1 + (p.alpha_m * state.a - p.alpha_f * state.dv) / (1.0 - p.alpha_f)
     model = s.packed_model(u)
     assert model is not None
+    kinds, counts = model.force[0], model.force[3]
+    taut = np.count_nonzero(tensions.reshape(-1)[s.cable_of_segment])
+    assert counts[kinds == compiled.CABLES].tolist() == [taut] and 0 < taut < len(s.cable_of_segment)
 
     def one_iteration(it, start):
         q, v, lam, mu = (x.copy() for x in start)
