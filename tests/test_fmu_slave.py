@@ -112,6 +112,27 @@ def test_non_finite_input_discards_without_stepping(name, value):
     assert s.step(0.01)
 
 
+def test_held_inputs_are_applied_once_and_a_change_at_the_next_step(monkeypatch):
+    """A master sets the same inputs at every step: they are checked and handed to the simulation
+    once; a new value is applied at the next step, and a state restore applies its own again."""
+    s = Slave()
+    applied = []
+    set_inputs = Simulation.set_inputs
+    monkeypatch.setattr(Simulation, "set_inputs", lambda sim, **kw: (applied.append(kw), set_inputs(sim, **kw))[1])
+    for _ in range(3):
+        s.set({"arm[1].cable[1].tension": 0.2})
+        assert s.step(0.01)
+    assert len(applied) == 1 and s.slave._sim.inputs.tensions[0, 0] == 0.2
+    state = s.slave._get_fmu_state()
+    s.set({"arm[1].cable[1].tension": 0.3})
+    assert s.step(0.01)
+    assert len(applied) == 2 and s.slave._sim.inputs.tensions[0, 0] == 0.3
+    s.slave._set_fmu_state(state)  # back to 0.2 N: the restored simulation holds its own inputs
+    s.time = 0.03
+    assert s.step(0.01)
+    assert len(applied) == 3 and s.slave._sim.inputs.tensions[0, 0] == 0.2
+
+
 def test_negative_tension_is_clamped_to_zero_with_one_warning():
     clamped, reference = Slave(), Slave()
     clamped.set({"arm[1].cable[2].tension": -5.0})

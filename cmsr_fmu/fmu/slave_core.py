@@ -196,6 +196,9 @@ class CMSRSlaveCore:
         self._sim_inputs: tuple | None = None  # and input values (initial accelerations, equilibrium)
         self._outputs_valid = False
         self._clamped: set[int] = set()
+        # (simulation, its Inputs, the input values) of the last doStep that applied them: held inputs
+        # are not checked and converted again (a master sets the same values at every step)
+        self._applied: tuple | None = None
 
     def _fmi_variable(self, var: variables_mod.Variable, getter: Callable[[], float],
                       setter: Callable[[float], None]) -> Any:
@@ -440,15 +443,19 @@ class CMSRSlaveCore:
                 self._report(f"{where}: communication point t = {t!r} but the FMU is at t = {sim.time!r} "
                              f"(use {self._fmi('SetFMUstate')} to go back in time)", Status.error)
                 return Status.error
-            messages = self._check_inputs()
-            if messages:
-                self._report(f"{where} at t = {t!r}: " + "; ".join(messages) + " (no step taken)", Status.error)
-                return Status.discard
-            try:
-                sim.set_inputs(**self._inputs_for_simulation())
-            except InputError as exc:
-                self._report(f"{where} at t = {t!r}: {exc} (no step taken)", Status.error)
-                return Status.discard
+            values = self._values[self._inputs]
+            held = self._applied
+            if held is None or held[0] is not sim or held[1] is not sim.inputs or not np.array_equal(held[2], values):
+                messages = self._check_inputs()
+                if messages:
+                    self._report(f"{where} at t = {t!r}: " + "; ".join(messages) + " (no step taken)", Status.error)
+                    return Status.discard
+                try:
+                    sim.set_inputs(**self._inputs_for_simulation())
+                except InputError as exc:
+                    self._report(f"{where} at t = {t!r}: {exc} (no step taken)", Status.error)
+                    return Status.discard
+                self._applied = (sim, sim.inputs, values)
             saved = sim.checkpoint()
             self._outputs_valid = False
             try:
