@@ -165,3 +165,23 @@ def test_regression_pin_first_arm_frequency_under_50N(cfg):
     a = paper.modal(cfg, paper.tension_table(cfg))
     f1 = a.symmetric_bending("arms")[0].frequency
     assert f1 == pytest.approx(0.1006, abs=5e-4)  # our model: 0.1006 Hz; the paper prints 0.11
+
+
+def test_runs_in_worker_processes_equal_runs_in_this_process(tmp_path):
+    """``reproduce`` runs its simulations in parallel processes: the same results bit for bit as in
+    this process, kept in and read back from the cache folder; a label asked for with another
+    configuration than it ran with is an error, not that run's result."""
+    cfg = paper.load()
+    planned = {"case a": (cfg, None),
+               "case b": (config.with_overrides(cfg, {"arm.initial_velocity_pattern": "opposite"}), None)}
+    parallel = paper._Runner(0.05, progress=False, cache_dir=tmp_path)
+    parallel.prefetch(planned, jobs=2)
+    assert set(parallel.runs) == set(planned)
+    serial, cached = paper._Runner(0.05, progress=False), paper._Runner(0.05, progress=False, cache_dir=tmp_path)
+    cached.prefetch(planned, jobs=2)  # all in the cache folder: nothing to run
+    for label, (c, tensions) in planned.items():
+        reference = serial(label, c, tensions)
+        for runner in (parallel, cached):
+            np.testing.assert_array_equal(runner(label, c, tensions).values, reference.values)
+    with pytest.raises(RuntimeError, match="two configurations"):
+        parallel("case a", planned["case b"][0])

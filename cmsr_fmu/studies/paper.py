@@ -19,15 +19,19 @@ from __future__ import annotations
 
 import hashlib
 import json
+import multiprocessing
+import os
 import sys
 import time
 from collections.abc import Mapping, Sequence
+from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import scipy.linalg as sla
 
+from .. import compiled
 from .. import config as config_mod
 from ..analysis import beating, linear
 from ..config import ModelConfig
@@ -244,48 +248,103 @@ class _Run:
     wall: float
 
 
+def _simulate_job(cfg: ModelConfig, stop: float, tensions) -> tuple[SimulationResult, float]:
+    """One simulation of the study and its wall time, in a worker process (:meth:`_Runner.prefetch`)."""
+    t0 = time.perf_counter()
+    result = simulate(cfg, stop, tensions=tensions)
+    return result, time.perf_counter() - t0
+
+
+def available_cores() -> int:
+    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
+
+
 class _Runner:
     """Runs each labelled simulation once; with ``cache_dir`` the results are also kept as CSV
     files named by a hash of (configuration, tensions, stop time), so an interrupted
-    ``reproduce`` resumes without re-running finished simulations."""
+    ``reproduce`` resumes without re-running finished simulations.  :meth:`prefetch` runs a
+    study's simulations in parallel processes; a label asked for later with another
+    configuration than it ran with is an error, never a stale result."""
 
     def __init__(self, stop: float, progress: bool, cache_dir: str | Path | None = None, total: int = 0):
         self.stop, self.progress, self.runs, self.total = stop, progress, {}, total
         self.cache = Path(cache_dir) if cache_dir is not None else None
+        self._keys: dict[str, str] = {}  # label -> the key of the configuration it ran with
 
-    def _cache_file(self, cfg: ModelConfig, tensions) -> Path | None:
+    def _key(self, cfg: ModelConfig, tensions) -> str:
+        return json.dumps([config_mod.to_dict(cfg), None if tensions is None else np.asarray(tensions).tolist(),
+                           self.stop, OUTPUT_INTERVAL], sort_keys=True, default=str)
+
+    def _cache_file(self, key: str) -> Path | None:
         if self.cache is None:
             return None
-        key = json.dumps([config_mod.to_dict(cfg), None if tensions is None else np.asarray(tensions).tolist(),
-                          self.stop, OUTPUT_INTERVAL], sort_keys=True, default=str)
         return self.cache / f"run_{hashlib.sha1(key.encode()).hexdigest()[:16]}.csv"
 
     def __call__(self, label: str, cfg: ModelConfig, tensions=None) -> SimulationResult:
-        if label not in self.runs:
+        key = self._key(cfg, tensions)
+        if label in self.runs:
+            if self._keys[label] != key:
+                raise RuntimeError(f"paper study: the run {label!r} was asked for with two configurations")
+            return self.runs[label].result
+        if not self._load(label, key):
+            if self.progress:
+                self._say(f"[paper {self._done() + 1}/{self.total}] {label}: simulating 0-{self.stop:g} s ...")
             t0 = time.perf_counter()
-            cached = self._cache_file(cfg, tensions)
-            if cached is not None and cached.is_file():
-                data = read_csv(cached)
-                names = [n for n in data if n != "time"]
-                res = SimulationResult(names, data["time"], np.column_stack([data[n] for n in names]))
-                wall = float(json.loads(cached.with_suffix(".json").read_text())["wall_s"])
-                self.runs[label] = _Run(label, res, wall)
-                return res
-            if self.progress:
-                done = sum(isinstance(r, _Run) for r in self.runs.values())
-                sys.stderr.write(f"[paper {done + 1}/{self.total}] {label}: simulating 0-{self.stop:g} s ...\n")
-                sys.stderr.flush()
             res = simulate(cfg, self.stop, tensions=tensions)
-            self.runs[label] = _Run(label, res, time.perf_counter() - t0)
-            if cached is not None:
-                cached.parent.mkdir(parents=True, exist_ok=True)
-                res.to_csv(cached)
-                cached.with_suffix(".json").write_text(json.dumps({"label": label, "wall_s": self.runs[label].wall}))
-            if self.progress:
-                sys.stderr.write(f"[paper] {label}: done in {self.runs[label].wall:.0f} s wall, "
-                                 f"edge amplitude {1e3 * edge_amplitude(res, self.stop):.2f} mm\n")
-                sys.stderr.flush()
+            self._store(label, key, res, time.perf_counter() - t0)
         return self.runs[label].result
+
+    def prefetch(self, planned: Mapping[str, tuple[ModelConfig, object]], jobs: int) -> None:
+        """Run the ``planned`` simulations (label -> (configuration, tensions)) that are not done or
+        cached yet, in ``jobs`` worker processes at once (``jobs <= 1``: nothing here, each runs when
+        it is asked for).  The results are the same as in this process, bit for bit."""
+        pending = {label: (cfg, tensions, self._key(cfg, tensions)) for label, (cfg, tensions) in planned.items()}
+        pending = {label: job for label, job in pending.items()
+                   if label not in self.runs and not self._load(label, job[2])}
+        jobs = min(jobs, len(pending))
+        if jobs <= 1:
+            return
+        compiled.load()  # compiled (the first time) here, once: the workers load it from the cache
+        if self.progress:
+            self._say(f"[paper] {len(pending)} simulations of 0-{self.stop:g} s in {jobs} processes ...")
+        # spawn: a fresh interpreter per worker (no forked threads or locks of this process)
+        with ProcessPoolExecutor(max_workers=jobs, mp_context=multiprocessing.get_context("spawn")) as pool:
+            futures = {pool.submit(_simulate_job, cfg, self.stop, tensions): label
+                       for label, (cfg, tensions, _) in pending.items()}
+            for future in as_completed(futures):
+                label = futures[future]
+                self._store(label, pending[label][2], *future.result())
+
+    def _load(self, label: str, key: str) -> bool:
+        """Take the run from the cache folder, if it holds it."""
+        cached = self._cache_file(key)
+        if cached is None or not cached.is_file():
+            return False
+        data = read_csv(cached)
+        names = [n for n in data if n != "time"]
+        res = SimulationResult(names, data["time"], np.column_stack([data[n] for n in names]))
+        wall = float(json.loads(cached.with_suffix(".json").read_text())["wall_s"])
+        self.runs[label], self._keys[label] = _Run(label, res, wall), key
+        return True
+
+    def _store(self, label: str, key: str, res: SimulationResult, wall: float) -> None:
+        self.runs[label], self._keys[label] = _Run(label, res, wall), key
+        cached = self._cache_file(key)
+        if cached is not None:
+            cached.parent.mkdir(parents=True, exist_ok=True)
+            res.to_csv(cached)
+            cached.with_suffix(".json").write_text(json.dumps({"label": label, "wall_s": wall}))
+        if self.progress:
+            self._say(f"[paper {self._done()}/{self.total}] {label}: done in {wall:.0f} s wall, "
+                      f"edge amplitude {1e3 * edge_amplitude(res, self.stop):.2f} mm")
+
+    def _done(self) -> int:
+        return sum(isinstance(r, _Run) for r in self.runs.values())
+
+    @staticmethod
+    def _say(text: str) -> None:
+        sys.stderr.write(text + "\n")
+        sys.stderr.flush()
 
     def linear(self, label: str, cfg: ModelConfig, times: np.ndarray, tensions=None) -> np.ndarray:
         """:func:`linear_edge_response` (m), cached by label."""
@@ -367,16 +426,42 @@ class _Study:
         stop = QUICK_STOP if quick else WINDOW
         sweep = tuple(sweep_E) if sweep_E is not None else (QUICK_SWEEP_E if quick else SWEEP_E)
         self.sweep = tuple(sorted(set(sweep) | {E_MAIN, E_STIFF}))
-        # the sweep (with 45/120 MPa), case b, 50 N at three tolerances, the two reduced excitations
-        self.run = _Runner(stop, progress, cache_dir, total=len(self.sweep) + 2 + len(TOLERANCES_50N) + 2)
         self.base_cfg = load()
         self.cfg = {E: config_mod.with_overrides(self.base_cfg, {"arm.backbone.E": float(E)}) for E in self.sweep}
+        self.T50 = tension_table(self.cfg[E_MAIN])
+        # the sweep (with 45/120 MPa), case b, 50 N at three tolerances, the two reduced excitations
+        self.planned = self._simulations()
+        self.run = _Runner(stop, progress, cache_dir, total=len(self.planned))
         self.summary: dict = {"quick": quick, "window_s": stop, "model": str(model_path()),
                               "initial_tip_velocity": list(self.base_cfg.arm.initial_tip_velocity),
                               "routing_radius_m": self.base_cfg.arm.routing_radius,
                               "array_mesh": [self.base_cfg.array.elements_span, self.base_cfg.array.elements_chord],
                               "array_modes": self.base_cfg.array.n_modes,
                               "tension_50N": {"cable_index": TENSION_50N_CABLE, "tension_N": TENSION_50N}}
+
+    def _simulations(self) -> dict[str, tuple[ModelConfig, np.ndarray | None]]:
+        """Every nonlinear simulation of the study: label -> (configuration, cable tensions)."""
+        main = self.cfg[E_MAIN]
+        runs = {f"case a, {_mpa(E)}": (self.cfg[E], None) for E in self.sweep}
+        opposite = config_mod.with_overrides(main, {"arm.initial_velocity_pattern": "opposite"})
+        runs[f"case b, {_mpa(E_MAIN)}"] = (opposite, None)
+        v = (np.asarray(self.base_cfg.arm.initial_tip_velocity) * EXCITATION_SCALE).tolist()
+        for E in (E_MAIN, E_STIFF):
+            runs[f"case a, {_mpa(E)}, excitation x{EXCITATION_SCALE:g}"] = (
+                config_mod.with_overrides(self.cfg[E], {"arm.initial_tip_velocity": v}), None)
+        runs[f"case a, {_mpa(E_MAIN)}, 50 N"] = (main, self.T50)
+        for tol in TOLERANCES_50N:
+            runs[f"case a, {_mpa(E_MAIN)}, 50 N, tolerance {tol:g}"] = (
+                config_mod.with_overrides(main, {"solver.tolerance": tol}), self.T50)
+        return runs
+
+    def simulation(self, label: str) -> SimulationResult:
+        """The result of one of :meth:`_simulations`."""
+        return self.run(label, *self.planned[label])
+
+    def prefetch(self, jobs: int) -> None:
+        """Run every simulation of the study in ``jobs`` processes at once (:meth:`_Runner.prefetch`)."""
+        self.run.prefetch(self.planned, jobs)
 
     def save(self, fig, stem: str, cols) -> None:
         _save(fig, self.plt, self.out, stem, cols)
@@ -385,7 +470,6 @@ class _Study:
         """The frequencies (Table 4 and the printed ones), also at the 50 N equilibrium."""
         self.analyses = {E: modal(self.cfg[E]) for E in self.sweep}  # also the beating predictor's at 45 MPa
         self.freqs = {E: frequencies(self.cfg[E], analysis=a) for E, a in self.analyses.items()}
-        self.T50 = tension_table(self.cfg[E_MAIN])
         self.a50 = modal(self.cfg[E_MAIN], self.T50)
         self.summary["frequencies_hz"] = {_mpa(E): self.freqs[E] for E in self.sweep}
         self.summary["frequencies_hz_45MPa_50N"] = frequencies(self.cfg[E_MAIN], analysis=self.a50)
@@ -403,13 +487,12 @@ class _Study:
     def cases_a_and_b(self) -> SimulationResult:
         """Figs. 9, 10, 12, 13: base and tips in case (a) (arms alike) and (b) (opposite), 45 MPa."""
         plt, n_arms = self.plt, self.base_cfg.arm.count
-        ra = self.run(f"case a, {_mpa(E_MAIN)}", self.cfg[E_MAIN])
+        ra = self.simulation(f"case a, {_mpa(E_MAIN)}")
         fig, cols = _base_figure(plt, ra, "Fig. 9")
         self.save(fig, "fig09_case_a_base", cols)
         fig, cols = _tips_figure(plt, ra, "Fig. 10", n_arms)
         self.save(fig, "fig10_case_a_tips", cols)
-        cfg_b = config_mod.with_overrides(self.cfg[E_MAIN], {"arm.initial_velocity_pattern": "opposite"})
-        rb = self.run(f"case b, {_mpa(E_MAIN)}", cfg_b)
+        rb = self.simulation(f"case b, {_mpa(E_MAIN)}")
         fig, cols = _base_figure(plt, rb, "Fig. 12")
         self.save(fig, "fig12_case_b_base", cols)
         fig, cols = _tips_figure(plt, rb, "Fig. 13", n_arms)
@@ -431,7 +514,7 @@ class _Study:
 
     def edge_vibration(self, ra: SimulationResult) -> SimulationResult:
         """Fig. 14: the arrays' edge vibration at 45 and 120 MPa, nonlinear and linear."""
-        rs = self.run(f"case a, {_mpa(E_STIFF)}", self.cfg[E_STIFF])
+        rs = self.simulation(f"case a, {_mpa(E_STIFF)}")
         fig, ax = self.plt.subplots(2, 1, figsize=(10, 6.5), sharex=True)
         cols = {"time": ra.time}
         amps = {}
@@ -462,8 +545,8 @@ class _Study:
         v = np.asarray(self.base_cfg.arm.initial_tip_velocity) * EXCITATION_SCALE
         out = {"scale": EXCITATION_SCALE, "initial_tip_velocity": v.tolist()}
         for E in (E_MAIN, E_STIFF):
-            cfg = config_mod.with_overrides(self.cfg[E], {"arm.initial_tip_velocity": v.tolist()})
-            res = self.run(f"case a, {_mpa(E)}, excitation x{EXCITATION_SCALE:g}", cfg)
+            label = f"case a, {_mpa(E)}, excitation x{EXCITATION_SCALE:g}"
+            res, cfg = self.simulation(label), self.planned[label][0]
             lin = self.run.linear(f"{_mpa(E)}, excitation x{EXCITATION_SCALE:g}", cfg, res.time)
             out[_mpa(E)] = {"nonlinear": 1e3 * edge_amplitude(res, self.run.stop),
                             "linear": float(1e3 * np.abs(lin).max())}
@@ -503,7 +586,7 @@ class _Study:
     def modulus_sweep(self) -> None:
         """Figs. 17 and 18: edge vibration and amplitude versus the arms' second frequency (E sweep)."""
         sweep, run = self.sweep, self.run
-        results = {E: run(f"case a, {_mpa(E)}", self.cfg[E]) for E in sweep}
+        results = {E: self.simulation(f"case a, {_mpa(E)}") for E in sweep}
         n = len(sweep)
         ncol = 3 if n > 4 else n
         nrow = -(-n // ncol)
@@ -545,7 +628,7 @@ class _Study:
 
     def tension_case(self, ra: SimulationResult) -> None:
         """Fig. 19: 50 N constant cable tension (from its equilibrium) against 0 N."""
-        r50 = self.run(f"case a, {_mpa(E_MAIN)}, 50 N", self.cfg[E_MAIN], self.T50)
+        r50 = self.simulation(f"case a, {_mpa(E_MAIN)}, 50 N")
         fig, ax = self.plt.subplots(2, 1, figsize=(10, 6.5), sharex=True)
         cols = {"time": ra.time}
         cases = self.summary.setdefault("tension_case", {})
@@ -564,9 +647,8 @@ class _Study:
         cases["module1_bend_deg"] = module_bend_deg(self.a50.point)
         by_tol = {f"{self.base_cfg.solver.tolerance:g}": cases["50 N"]["amplitude_mm"]}
         for tol in TOLERANCES_50N:
-            cfg = config_mod.with_overrides(self.cfg[E_MAIN], {"solver.tolerance": tol})
-            by_tol[f"{tol:g}"] = 1e3 * edge_amplitude(self.run(f"case a, {_mpa(E_MAIN)}, 50 N, tolerance {tol:g}",
-                                                               cfg, self.T50), self.run.stop)
+            res = self.simulation(f"case a, {_mpa(E_MAIN)}, 50 N, tolerance {tol:g}")
+            by_tol[f"{tol:g}"] = 1e3 * edge_amplitude(res, self.run.stop)
         cases["amplitude_mm_by_newton_tolerance"] = by_tol
 
     def routing_radius_sweep(self, quick: bool) -> None:
@@ -590,12 +672,16 @@ class _Study:
 
 
 def reproduce(out_dir: str | Path, *, quick: bool = False, progress: bool = True,
-              sweep_E: Sequence[float] | None = None, cache_dir: str | Path | None = None) -> dict:
+              sweep_E: Sequence[float] | None = None, cache_dir: str | Path | None = None,
+              jobs: int | None = None) -> dict:
     """Regenerate every figure/table file (see :data:`FIGURES`, :data:`TABLES`) in ``out_dir``;
-    returns (and writes as ``summary.json``) the numbers quoted in docs/paper_reproduction.md."""
+    returns (and writes as ``summary.json``) the numbers quoted in docs/paper_reproduction.md.
+    ``jobs``: simulations run at once, each in a worker process (default: one per available core;
+    1: one after the other in this process); the results do not depend on it."""
     with style():  # the figures' style is that of cmsr plot / snapshot
         study = _Study(out_dir, quick, progress, sweep_E, cache_dir)
         study.table4()
+        study.prefetch(available_cores() if jobs is None else jobs)
         case_a = study.cases_a_and_b()
         stiff = study.edge_vibration(case_a)
         study.energies(case_a, stiff)
