@@ -175,10 +175,10 @@ def test_runs_in_worker_processes_equal_runs_in_this_process(tmp_path):
     planned = {"case a": (cfg, None),
                "case b": (config.with_overrides(cfg, {"arm.initial_velocity_pattern": "opposite"}), None)}
     parallel = paper._Runner(0.05, progress=False, cache_dir=tmp_path)
-    parallel.prefetch(planned, jobs=2)
+    parallel.prefetch(planned, workers=2)
     assert set(parallel.runs) == set(planned)
     serial, cached = paper._Runner(0.05, progress=False), paper._Runner(0.05, progress=False, cache_dir=tmp_path)
-    cached.prefetch(planned, jobs=2)  # all in the cache folder: nothing to run
+    cached.prefetch(planned, workers=2)  # all in the cache folder: nothing to run
     for label, (c, tensions) in planned.items():
         reference = serial(label, c, tensions)
         for runner in (parallel, cached):

@@ -346,10 +346,10 @@ def cmd_paper(args) -> int:
         if args.quick or sweep is not None:
             raise UsageError("--report renders the full reproduction: not with --quick or --sweep")
         check_output("--report", args.report, (".md",))
-    if args.jobs is not None and args.jobs < 1:
-        raise UsageError(f"--jobs {args.jobs}: give at least 1 (simulations at once)")
+    if args.workers is not None and args.workers < 1:
+        raise UsageError(f"--workers {args.workers}: give at least 1 (simulations at once)")
     summary = paper.reproduce(args.out_dir, quick=args.quick, progress=not args.quiet, sweep_E=sweep,
-                              cache_dir=args.cache, jobs=args.jobs)
+                              cache_dir=args.cache, workers=args.workers)
     if args.report is not None:
         from ..studies import paper_report
 
@@ -457,9 +457,9 @@ def register(sub) -> None:
                    help="backbone moduli of the Fig. 17/18 sweep in Pa (default: 12 values from 30 to 150 MPa)")
     p.add_argument("--cache", default=None, metavar="DIR",
                    help="keep each simulation's result in DIR and reuse it (an interrupted run resumes)")
-    p.add_argument("--jobs", type=int, default=None, metavar="N",
+    p.add_argument("--workers", type=int, default=None, metavar="N",
                    help="simulations at once, each in its own process (default: one per available core; 1: one "
-                        "after the other); the results do not depend on it")
+                        "after the other in this process); the results do not depend on it")
     p.add_argument("--report", default=None, metavar="PAGE.md",
                    help="also render the results page (docs/paper_reproduction.md) from the summary")
     p.add_argument("--quiet", action="store_true", help="no progress messages")

@@ -294,21 +294,21 @@ class _Runner:
             self._store(label, key, res, time.perf_counter() - t0)
         return self.runs[label].result
 
-    def prefetch(self, planned: Mapping[str, tuple[ModelConfig, object]], jobs: int) -> None:
+    def prefetch(self, planned: Mapping[str, tuple[ModelConfig, object]], workers: int) -> None:
         """Run the ``planned`` simulations (label -> (configuration, tensions)) that are not done or
-        cached yet, in ``jobs`` worker processes at once (``jobs <= 1``: nothing here, each runs when
+        cached yet, in ``workers`` processes at once (``workers <= 1``: nothing here, each runs when
         it is asked for).  The results are the same as in this process, bit for bit."""
         pending = {label: (cfg, tensions, self._key(cfg, tensions)) for label, (cfg, tensions) in planned.items()}
         pending = {label: job for label, job in pending.items()
                    if label not in self.runs and not self._load(label, job[2])}
-        jobs = min(jobs, len(pending))
-        if jobs <= 1:
+        workers = min(workers, len(pending))
+        if workers <= 1:
             return
         compiled.load()  # compiled (the first time) here, once: the workers load it from the cache
         if self.progress:
-            self._say(f"[paper] {len(pending)} simulations of 0-{self.stop:g} s in {jobs} processes ...")
+            self._say(f"[paper] {len(pending)} simulations of 0-{self.stop:g} s in {workers} processes ...")
         # spawn: a fresh interpreter per worker (no forked threads or locks of this process)
-        with ProcessPoolExecutor(max_workers=jobs, mp_context=multiprocessing.get_context("spawn")) as pool:
+        with ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn")) as pool:
             futures = {pool.submit(_simulate_job, cfg, self.stop, tensions): label
                        for label, (cfg, tensions, _) in pending.items()}
             for future in as_completed(futures):
@@ -459,9 +459,9 @@ class _Study:
         """The result of one of :meth:`_simulations`."""
         return self.run(label, *self.planned[label])
 
-    def prefetch(self, jobs: int) -> None:
-        """Run every simulation of the study in ``jobs`` processes at once (:meth:`_Runner.prefetch`)."""
-        self.run.prefetch(self.planned, jobs)
+    def prefetch(self, workers: int) -> None:
+        """Run every simulation of the study in ``workers`` processes at once (:meth:`_Runner.prefetch`)."""
+        self.run.prefetch(self.planned, workers)
 
     def save(self, fig, stem: str, cols) -> None:
         _save(fig, self.plt, self.out, stem, cols)
@@ -673,15 +673,15 @@ class _Study:
 
 def reproduce(out_dir: str | Path, *, quick: bool = False, progress: bool = True,
               sweep_E: Sequence[float] | None = None, cache_dir: str | Path | None = None,
-              jobs: int | None = None) -> dict:
+              workers: int | None = None) -> dict:
     """Regenerate every figure/table file (see :data:`FIGURES`, :data:`TABLES`) in ``out_dir``;
     returns (and writes as ``summary.json``) the numbers quoted in docs/paper_reproduction.md.
-    ``jobs``: simulations run at once, each in a worker process (default: one per available core;
+    ``workers``: simulations run at once, each in a worker process (default: one per available core;
     1: one after the other in this process); the results do not depend on it."""
     with style():  # the figures' style is that of cmsr plot / snapshot
         study = _Study(out_dir, quick, progress, sweep_E, cache_dir)
         study.table4()
-        study.prefetch(available_cores() if jobs is None else jobs)
+        study.prefetch(available_cores() if workers is None else workers)
         case_a = study.cases_a_and_b()
         stiff = study.edge_vibration(case_a)
         study.energies(case_a, stiff)
