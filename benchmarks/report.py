@@ -207,7 +207,8 @@ def render(results: Path) -> str:
         paper_run = json.loads((results / "paper_run.json").read_text())
         lo, hi = paper_run["wall_range_s"]
         targets.append([f"a full `cmsr paper` run <= 2 minutes (`benchmarks/bench_paper.py`, {paper_run['date']}, "
-                        f"median of {paper_run['repeats']}, compiled kernels cached)",
+                        f"median of {paper_run['repeats']}, {paper_run.get('workers', 1)} worker process(es), "
+                        "compiled kernels cached)",
                         f"{paper_run['wall_median_s']:.0f} s ({lo:.0f}-{hi:.0f} s)",
                         verdict(paper_run["wall_median_s"] <= 120.0)])
     if "warm_start_s" in fmu:
