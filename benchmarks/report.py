@@ -31,7 +31,7 @@ MODELS = ROOT / "models"
 RUNS = {  # result file -> command line (script relative to the repository)
     "peers.json": ["benchmarks/bench_peers.py", "--repeats", "5"],
     "fmu.json": ["benchmarks/bench_fmu.py", "--stop-time", "40", "--comm-step", "0.01"],
-    "core.json": ["benchmarks/bench_core.py", "--stop-time", "4", "--repeats", "3", "--scaling", "1,2,4,8"],
+    "core.json": ["benchmarks/bench_core.py", "--stop-time", "4", "--repeats", "5", "--scaling", "1,2,4,8"],
     "paper_run.json": ["benchmarks/bench_paper.py", "--repeats", "1"],  # a full `cmsr paper` run: ~8 min each
     "fmu_overhead.json": ["examples/fmu_overhead.py", "--model", str(MODELS / "paper_case.toml"),
                           "--model", str(MODELS / "cantilever_arm.toml"), "--steps", "400"],
