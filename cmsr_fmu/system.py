@@ -42,6 +42,8 @@ class Inputs:
     load_scale: float = 1.0  # factor on the dead loads added with ``add_dead_load`` (load stepping)
 
     def same_as(self, other: Inputs) -> bool:
+        if other is self:  # held inputs: the same (immutable) record
+            return True
         return (self.load_scale == other.load_scale and np.array_equal(self.tensions, other.tensions)
                 and np.array_equal(self.base_force, other.base_force)
                 and np.array_equal(self.base_torque, other.base_torque))

@@ -257,7 +257,7 @@ def test_the_tip_is_the_last_node_of_each_arm(moving):
 def test_inputs_compare_by_value():
     t, f, m = np.ones((2, 3)), np.array([1.0, 2.0, 3.0]), np.array([0.1, 0.2, 0.3])
     u = Inputs(t, f, m)
-    assert u.same_as(Inputs(t.copy(), f.copy(), m.copy()))
+    assert u.same_as(u) and u.same_as(Inputs(t.copy(), f.copy(), m.copy()))
     for changed in (Inputs(t + 1e-12, f, m), Inputs(t, f + 1e-12, m), Inputs(t, f, m + 1e-12),
                     Inputs(t, f, m, load_scale=0.5)):
         assert not u.same_as(changed) and not changed.same_as(u)

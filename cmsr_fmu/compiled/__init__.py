@@ -156,7 +156,7 @@ def _switched_off() -> bool:
 
 # ----- the first compilation, in two processes ---------------------------------------------
 _TANGENTS_DONE = "tangents-compiled"  # marker in the cache folder: the tangent drivers are cached
-HELPER_TIMEOUT = 600.0  # s; then this process compiles the tangents itself
+HELPER_TIMEOUT = 300.0  # s; then this process compiles the tangents itself
 
 
 def compile_tangents(folder: str) -> None:
