@@ -1,9 +1,13 @@
 """FMU benchmark: the paper case through CMSR.fmu under FMPy (issue 5, benchmarks 2 and 4).
 
-    python benchmarks/bench_fmu.py [--stop-time 200] [--comm-step 0.01] [--json fmu.json]
+    python benchmarks/bench_fmu.py [--stop-time 200] [--comm-step 0.01] [--repeats 5] [--json fmu.json]
 
 Builds CMSR.fmu from ``models/paper_case.toml`` into a temporary folder, then, each in a fresh
-process on one BLAS thread:
+process on one BLAS thread and ``--repeats`` times (the figures are medians, with the range;
+the runs of the FMU and of the API alternate, so that a change of the machine's load hits both):
+
+- the FMU start (instantiate to the end of the first doStep), with an empty user cache (each
+  repeat its own: compilation and plate modes) and warm;
 
 - ``fmpy.simulate_fmu`` for ``--stop-time`` s with ``--comm-step`` communication steps (case (a)
   initial tip velocity of the model file, no inputs), end to end; then the same run driven by
@@ -129,6 +133,11 @@ def start(fmu: str, comm_step: float) -> dict:
     return {"start_s": wall}
 
 
+def spread(values) -> list[float]:
+    values = list(values)
+    return [min(values), max(values)]
+
+
 def in_subprocess(func: str, *args, env=None) -> dict:
     code = f"import json, sys; sys.path.insert(0, {str(ROOT / 'benchmarks')!r}); import bench_fmu; " \
            f"print(json.dumps(bench_fmu.{func}(*{args!r})))"
@@ -141,6 +150,7 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--stop-time", type=float, default=200.0)
     ap.add_argument("--comm-step", type=float, default=0.01)
+    ap.add_argument("--repeats", type=int, default=5, help="runs of each; medians are reported (default: %(default)s)")
     ap.add_argument("--json", type=Path, default=None, help="also write the figures as JSON")
     args = ap.parse_args(argv)
 
@@ -151,13 +161,24 @@ def main(argv=None) -> int:
         fmu = build_fmu(MODEL, Path(tmp) / "CMSR.fmu")
         build_s = time.perf_counter() - t
         # starts with an empty user cache (a new machine: kernels compiled, plate solved), then warm
-        cache = {"CMSR_FMU_CACHE": str(Path(tmp) / "user-cache")}
-        starts = [in_subprocess("start", str(fmu), args.comm_step, env=cache)["start_s"] for _ in range(3)]
+        caches = [{"CMSR_FMU_CACHE": str(Path(tmp) / f"user-cache-{k}")} for k in range(args.repeats)]
+        first = [in_subprocess("start", str(fmu), args.comm_step, env=c)["start_s"] for c in caches]
+        cache = caches[-1]
+        warm = [in_subprocess("start", str(fmu), args.comm_step, env=cache)["start_s"] for _ in range(args.repeats)]
         # the timed runs with the compiled code in that (now warm) cache: no compilation in them (nor in
         # their peak memory: compiling takes about 150 MB)
         in_subprocess("run_api", args.comm_step, args.comm_step, env=cache)
-        fmu_run = in_subprocess("run_fmu", str(fmu), args.stop_time, args.comm_step, env=cache)
-        api = in_subprocess("run_api", args.stop_time, args.comm_step, env=cache)
+        fmu_runs, api_runs = [], []
+        for _ in range(args.repeats):
+            fmu_runs.append(in_subprocess("run_fmu", str(fmu), args.stop_time, args.comm_step, env=cache))
+            api_runs.append(in_subprocess("run_api", args.stop_time, args.comm_step, env=cache))
+    fmu_run = dict(fmu_runs[0], **{key: statistics.median(r[key] for r in fmu_runs)
+                                   for key in ("simulate_fmu_wall_s", "load_init_wall_s", "wall_s")},
+                   peak_rss_mb=max(r["peak_rss_mb"] for r in fmu_runs),
+                   simulate_fmu_wall_range_s=spread(r["simulate_fmu_wall_s"] for r in fmu_runs),
+                   wall_range_s=spread(r["wall_s"] for r in fmu_runs))
+    api = dict(api_runs[0], wall_s=statistics.median(r["wall_s"] for r in api_runs),
+               peak_rss_mb=max(r["peak_rss_mb"] for r in api_runs), wall_range_s=spread(r["wall_s"] for r in api_runs))
     n_comm = round(args.stop_time / args.comm_step)
     overhead = (fmu_run["wall_s"] - api["wall_s"]) / n_comm
     mismatch = max(abs(fmu_run["end"][n] - api["end"][n]) for n in COMPARED)
@@ -167,7 +188,8 @@ def main(argv=None) -> int:
                    f"Python {platform.python_version()}",
         "date": time.strftime("%Y-%m-%d"), "stop_time_s": args.stop_time, "comm_step_s": args.comm_step,
         "build_s": build_s, "fmu": fmu_run, "api": api,
-        "first_start_s": starts[0], "warm_start_s": statistics.median(starts[1:]),
+        "repeats": args.repeats, "first_start_s": statistics.median(first), "first_start_range_s": spread(first),
+        "warm_start_s": statistics.median(warm), "warm_start_range_s": spread(warm),
         "fmu_real_time_factor": args.stop_time / fmu_run["wall_s"],
         "simulate_fmu_real_time_factor": args.stop_time / fmu_run["simulate_fmu_wall_s"],
         "api_real_time_factor": args.stop_time / api["wall_s"],
@@ -182,8 +204,9 @@ def main(argv=None) -> int:
           f"communication step {args.comm_step:g} s; {figures['machine']}")
     print(f"build {build_s:.1f} s; {api['steps']} internal steps of {api['solver_step_s'] * 1e3:g} ms, "
           f"n_q = {api['n_q']}, n_c = {api['n_c']}")
-    print(f"FMU start (instantiate to the end of the first doStep, fresh process): {starts[0]:.1f} s with an empty "
-          f"user cache (compilation), {figures['warm_start_s']:.2f} s warm")
+    print(f"FMU start (instantiate to the end of the first doStep, fresh process; median of {args.repeats}): "
+          f"{figures['first_start_s']:.1f} s ({min(first):.1f}-{max(first):.1f} s) with an empty user cache, "
+          f"{figures['warm_start_s']:.2f} s ({min(warm):.2f}-{max(warm):.2f} s) warm")
     print(f"fmpy.simulate_fmu end to end: {fmu_run['simulate_fmu_wall_s']:.2f} s "
           f"({figures['simulate_fmu_real_time_factor']:.2f} x real time); FMU2Slave load + initialization "
           f"{fmu_run['load_init_wall_s']:.2f} s; below: the doStep loop only")

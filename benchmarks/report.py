@@ -32,7 +32,7 @@ RUNS = {  # result file -> command line (script relative to the repository)
     "peers.json": ["benchmarks/bench_peers.py", "--repeats", "5"],
     "fmu.json": ["benchmarks/bench_fmu.py", "--stop-time", "40", "--comm-step", "0.01"],
     "core.json": ["benchmarks/bench_core.py", "--stop-time", "4", "--repeats", "5", "--scaling", "1,2,4,8"],
-    "paper_run.json": ["benchmarks/bench_paper.py", "--repeats", "1"],  # a full `cmsr paper` run: ~8 min each
+    "paper_run.json": ["benchmarks/bench_paper.py", "--repeats", "5"],  # a full `cmsr paper` run: ~3.5 min each
     "fmu_overhead.json": ["examples/fmu_overhead.py", "--model", str(MODELS / "paper_case.toml"),
                           "--model", str(MODELS / "cantilever_arm.toml"), "--steps", "400"],
     "sweep_workers.json": ["benchmarks/bench_sweep.py"],  # docs/cli/sweep.md: one worker against two
@@ -71,6 +71,11 @@ def table(header: list[str], rows: list[list]) -> str:
     lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
     lines += ["| " + " | ".join(cell(x) for x in r) + " |" for r in rows]
     return "\n".join(lines)
+
+
+def span(bounds, digits: int = 1) -> str:
+    """A measured range ``[low, high]`` as ``low-high``."""
+    return f"{bounds[0]:.{digits}f}-{bounds[1]:.{digits}f}"
 
 
 def verdict(ok: bool) -> str:
@@ -117,17 +122,20 @@ def render(results: Path) -> str:
     out += ["## 2. Paper case through the FMU", "",
             f"`fmpy` on CMSR.fmu built from `models/paper_case.toml`, {fmu['stop_time_s']:g} s, "
             f"{fmu['comm_step_s']:g} s communication steps, case (a) initial velocity "
-            "(`benchmarks/bench_fmu.py`).", "",
-            table(["run", "wall [s]", "real-time factor", "ms / internal step", "Newton it / step",
+            f"(`benchmarks/bench_fmu.py`, median of {fmu['repeats']} runs of each, the FMU's and the API's in turn).",
+            "",
+            table(["run", "wall [s]", "range [s]", "real-time factor", "ms / internal step", "Newton it / step",
                    "peak RSS [MB]"],
                   [["fmpy.simulate_fmu (end to end)", fmu["fmu"]["simulate_fmu_wall_s"],
-                    fmu["simulate_fmu_real_time_factor"], "", "", ""],
-                   ["FMU2Slave doStep loop", fmu["fmu"]["wall_s"], fmu["fmu_real_time_factor"],
-                    fmu["ms_per_internal_step_fmu"], "", fmu["fmu"]["peak_rss_mb"]],
-                   ["Python API (same steps and outputs)", api["wall_s"], fmu["api_real_time_factor"],
-                    fmu["ms_per_internal_step_api"], api["iterations_per_step"], api["peak_rss_mb"]]]), "",
+                    span(fmu["fmu"]["simulate_fmu_wall_range_s"]), fmu["simulate_fmu_real_time_factor"], "", "", ""],
+                   ["FMU2Slave doStep loop", fmu["fmu"]["wall_s"], span(fmu["fmu"]["wall_range_s"]),
+                    fmu["fmu_real_time_factor"], fmu["ms_per_internal_step_fmu"], "", fmu["fmu"]["peak_rss_mb"]],
+                   ["Python API (same steps and outputs)", api["wall_s"], span(api["wall_range_s"]),
+                    fmu["api_real_time_factor"], fmu["ms_per_internal_step_api"], api["iterations_per_step"],
+                    api["peak_rss_mb"]]]), "",
             f"{api['steps']} internal steps of {1e3 * api['solver_step_s']:g} ms; n_q = {api['n_q']}, "
-            f"n_c = {api['n_c']}.  FMU overhead from these two sequential runs {fmu['overhead_ms_per_dostep']:.3f} ms "
+            f"n_c = {api['n_c']}.  FMU overhead from the medians of these sequential runs "
+            f"{fmu['overhead_ms_per_dostep']:.3f} ms "
             f"per doStep ({fmu['overhead_percent']:.1f} % of the step cost; the interleaved measurement is in the "
             "targets below).  The API run steps to the doStep loop's "
             f"communication points float for float: their end states differ by {fmu['fmu_api_end_mismatch']:.1e}.  "
@@ -195,8 +203,9 @@ def render(results: Path) -> str:
                         f"vs {abs(p['f1_error_pct']):.3f} %",
                         verdict(p["wall_median"] >= 30 * c["wall_median"]
                                 and abs(c["f1_error_pct"]) < abs(p["f1_error_pct"]))])
-    targets += [["paper case through the FMU >= 50x real time", f"{fmu['fmu_real_time_factor']:.2f}x",
-                 verdict(fmu["fmu_real_time_factor"] >= 50)],
+    targets += [["paper case through the FMU >= 50x real time (`fmpy.simulate_fmu`; its doStep loop alone)",
+                 f"{fmu['simulate_fmu_real_time_factor']:.2f}x ({fmu['fmu_real_time_factor']:.2f}x)",
+                 verdict(fmu["simulate_fmu_real_time_factor"] >= 50)],
                 ["4x elements <= 4.5x time per step", f"{ratio4:.2f}x", verdict(ratio4 <= 4.5)],
                 ["FMU overhead <= 5 % of the step cost (paper case, interleaved: `examples/fmu_overhead.py`, "
                  f"{overhead['date']})", f"{paper_overhead['overhead_percent']:.1f} %",
@@ -212,10 +221,12 @@ def render(results: Path) -> str:
                         f"{paper_run['wall_median_s']:.0f} s ({lo:.0f}-{hi:.0f} s)",
                         verdict(paper_run["wall_median_s"] <= 120.0)])
     if "warm_start_s" in fmu:
-        targets += [["warm FMU start (instantiate to the end of the first doStep) <= 1 s",
-                     f"{fmu['warm_start_s']:.2f} s", verdict(fmu["warm_start_s"] <= 1.0)],
-                    ["first FMU start on a new machine (empty user cache: kernels compiled) <= 60 s",
-                     f"{fmu['first_start_s']:.1f} s", verdict(fmu["first_start_s"] <= 60.0)]]
+        targets += [[f"warm FMU start (instantiate to the end of the first doStep) <= 1 s (median of {fmu['repeats']})",
+                     f"{fmu['warm_start_s']:.2f} s ({span(fmu['warm_start_range_s'], 2)} s)",
+                     verdict(fmu["warm_start_s"] <= 1.0)],
+                    [f"first FMU start on a new machine (empty user cache: kernels compiled) <= 60 s (median of "
+                     f"{fmu['repeats']})", f"{fmu['first_start_s']:.1f} s ({span(fmu['first_start_range_s'])} s)",
+                     verdict(fmu["first_start_s"] <= 60.0)]]
     out += ["## Targets (issues 5 and 12)", "", table(["target", "measured", "verdict"], targets), ""]
     api = fmu["api"]
     budget_ms = 1e3 * api["solver_step_s"] / 50.0
