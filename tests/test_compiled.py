@@ -256,6 +256,17 @@ def test_a_failed_compile_helper_is_logged_and_leaves_the_work_here(caplog):
     assert compiled._helper_finished(ok)
 
 
+def test_the_compile_helper_runs_python_never_the_host_program(monkeypatch):
+    """In an FMU host the interpreter's ``sys.executable`` can be the host itself: the helper then
+    runs a Python of the same version from the PATH (or none), never the host."""
+    monkeypatch.setattr(sys, "executable", "/opt/venv/bin/python3")
+    assert compiled._python_executable() == "/opt/venv/bin/python3"
+    monkeypatch.setattr(sys, "executable", "/opt/host/bin/OMSimulator")
+    monkeypatch.setattr(sys, "_base_executable", "/opt/host/bin/OMSimulator", raising=False)
+    found = compiled._python_executable()
+    assert found is None or Path(found).name == f"python{sys.version_info.major}.{sys.version_info.minor}"
+
+
 def test_no_compile_helper_once_the_tangents_are_cached(tmp_path, monkeypatch):
     monkeypatch.setitem(compiled._state, "cache_folder", tmp_path)
     (tmp_path / compiled._TANGENTS_DONE).touch()
