@@ -22,7 +22,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from cmsr_fmu.studies import paper
+from cmsr_fmu.host import available_cores
 
 ONE_THREAD = {v: "1" for v in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS", "NUMBA_NUM_THREADS")}
 
@@ -42,7 +42,7 @@ def run_once(folder: Path, workers: int) -> dict:
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--repeats", type=int, default=3, help="full runs, the median is reported (default: %(default)s)")
-    ap.add_argument("--workers", type=int, default=paper.available_cores(),
+    ap.add_argument("--workers", type=int, default=available_cores(),
                     help="simulations at once (default: one per available core, %(default)s here)")
     ap.add_argument("--json", type=Path, default=None, help="also write the figures as JSON")
     args = ap.parse_args(argv)

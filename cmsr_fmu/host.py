@@ -7,6 +7,11 @@ import platform
 from pathlib import Path
 
 
+def available_cores() -> int:
+    """The cores this process may run on (its CPU affinity where the system has one)."""
+    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
+
+
 def machine() -> str:
     """CPU model, core count, operating system and Python version, e.g.
     ``"AMD EPYC 7B13, 2 cores, Linux 6.1, Python 3.11.2"``."""

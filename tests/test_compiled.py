@@ -27,6 +27,7 @@ import scipy.sparse.linalg as spla
 pytest.importorskip("numba")
 
 from cmsr_fmu import compiled, config  # noqa: E402
+from cmsr_fmu.host import available_cores  # noqa: E402
 from cmsr_fmu.integrator import GeneralizedAlpha, SparseLU, _CompiledIteration, _NumpyIteration  # noqa: E402
 from cmsr_fmu.simulation import Simulation  # noqa: E402
 from cmsr_fmu.system import CMSRSystem, _kernel_jacobians, _spread  # noqa: E402
@@ -235,7 +236,7 @@ def test_compiled_code_cached_across_processes_and_package_folders(tmp_path):
         assert str(root) in out.stdout  # the copy was the one imported
     assert "compiled the cmsr-fmu kernels in" in outputs[0].stderr
     # the tangent drivers came from the helper process, through the cache (two cores or more)
-    if len(os.sched_getaffinity(0)) >= 2:
+    if available_cores() >= 2:
         assert "in two processes" in outputs[0].stderr
         assert "HITS 0" not in outputs[0].stdout
     else:

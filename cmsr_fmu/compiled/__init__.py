@@ -180,9 +180,10 @@ def _start_helper() -> subprocess.Popen | None:
     """Start the helper process of a first compilation (module docstring), or None: the tangents are
     cached already, there is no cache folder, one core only, or no Python executable."""
     folder = _state.get("cache_folder")
-    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
+    from ..host import available_cores
+
     python = _python_executable()
-    if folder is None or (folder / _TANGENTS_DONE).exists() or cores < 2 or python is None:
+    if folder is None or (folder / _TANGENTS_DONE).exists() or available_cores() < 2 or python is None:
         return None
     package = __name__.split(".")[0]
     env = {**os.environ, "PYTHONPATH": os.pathsep.join(p for p in sys.path if p)}  # finds this very package
@@ -211,14 +212,20 @@ def _helper_finished(helper: subprocess.Popen) -> bool:
     return True
 
 
+def _probe():
+    """Arguments of the warm-up calls: a generic state ``q`` (16,) (no zero length or norm), one
+    item's local coordinates ``dofs`` (1, 16) and parameters (1, 4)."""
+    import numpy as np
+
+    return np.linspace(0.1, 1.6, 16), np.arange(16, dtype=np.int64)[None, :], np.ones((1, 4))
+
+
 def _warm_up_tangents(module: ModuleType) -> bool:
     """Call the complex-step tangent drivers once (compiled, or loaded from the cache); True if
     anything compiled.  Marks the cache folder when they are cached."""
     import numpy as np
 
-    q = np.linspace(0.1, 1.6, 16)  # a generic state (no zero length or norm)
-    dofs = np.arange(16, dtype=np.int64)[None, :]
-    params = np.ones((1, 4))
+    q, dofs, params = _probe()
     which = np.zeros(1, dtype=np.int64)
     module.group_jacobians(module.CABLES, q, q, q, dofs[:, :14], params, which, np.zeros((1, 1, 14, 14)))
     phi = np.zeros((1, 1))
@@ -238,9 +245,7 @@ def _warm_up(module: ModuleType, iteration: ModuleType) -> bool:
     first step; True if anything compiled."""
     import numpy as np
 
-    q = np.linspace(0.1, 1.6, 16)  # a generic state (no zero length or norm)
-    dofs = np.arange(16, dtype=np.int64)[None, :]
-    params = np.ones((1, 4))
+    q, dofs, params = _probe()
     module.add_group_residual(module.CABLES, q, q, q, dofs[:, :14], params, np.zeros(16))
     phi, jac = np.zeros((1, 1)), np.zeros((1, 1, 4))
     module.group_constraints(module.UNIT_NORM, q, dofs[:, :4], params, phi, jac)

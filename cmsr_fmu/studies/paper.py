@@ -20,7 +20,6 @@ from __future__ import annotations
 import hashlib
 import json
 import multiprocessing
-import os
 import sys
 import time
 from collections.abc import Mapping, Sequence
@@ -35,7 +34,7 @@ from .. import compiled
 from .. import config as config_mod
 from ..analysis import beating, linear
 from ..config import ModelConfig
-from ..host import machine
+from ..host import available_cores, machine
 from ..plots import COLORS, DPI, style
 from ..rotations import axis_e1
 from ..simulation import Simulation, SimulationResult
@@ -253,10 +252,6 @@ def _simulate_job(cfg: ModelConfig, stop: float, tensions) -> tuple[SimulationRe
     t0 = time.perf_counter()
     result = simulate(cfg, stop, tensions=tensions)
     return result, time.perf_counter() - t0
-
-
-def available_cores() -> int:
-    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
 
 
 class _Runner:
