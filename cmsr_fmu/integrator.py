@@ -79,9 +79,9 @@ class GAState:
     momentum: np.ndarray | None = None
 
 
-@dataclass
+@dataclass(frozen=True)
 class StepInfo:
-    """Diagnostics of the last step."""
+    """Diagnostics of the last step (immutable: a checkpoint holds it by reference)."""
 
     iterations: int = 0
     correction: float = 0.0
@@ -381,7 +381,7 @@ class GeneralizedAlpha:
         v = v_hat + h * p.gamma * a1
         lam = state.lam.copy()  # q, v, λ, μ: the step's own arrays, which the iteration updates in place
         mu = np.zeros(n_c)
-        info = StepInfo()
+        refactorizations = 0
         stale = not self._matrix_for_step(h) or self.last_info.iterations > self.refresh_after
         iteration = self._iteration(state, u, q_hat, v_hat, h)
         iteration.start(q, v)  # Φ, Φ_q and the accelerations at the current iterate, carried along
@@ -392,24 +392,22 @@ class GeneralizedAlpha:
         while True:
             if stale:
                 self._factorize(q, v, iteration.dv, lam, h, u)
-                info.refactorizations += 1
+                refactorizations += 1
             # iterations in place until converged, failed, or the matrix must be re-formed
-            status, info.iterations, norm, constraint_residual, previous = iteration.run(
+            status, iterations, norm, constraint_residual, previous = iteration.run(
                 q, v, lam, mu, first, self.max_iterations, previous, policy)
-            info.correction = norm
             if status == compiled.CONVERGED:
                 break
             if status == compiled.NON_FINITE:
-                raise NewtonDivergence(t1, info.iterations, norm, "non-finite correction")
+                raise NewtonDivergence(t1, iterations, norm, "non-finite correction")
             if status == compiled.GROWING:
-                raise NewtonDivergence(t1, info.iterations, norm, "correction growing")
+                raise NewtonDivergence(t1, iterations, norm, "correction growing")
             if status == compiled.EXHAUSTED:
                 raise NewtonDivergence(t1, self.max_iterations, norm,
                                        f"no convergence to {self.tolerance:g} in {self.max_iterations} iterations")
-            stale, first = True, info.iterations + 1  # REFACTOR
+            stale, first = True, iterations + 1  # REFACTOR
         a1, dv = iteration.a1, iteration.dv
-        info.constraint_residual = constraint_residual
-        self.last_info = info
+        self.last_info = StepInfo(iterations, norm, constraint_residual, refactorizations)
         v, momentum = self._project_momentum(state, q, v, u, h)
         return GAState(t=t1, q=q, v=v, dv=dv, a=a1, lam=lam, momentum=momentum)
 

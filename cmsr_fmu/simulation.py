@@ -5,7 +5,6 @@ This is what tests, scripts, the CLI and the FMU slave drive; it knows nothing o
 
 from __future__ import annotations
 
-import copy
 import math
 import sys
 from collections.abc import Callable, Mapping
@@ -162,7 +161,8 @@ class Simulation:
     # ----- time stepping --------------------------------------------------------------------
     @single_threaded
     def advance(self, t_end: float, *, max_step: float | None = None) -> None:
-        """Integrate to ``t_end`` with the current inputs."""
+        """Integrate to ``t_end`` with the current inputs.  If it raises (``NewtonDivergence``, or
+        any other error) the simulation is back where it was: nothing of a failed call is kept."""
         h_max = self.cfg.solver.step if max_step is None else max_step
         if not (math.isfinite(h_max) and h_max > 0):
             raise ValueError(f"max_step = {h_max!r}: must be a finite step > 0 s")
@@ -184,16 +184,16 @@ class Simulation:
                 self._state_inputs = self.inputs
             for k in range(1, n + 1):
                 self._step_to(t_end if k == n else t_start + k * h, h)
-        except NewtonDivergence:
+        except Exception:  # Newton divergence, or a bug: the state stays at t_start, never half-advanced
             self.rollback(saved)
             raise
 
     def checkpoint(self) -> tuple:
-        """What :meth:`advance` changes, held by reference (the states, inputs and Newton-matrix
-        point are never modified in place): :meth:`rollback` returns to it.  Cheaper than
+        """What :meth:`advance` changes, held by reference (the states, inputs, Newton-matrix point
+        and step info are never modified in place): :meth:`rollback` returns to it.  Cheaper than
         :meth:`get_state`, for an undo within this process."""
         return (self.state, self.inputs, self._state_inputs, self.integrator.jacobian_point,
-                copy.copy(self.integrator.last_info), self.steps_taken, self.substeps)
+                self.integrator.last_info, self.steps_taken, self.substeps)
 
     def rollback(self, checkpoint: tuple) -> None:
         """Return to a :meth:`checkpoint` of this simulation (the Newton matrix re-formed at its point)."""

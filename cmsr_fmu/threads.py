@@ -45,12 +45,37 @@ def _get_controller():
     return _controller
 
 
+class _Limited:
+    """Context of :func:`one_thread`: sets each BLAS/OpenMP library that runs another thread
+    count to ``limit`` and gives it back its count on exit.  The libraries are asked directly
+    (threadpoolctl's library controllers): a few µs, where ``ThreadpoolController.limit``, which
+    re-reads every library's full description, took 20-40 µs, paid at every ``advance``."""
+
+    __slots__ = ("_libraries", "_limit", "_restore")
+
+    def __init__(self, libraries, limit: int):
+        self._libraries, self._limit = libraries, limit
+
+    def __enter__(self):
+        changed = []
+        for library in self._libraries:
+            threads = library.num_threads
+            if threads != self._limit:
+                library.set_num_threads(self._limit)
+                changed.append((library, threads))
+        self._restore = changed  # nested (re-entrant) contexts find the limit set: nothing to restore
+
+    def __exit__(self, *exc_info):
+        for library, threads in self._restore:
+            library.set_num_threads(threads)
+
+
 def one_thread():
     """A context in which BLAS/OpenMP use one thread (or ``CMSR_FMU_THREADS``), unless the user
-    set the threads explicitly; re-entrant, about 20 µs to enter."""
+    set the threads explicitly; re-entrant."""
     limit = _limits()
     controller = _get_controller() if limit is not None else False
-    return controller.limit(limits=limit) if controller else contextlib.nullcontext()
+    return _Limited(controller.lib_controllers, limit) if controller else contextlib.nullcontext()
 
 
 def single_threaded(func: Callable) -> Callable:

@@ -3,6 +3,7 @@ user-cache of built FMUs (keyed by build id, verified before use, private to the
 
 from __future__ import annotations
 
+import importlib.util
 import os
 import subprocess
 import sys
@@ -118,7 +119,9 @@ def test_the_package_is_complete_and_carries_only_what_it_runs():
     fmu = built_fmu(CANTILEVER)
     with zipfile.ZipFile(fmu) as z:
         names = set(z.namelist())
-        bundled = {n.split("/", 2)[2] for n in names if n.startswith("resources/cmsr_fmu_")}
+        bundled = {n.split("/", 2)[2] for n in names if n.startswith("resources/cmsr_fmu_") and "__pycache__/" not in n}
+        sources = {n: z.read(n) for n in names if n.startswith("resources/") and n.endswith(".py")}
+        pycs = {n: z.read(n) for n in names if "/__pycache__/" in n}
         page = z.read("documentation/index.html").decode()
         icon = z.read("model.png")
         licences = {n: z.read(n).decode() for n in names if n.startswith("documentation/licenses/")}
@@ -127,6 +130,15 @@ def test_the_package_is_complete_and_carries_only_what_it_runs():
     assert not {n for n in bundled if n.startswith(("cli/", "studies/")) or n in (
         "plots.py", "fmu/build.py", "fmu/documentation.py", "__main__.py")}
     assert bundled == {str(p.relative_to(build.PACKAGE_DIR)) for p in build.runtime_sources()}
+    # every Python file (ours and pythonfmu's) with its bytecode for this Python: a checked-hash pyc
+    # (PEP 552: flags 0b11, then the source's hash) that stays valid after any extraction
+    tag = sys.implementation.cache_tag
+    for name, source in sources.items():
+        folder, _, file = name.rpartition("/")
+        pyc = pycs.pop(f"{folder}/__pycache__/{file[:-3]}.{tag}.pyc")
+        assert pyc[:4] == importlib.util.MAGIC_NUMBER and int.from_bytes(pyc[4:8], "little") == 0b11
+        assert pyc[8:16] == importlib.util.source_hash(source), name
+    assert not pycs  # no bytecode without its source
     # documentation: every variable of this model, and the licences
     from fmpy import read_model_description
 

@@ -133,6 +133,24 @@ def test_held_inputs_are_applied_once_and_a_change_at_the_next_step(monkeypatch)
     assert len(applied) == 3 and s.slave._sim.inputs.tensions[0, 0] == 0.2
 
 
+def test_an_unexpected_error_in_a_step_is_an_error_and_the_fmu_stays_at_its_time():
+    s, reference = Slave(), Slave()
+    for x in (s, reference):
+        assert x.step(0.01)
+    before = s.output_vector()
+    step = s.slave._sim.integrator.step
+    s.slave._sim.integrator.step = lambda *a, **k: (_ for _ in ()).throw(IndexError("a bug"))
+    assert not s.step(0.02)
+    errors = s.messages(Fmi2Status.error)
+    assert any("a bug in cmsr-fmu" in m and "IndexError" in m for m in errors)
+    assert any("the FMU is at t = 0.01, as before the step" in m for m in errors)
+    np.testing.assert_array_equal(s.output_vector(), before)
+    s.slave._sim.integrator.step = step
+    for x in (s, reference):
+        assert x.step(0.02)
+    np.testing.assert_array_equal(s.output_vector(), reference.output_vector())
+
+
 def test_negative_tension_is_clamped_to_zero_with_one_warning():
     clamped, reference = Slave(), Slave()
     clamped.set({"arm[1].cable[2].tension": -5.0})

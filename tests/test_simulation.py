@@ -108,6 +108,28 @@ def test_checkpoint_rollback_is_bitwise_and_restores_inputs(sim):
     assert np.array_equal(sim.output_vector(), ref)
 
 
+def _failing_on_call(integrator, call: int, error: Exception):
+    """Make ``integrator.step`` raise ``error`` on its ``call``-th call from now."""
+    step, calls = integrator.step, []
+
+    def failing(*args, **kwargs):
+        calls.append(1)
+        if len(calls) == call:
+            raise error
+        return step(*args, **kwargs)
+    integrator.step = failing
+
+
+def test_an_error_inside_advance_leaves_the_simulation_where_it_was(sim):
+    # a bug (any exception) in the third of four internal steps: nothing of the call is kept
+    sim.advance(0.05)
+    t, q, steps, info = sim.time, sim.state.q.copy(), sim.steps_taken, sim.last_step
+    _failing_on_call(sim.integrator, 3, IndexError("a bug"))
+    with pytest.raises(IndexError, match="a bug"):
+        sim.advance(0.05 + 4 * sim.cfg.solver.step)
+    assert sim.time == t and np.array_equal(sim.state.q, q) and sim.steps_taken == steps and sim.last_step is info
+
+
 def test_setting_the_held_inputs_again_keeps_them(sim):
     held = sim.inputs
     sim.set_inputs(tensions=held.tensions.copy(), base_force=held.base_force.copy())

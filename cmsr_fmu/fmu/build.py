@@ -33,6 +33,7 @@ import hashlib
 import importlib
 import logging
 import os
+import py_compile
 import re
 import shutil
 import subprocess
@@ -307,17 +308,43 @@ def model_icon(cfg: config_mod.ModelConfig, work: Path) -> tuple[Path | None, st
 
 
 def _rewrite(fmu: Path, renamed: dict[str, str], added: dict[str, Path | str]) -> None:
-    """Rewrite the FMU zip with members renamed and files (paths) or texts added."""
+    """Rewrite the FMU zip with members renamed, files (paths) or texts added, and the bytecode of
+    its Python files (:func:`_bytecode`)."""
     rewritten = fmu.with_suffix(".rewriting")
     with zipfile.ZipFile(fmu) as zin, zipfile.ZipFile(rewritten, "w", zipfile.ZIP_DEFLATED) as zout:
+        sources = {}
         for item in zin.infolist():
-            zout.writestr(renamed.get(item.filename, item.filename), zin.read(item.filename))
+            name = renamed.get(item.filename, item.filename)
+            zout.writestr(name, data := zin.read(item.filename))
+            if name.startswith("resources/") and name.endswith(".py"):
+                sources[name] = data
         for name, content in added.items():
             if isinstance(content, Path):
                 zout.write(content, name)
             else:
                 zout.writestr(name, content)
+        for name, data in _bytecode(sources).items():
+            zout.writestr(name, data)
     os.replace(rewritten, fmu)
+
+
+def _bytecode(sources: dict[str, bytes]) -> dict[str, bytes]:
+    """``__pycache__`` entries (this Python's cache tag) for the FMU's Python files, by zip name.
+
+    A master extracts an FMU into a new folder at every start, so without them every start compiles
+    the whole package again (about 60 ms of a warm start).  They are checked-hash pycs (PEP 552):
+    valid while the source's hash matches, whatever the modification times extraction gives, and
+    ignored by another Python version, which compiles the sources as usual."""
+    out = {}
+    with tempfile.TemporaryDirectory(prefix="cmsr_fmu_pyc_") as tmp:
+        for name, data in sources.items():
+            source, compiled = Path(tmp) / "source.py", Path(tmp) / "compiled.pyc"
+            source.write_bytes(data)
+            py_compile.compile(str(source), cfile=str(compiled), dfile=name, doraise=True,
+                               invalidation_mode=py_compile.PycInvalidationMode.CHECKED_HASH)
+            folder, _, file = name.rpartition("/")
+            out[f"{folder}/__pycache__/{file[:-3]}.{sys.implementation.cache_tag}.pyc"] = compiled.read_bytes()
+    return out
 
 
 def python_record() -> str:

@@ -196,8 +196,9 @@ class CMSRSlaveCore:
         self._sim_inputs: tuple | None = None  # and input values (initial accelerations, equilibrium)
         self._outputs_valid = False
         self._clamped: set[int] = set()
-        # (simulation, its Inputs, the input values) of the last doStep that applied them: held inputs
-        # are not checked and converted again (a master sets the same values at every step)
+        # (simulation, its Inputs) of the last doStep that applied the input values, None after a
+        # value changed: held inputs are not checked and converted again (a master sets the same
+        # values at every step)
         self._applied: tuple | None = None
 
     def _fmi_variable(self, var: variables_mod.Variable, getter: Callable[[], float],
@@ -403,6 +404,8 @@ class CMSRSlaveCore:
                     continue
                 var = self._table[vr]
                 if var.causality == "input":
+                    if not x == self._values[vr]:  # a new value (NaN never equals): checked at the next step
+                        self._applied = None
                     self._values[vr] = x
                     if not self._initialized:  # initial outputs may depend on them (initial_equilibrium)
                         self._outputs_valid = False
@@ -424,7 +427,6 @@ class CMSRSlaveCore:
         """One communication step from ``current_time`` (see the module docstring for the outcomes)."""
         where = self._fmi("DoStep")
         sim = self._sim
-        saved = None
         try:
             if not self._initialized or sim is None:
                 self._report(f"{where} called before {self._fmi('ExitInitializationMode')}", Status.error)
@@ -443,9 +445,7 @@ class CMSRSlaveCore:
                 self._report(f"{where}: communication point t = {t!r} but the FMU is at t = {sim.time!r} "
                              f"(use {self._fmi('SetFMUstate')} to go back in time)", Status.error)
                 return Status.error
-            values = self._values[self._inputs]
-            held = self._applied
-            if held is None or held[0] is not sim or held[1] is not sim.inputs or not np.array_equal(held[2], values):
+            if self._applied is None or self._applied[0] is not sim or self._applied[1] is not sim.inputs:
                 messages = self._check_inputs()
                 if messages:
                     self._report(f"{where} at t = {t!r}: " + "; ".join(messages) + " (no step taken)", Status.error)
@@ -455,11 +455,10 @@ class CMSRSlaveCore:
                 except InputError as exc:
                     self._report(f"{where} at t = {t!r}: {exc} (no step taken)", Status.error)
                     return Status.discard
-                self._applied = (sim, sim.inputs, values)
-            saved = sim.checkpoint()
+                self._applied = (sim, sim.inputs)
             self._outputs_valid = False
             try:
-                sim.advance(t + h)
+                sim.advance(t + h)  # on any failure it is back at t
             except NewtonDivergence as exc:
                 self._report(f"{where} from t = {t!r} by {h!r}: {exc}; state restored to t = {t!r}, retry with "
                              "a smaller communication step (or smaller solver.step)", Status.discard)
@@ -467,12 +466,8 @@ class CMSRSlaveCore:
             return Status.ok
         except Exception:
             self._bug(f"{where}({current_time!r}, {step_size!r})")
-            if saved is not None:
-                try:
-                    sim.rollback(saved)
-                    self._report(f"state restored to t = {sim.time!r}", Status.error)
-                except Exception:
-                    self._bug("restoring the state after a failed step")
+            if sim is not None:
+                self._report(f"the FMU is at t = {sim.time!r}, as before the step", Status.error)
             return Status.error
 
     # ----- FMI: state --------------------------------------------------------------------------
@@ -514,6 +509,7 @@ class CMSRSlaveCore:
         try:
             blocks = state["blocks"]
             self._values[self._settable] = blocks["values"]  # outputs: recomputed when asked for
+            self._applied = None  # the restored inputs are checked and applied at the next step
             self._start_time = float(blocks["start_time"][0])
             self._clamped = set(self._tension_vrs.ravel()[blocks["clamped"] == 1].tolist())
             self._initialized = bool(blocks["flags"][0])
