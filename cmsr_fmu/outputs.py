@@ -32,10 +32,13 @@ class Output:
 
 @dataclass(frozen=True)
 class OutputGroup:
-    """Outputs computed together: ``value(system, q, v, step_info)`` returns all of them, in order."""
+    """Outputs computed together: ``value(system, q, v, step_info)`` returns all of them, in order.
+    A group of coordinates or velocities says which: ``picks = ("q" or "v", dofs(system))``, and
+    :class:`OutputPlan` gathers all of those at once."""
 
     outputs: tuple[Output, ...]
     value: Callable
+    picks: tuple[str, Callable] | None = None
 
 
 def _vector(prefix: str, components, unit: str, text: str, value: Callable) -> OutputGroup:
@@ -43,30 +46,37 @@ def _vector(prefix: str, components, unit: str, text: str, value: Callable) -> O
     return OutputGroup(tuple(Output(f"{prefix}.{c}", unit, text.format(c=c)) for c in components), value)
 
 
+def _picked(prefix: str, components, unit: str, text: str, vector: str, dofs: Callable) -> OutputGroup:
+    """A vector output that is the coordinates (``vector`` "q") or velocities ("v") ``dofs(system)``."""
+    def value(s, q, v, info):
+        return (q if vector == "q" else v)[dofs(s)]
+    return OutputGroup(_vector(prefix, components, unit, text, value).outputs, value, (vector, dofs))
+
+
 def _arm_groups(i: int) -> list[OutputGroup]:
     a = i + 1
     return [
-        _vector(f"arm[{a}].tip.position", XYZ, "m",
+        _picked(f"arm[{a}].tip.position", XYZ, "m",
                 f"position of the tip of arm {a} (end connector), inertial frame, {{c}}",
-                lambda s, q, v, info: q[s.tip_dofs(i)[:3]]),
-        _vector(f"arm[{a}].tip.velocity", XYZ, "m/s", f"velocity of the tip of arm {a}, inertial frame, {{c}}",
-                lambda s, q, v, info: v[s.tip_dofs(i)[:3]]),
-        _vector(f"arm[{a}].tip.quaternion", QUAT, "1",
+                "q", lambda s: s.tip_dofs(i)[:3]),
+        _picked(f"arm[{a}].tip.velocity", XYZ, "m/s", f"velocity of the tip of arm {a}, inertial frame, {{c}}",
+                "v", lambda s: s.tip_dofs(i)[:3]),
+        _picked(f"arm[{a}].tip.quaternion", QUAT, "1",
                 f"attitude of the tip frame of arm {a} (first axis = backbone tangent), unit quaternion, "
-                "inertial, {c}", lambda s, q, v, info: q[s.tip_dofs(i)[3:7]]),
+                "inertial, {c}", "q", lambda s: s.tip_dofs(i)[3:7]),
     ]
 
 
 def output_groups(cfg: ModelConfig) -> list[OutputGroup]:
     """The output groups of a model, in output order."""
     groups = [
-        _vector("base.position", XYZ, "m", "position of the base centroid, inertial frame, {c}",
-                lambda s, q, v, info: q[:3]),
-        _vector("base.velocity", XYZ, "m/s", "velocity of the base centroid, inertial frame, {c}",
-                lambda s, q, v, info: v[:3]),
-        _vector("base.quaternion", QUAT, "1",
+        _picked("base.position", XYZ, "m", "position of the base centroid, inertial frame, {c}",
+                "q", lambda s: np.arange(3)),
+        _picked("base.velocity", XYZ, "m/s", "velocity of the base centroid, inertial frame, {c}",
+                "v", lambda s: np.arange(3)),
+        _picked("base.quaternion", QUAT, "1",
                 "attitude of the base, unit quaternion (scalar first, rotates body to inertial), {c}",
-                lambda s, q, v, info: q[3:7]),
+                "q", lambda s: np.arange(3, 7)),
         _vector("base.angular_velocity", XYZ, "rad/s", "angular velocity of the base, body frame, {c}",
                 lambda s, q, v, info: s.body_angular_velocity(q, v)),
     ]
@@ -116,3 +126,34 @@ def output_names(cfg: ModelConfig) -> list[str]:
 def output_values(groups: list[OutputGroup], system, q: np.ndarray, v: np.ndarray, info) -> np.ndarray:
     """All outputs of ``groups`` at ``(q, v)`` with the last step's ``info`` (``StepInfo``)."""
     return np.concatenate([np.asarray(g.value(system, q, v, info), dtype=float).ravel() for g in groups])
+
+
+class OutputPlan:
+    """:func:`output_values` of one system, for evaluating them often (a simulation's outputs):
+    the groups that pick coordinates or velocities are gathered in one indexing each, the others
+    write their slice of a preallocated vector."""
+
+    def __init__(self, groups: list[OutputGroup], system):
+        self.system, self.size = system, sum(len(g.outputs) for g in groups)
+        picked: dict[str, tuple[list, list]] = {"q": ([], []), "v": ([], [])}
+        self.computed = []
+        start = 0
+        for g in groups:
+            stop = start + len(g.outputs)
+            if g.picks is None:
+                self.computed.append((slice(start, stop), g.value))
+            else:
+                slots, dofs = picked[g.picks[0]]
+                slots.extend(range(start, stop))
+                dofs.extend(np.asarray(g.picks[1](system)).tolist())
+            start = stop
+        self.q_slots, self.q_dofs, self.v_slots, self.v_dofs = (
+            np.array(x, dtype=np.intp) for x in (*picked["q"], *picked["v"]))
+
+    def values(self, q: np.ndarray, v: np.ndarray, info) -> np.ndarray:
+        out = np.empty(self.size)
+        out[self.q_slots] = q[self.q_dofs]
+        out[self.v_slots] = v[self.v_dofs]
+        for where, value in self.computed:
+            out[where] = value(self.system, q, v, info)
+        return out

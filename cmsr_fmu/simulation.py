@@ -17,7 +17,7 @@ import numpy as np
 from .analysis.equilibrium import solve_equilibrium
 from .config import ModelConfig
 from .integrator import GAState, GeneralizedAlpha, NewtonDivergence, PivotOrder, StepInfo
-from .outputs import XYZ, output_groups, output_names, output_values
+from .outputs import XYZ, OutputPlan, output_groups, output_names
 from .system import CMSRSystem, Inputs
 from .threads import single_threaded
 
@@ -95,8 +95,9 @@ class Simulation:
         s = cfg.solver
         self.integrator = GeneralizedAlpha(self.system, rho_inf=s.rho_inf, tolerance=s.tolerance,
                                            max_iterations=s.max_iterations)
-        self._output_groups = output_groups(cfg)
-        self.output_names = [o.name for g in self._output_groups for o in g.outputs]
+        groups = output_groups(cfg)
+        self.output_names = [o.name for g in groups for o in g.outputs]
+        self._outputs = OutputPlan(groups, self.system)
         table = cfg.tension_table()
         self.inputs = self.system.make_inputs(table, cfg.inputs.base_force, cfg.inputs.base_torque)
         q0 = self.system.initial_positions()
@@ -225,7 +226,7 @@ class Simulation:
     # ----- outputs --------------------------------------------------------------------------
     def output_vector(self) -> np.ndarray:
         """All outputs in the order of :attr:`output_names` (the table of ``cmsr_fmu.outputs``)."""
-        return output_values(self._output_groups, self.system, self.state.q, self.state.v, self.integrator.last_info)
+        return self._outputs.values(self.state.q, self.state.v, self.integrator.last_info)
 
     def outputs(self) -> dict[str, float]:
         return dict(zip(self.output_names, self.output_vector().tolist(), strict=True))

@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 
 from cmsr_fmu import config
+from cmsr_fmu.outputs import output_groups, output_values
 from cmsr_fmu.simulation import InputError, NewtonDivergence, Simulation
 
 from .conftest import MODELS
@@ -80,6 +81,19 @@ def test_divergence_after_every_halving_restores_state():
     assert sim.substeps == before["counters"][3]
     sim.set_state(before)
     assert np.array_equal(sim.state.q, q)
+
+
+@pytest.mark.parametrize("model", ["cantilever_arm.toml", "paper_case.toml"])
+def test_output_plan_gives_every_output_group_its_own_values(model):
+    # the plan's gathered picks and slices against the groups' own value functions, one by one
+    sim = Simulation(config.load(MODELS / model))
+    sim.advance(0.02)
+    plan, q, v, info = sim._outputs, sim.state.q, sim.state.v, sim.last_step
+    assert plan.size == len(sim.output_names) and plan.q_slots.size + plan.v_slots.size >= 10
+    expected = output_values(output_groups(sim.cfg), sim.system, q, v, info)
+    np.testing.assert_array_equal(sim.output_vector(), expected)
+    tip = sim.outputs()["arm[1].tip.position.x"]
+    assert tip == q[sim.system.tip_dofs(0)[0]] and tip != 0.0
 
 
 def test_state_round_trip_is_bitwise(sim):
