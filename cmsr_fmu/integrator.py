@@ -30,9 +30,11 @@ constraints are imposed, with a second multiplier ``μ`` entering only the posit
 which is second order in all variables and stable for every ``ρ∞ ∈ [0, 1]``.  Newton solves
 for ``[Δq, β h² Δλ, Δμ]`` with ``Δv = γ' (Δq - Φ_qᵀ Δμ + r1)`` eliminated (the curvature term
 ``∂(Φ_qᵀ μ)/∂q`` is left out of the matrix: ``μ`` is O(h³) and the iteration stays exact at its
-fixed point), and with ``w = Φ_qᵀ Δμ`` as a fourth, auxiliary unknown: the matrix is then a sum of
-the local blocks of the kernels, without the products ``(γ' C + β' M) Φ_qᵀ`` and ``Φ_q Φ_qᵀ`` that
-eliminating ``w`` creates (and which cost more than the factorization).
+fixed point).  The matrix is assembled with ``w = Φ_qᵀ Δμ`` as a fourth, auxiliary unknown, so that
+it is a sum of the local blocks of the kernels, and factorized with ``w`` eliminated again
+(:class:`Elimination`: the products ``(γ' C + β' M) Φ_qᵀ`` and ``Φ_q Φ_qᵀ`` from a plan made
+once per sparsity pattern), which leaves fewer unknowns and factor entries for the triangular
+solves of every iteration.
 
 ``u`` is the system's input record, held constant over a step.  A step is a pure function of
 the previous :class:`GAState`: on failure it raises :class:`NewtonDivergence` and the caller
@@ -141,6 +143,8 @@ class GeneralizedAlpha:
         self._lu = None
         self._order: PivotOrder | None = None  # the pivot order kept for the next factorizations
         self._structure: tuple | None = None  # (a Newton matrix, its entries not zero by structure)
+        self._elimination: Elimination | None = None  # the plan of the w elimination (_eliminated)
+        self._reduced_structure: tuple = (None, None)  # (structure, that of the reduced matrix)
         self._shifts: dict = {}  # index arrays of the Newton matrix's blocks (_shifted)
         self._coordinates = np.arange(system.n_q)[:, None]  # one row per coordinate (the w rows)
         self.jacobian_point: tuple | None = None  # (q, v, dv, lam, h, u, pivot order) of the current matrix
@@ -195,7 +199,7 @@ class GeneralizedAlpha:
         if not self._matrix_for_step(h):
             self._factorize(state.q, state.v, state.dv, state.lam, h, u_new)
         bh2 = p.beta * h * h
-        sol = self._lu.solve(np.concatenate([bh2 * load_jump, np.zeros(2 * sys_.n_c + sys_.n_q)]))
+        sol = self._lu.solve(np.concatenate([bh2 * load_jump, np.zeros(2 * sys_.n_c)]))
         jump = (1.0 - p.alpha_m) / ((1.0 - p.alpha_f) * bh2) * sol[: sys_.n_q]
         momentum = state.momentum
         if momentum is not None:  # the momentum's recurrences restart from the new external rate
@@ -237,13 +241,13 @@ class GeneralizedAlpha:
     def _factorize(self, q, v, dv, lam, h, u, order: PivotOrder | None = None) -> None:
         """Scaled Newton matrix of the stabilized index-2 (GGL) form, unknowns
         ``[Δq, β h² Δλ, Δμ, w]``; rows: dynamics x β h², position constraints, velocity
-        constraints / γ', ``w = Φ_qᵀ Δμ`` (see the module docstring), factorized in ``order`` or
-        else the kept pivot order (:class:`SparseLU`).  The order used is part of the recorded
+        constraints / γ', ``w = Φ_qᵀ Δμ`` (see the module docstring), with ``w`` eliminated
+        (:meth:`_eliminated`) factorized in ``order`` or else the kept pivot order (:class:`SparseLU`).  The order used is part of the recorded
         point, so that a restored state factorizes the same matrix the same way."""
         p = self.par
         coefficients = ((1.0 - p.alpha_m) / (1.0 - p.alpha_f), p.gamma * h, p.beta * h * h, p.gamma / (p.beta * h))
         S, damping_mass = self._newton_matrix(q, v, dv, lam, u, coefficients)
-        structure = self._structure_of(S, coefficients)
+        S, structure = self._eliminated(S, self._structure_of(S, coefficients))
         try:
             self._lu = SparseLU(S, self._kernels, self._order if order is None else order, structure)
         except RuntimeError as exc:  # scipy: "Factor is exactly singular"
@@ -252,6 +256,16 @@ class GeneralizedAlpha:
         self._order = self._lu.order
         self._damping_mass = damping_mass.tocsr()
         self.jacobian_point = (q.copy(), v.copy(), dv.copy(), lam.copy(), float(h), u, self._order)
+
+    def _eliminated(self, S: sp.csc_matrix, structure: np.ndarray | None) -> tuple[sp.csc_matrix, np.ndarray | None]:
+        """The Newton matrix over ``[Δq, β h² Δλ, Δμ]`` (:class:`Elimination`, planned once per
+        pattern) and its structure (the same array while ``S``'s structure is the same)."""
+        if self._elimination is None or not _same_pattern(self._elimination.pattern, S):
+            self._elimination = Elimination(S, self.system.n_q + 2 * self.system.n_c)
+            self._reduced_structure = (None, None)
+        if structure is not None and structure is not self._reduced_structure[0]:
+            self._reduced_structure = (structure, self._elimination.reduced_structure(structure))
+        return self._elimination.reduced(S), None if structure is None else self._reduced_structure[1]
 
     def _newton_matrix(self, q, v, dv, lam, u, coefficients) -> tuple[sp.csc_matrix, sp.spmatrix]:
         sys_ = self.system
@@ -458,6 +472,64 @@ class PivotOrder:
         return self._plan[2:]
 
 
+class Elimination:
+    """The Newton matrix with its auxiliary unknowns ``w = Φ_qᵀ Δμ`` eliminated.
+
+    The assembled matrix is ``S = [[A, B], [C, I]]`` over ``[x, w]``, ``x = [Δq, β h² Δλ, Δμ]``
+    (:func:`_newton_matrix`): its ``w`` rows say ``w = -C x`` and have a zero right-hand side, so
+    ``x`` solves ``(A - B C) x = b`` and ``w`` is never needed.  The reduced matrix has 42 % fewer
+    factor entries on the paper case (12158 -> 7034, cantilever 4194 -> 2358), and the triangular
+    solves of every Newton iteration shrink with them.  Assembling ``S`` from the kernels' local
+    blocks and forming ``A - B C`` here keeps the assembly free of block products: this plan
+    lists, once per sparsity pattern of ``S``, where every entry of ``A`` and every product
+    ``B_ik C_kj`` lands in the reduced matrix (a structural product: its pattern never depends on
+    the values), so a new matrix costs one gather and one weighted count."""
+
+    def __init__(self, S: sp.csc_matrix, m: int):
+        n = S.shape[0]
+        # every stored entry's number + 1 (no zero, which slicing could drop), as a matrix of S's pattern
+        at = sp.csc_matrix((np.arange(1.0, S.nnz + 1.0), S.indices, S.indptr), shape=S.shape)
+        tail = at[m:, m:].tocoo()
+        if (S.shape != (n, n) or tail.nnz != n - m or np.any(tail.row != tail.col)
+                or np.any(S.data[tail.data.astype(np.intp) - 1] != 1.0)):
+            raise ValueError("not a Newton matrix [[A, B], [C, I]]: its w block must be the identity")
+        a, b, c = at[:m, :m].tocoo(), at[:m, m:].tocsc(), at[m:, :m].tocsr()
+        b.sort_indices()
+        pairs_row, pairs_col, pairs_b, pairs_c = [], [], [], []
+        for k in range(n - m):  # B_ik C_kj over every k: column k of B times row k of C
+            rows, b_entries = b.indices[b.indptr[k]:b.indptr[k + 1]], b.data[b.indptr[k]:b.indptr[k + 1]]
+            cols, c_entries = c.indices[c.indptr[k]:c.indptr[k + 1]], c.data[c.indptr[k]:c.indptr[k + 1]]
+            pairs_row.append(np.repeat(rows, cols.size))
+            pairs_col.append(np.tile(cols, rows.size))
+            pairs_b.append(np.repeat(b_entries, cols.size))
+            pairs_c.append(np.tile(c_entries, rows.size))
+        row, col = (np.concatenate(x).astype(np.int64) for x in (pairs_row, pairs_col))
+        keys = np.concatenate([a.col.astype(np.int64) * m + a.row, col * m + row])  # column-major: CSC order
+        pattern, position = np.unique(keys, return_inverse=True)
+        self.m, self.pattern = m, S
+        self._a_source, self._a_position = a.data.astype(np.intp) - 1, position[:a.nnz]
+        self._b, self._c = (np.concatenate(x).astype(np.intp) - 1 for x in (pairs_b, pairs_c))
+        self._pair_position = position[a.nnz:]
+        self._indices = (pattern % m).astype(np.int32)
+        self._indptr = np.searchsorted(pattern // m, np.arange(m + 1)).astype(np.int32)
+
+    def reduced(self, S: sp.csc_matrix) -> sp.csc_matrix:
+        """``A - B C`` (CSC, sorted) of a matrix with this plan's pattern."""
+        size = self._indices.size
+        data = np.zeros(size)
+        data[self._a_position] = S.data[self._a_source]
+        data -= np.bincount(self._pair_position, weights=S.data[self._b] * S.data[self._c], minlength=size)
+        return sp.csc_matrix((data, self._indices, self._indptr), shape=(self.m, self.m))
+
+    def reduced_structure(self, structure: np.ndarray) -> np.ndarray:
+        """The entries of the reduced matrix that are not zero by structure, from those of ``S``:
+        an entry of ``A`` or a product of two such entries."""
+        out = np.zeros(self._indices.size, dtype=bool)
+        out[self._a_position] = structure[self._a_source]
+        out[self._pair_position[structure[self._b] & structure[self._c]]] = True
+        return out
+
+
 def _same_pattern(a: sp.csc_matrix, b: sp.csc_matrix) -> bool:
     """Two CSC matrices store the same entries."""
     return all(x is y or np.array_equal(x, y) for x, y in ((a.indptr, b.indptr), (a.indices, b.indices)))
@@ -516,7 +588,10 @@ class SparseLU:
     def solve(self, b: np.ndarray) -> np.ndarray:
         if self._kernels is None:
             return self.lu.solve(b)
-        x = np.empty(b.shape[0])
+        n = self._factors[6].size
+        if b.shape != (n,):  # the compiled solves do not check sizes
+            raise ValueError(f"right-hand side of shape {b.shape} for a matrix of {n} unknowns")
+        x = np.empty(n)
         self._kernels.lu_solve(*self._factors, np.ascontiguousarray(b, dtype=float), x)
         return x
 
@@ -570,8 +645,7 @@ class _NumpyIteration:
         r2 = self.integrator.system.residual(q, v, self.dv, self.u) + Pq_lam
         r4, Pq_r1 = (Pq @ np.column_stack([v, r1])).T
         c_mat = self.integrator._damping_mass  # γ' C + β' M, scaled by β h²
-        sol = self.integrator._lu.solve(
-            -np.concatenate([bh2 * r2 + c_mat @ r1, self.r3, (r4 + gamma_p * Pq_r1) / gamma_p, np.zeros(n_q)]))
+        sol = self.integrator._lu.solve(-np.concatenate([bh2 * r2 + c_mat @ r1, self.r3, (r4 + gamma_p * Pq_r1) / gamma_p]))
         dq, dmu = sol[:n_q], sol[n_q + n_c:n_q + 2 * n_c]
         norm = float(np.max(np.abs(dq))) if n_q else 0.0
         if not np.isfinite(norm) or not np.all(np.isfinite(sol)):
@@ -596,7 +670,7 @@ class _CompiledIteration:
         self.coefficients = (p.alpha_m, p.alpha_f, p.gamma, h, p.beta * h * h, p.gamma / (p.beta * h))
         n_q, n_c = integrator.system.n_q, integrator.system.n_c
         self.phi, self.jac, self.r1 = np.empty(n_c), np.empty(model.jac_size), np.empty(n_q)
-        self.rhs = np.empty(2 * (n_q + n_c))
+        self.rhs = np.empty(n_q + 2 * n_c)
 
     def start(self, q, v):
         self.kernels.constraint_terms(self.model.cons, q, self.phi, self.jac)

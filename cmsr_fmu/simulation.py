@@ -182,7 +182,7 @@ class Simulation:
         try:
             if not self._state_inputs.same_as(self.inputs):  # a held input changed: a step in the load
                 self.state = self.integrator.restart(self.state, self._state_inputs, self.inputs, h)
-                self._state_inputs = self.inputs
+            self._state_inputs = self.inputs  # (equal values: the same record from now on, compared by identity)
             for k in range(1, n + 1):
                 self._step_to(t_end if k == n else t_start + k * h, h)
         except Exception:  # Newton divergence, or a bug: the state stays at t_start, never half-advanced
@@ -240,7 +240,7 @@ class Simulation:
                        "momentum": ("f8", (3, 6)), "inputs": ("f8", (n_in,)), "state_inputs": ("f8", (n_in,)),
                        "jacobian.h": ("f8", (1,)), "jacobian.inputs": ("f8", (n_in,)),
                        # the Newton matrix's pivot order [perm_r, perm_c] (identity: none kept)
-                       "jacobian.order": ("i8", (2, 2 * (n_q + n_c))),
+                       "jacobian.order": ("i8", (2, n_q + 2 * n_c)),
                        "flags": ("i8", (2,)),  # [momentum record present, Newton matrix point present]
                        "info": ("f8", (2,)),  # last step: correction, constraint residual
                        "counters": ("i8", (4,))})  # last step: iterations, re-formed matrices; steps, split steps
@@ -254,7 +254,7 @@ class Simulation:
         n_q, n_c = self.system.n_q, self.system.n_c
         q_p, v_p, dv_p, lam_p, h_p, u_p, order = ga.jacobian_point or (np.zeros(n_q), np.zeros(n_q), np.zeros(n_q),
                                                                     np.zeros(n_c), 1.0, self.inputs, None)
-        identity = np.arange(2 * (n_q + n_c))
+        identity = np.arange(n_q + 2 * n_c)
         info = ga.last_info
         record = {"t": np.array([s.t]), "q": s.q, "v": s.v, "dv": s.dv, "a": s.a, "lam": s.lam,
                   "momentum": np.zeros((3, 6)) if s.momentum is None else s.momentum,

@@ -84,7 +84,8 @@ def test_build_script_writes_an_fmi3_fmu_under_its_own_build_id(tmp_path):
     assert "binaries/linux64/CMSR.so is missing" in build.check_fmu(out, ident, fmi_version=2)
     with zipfile.ZipFile(out) as z:
         names = set(z.namelist())
-    bundled = {n.split("/", 2)[2] for n in names if n.startswith(f"resources/cmsr_fmu_{build.code_id(3)}/")}
+    bundled = {n.split("/", 2)[2] for n in names
+               if n.startswith(f"resources/cmsr_fmu_{build.code_id(3)}/") and "/__pycache__/" not in n}
     assert bundled == {str(p.relative_to(build.PACKAGE_DIR)) for p in build.runtime_sources(3)}
     assert {"fmu/slave3.py", "fmu/slave_core.py", "fmu/state_format.py"} <= bundled and "fmu/slave.py" not in bundled
     assert "binaries/x86_64-linux/CMSR.so" in names and not any(n.startswith("binaries/linux64/") for n in names)

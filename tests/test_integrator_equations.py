@@ -21,7 +21,7 @@ import numpy as np
 import pytest
 import scipy.sparse as sp
 
-from cmsr_fmu.integrator import GAParameters, GeneralizedAlpha, _newton_matrix
+from cmsr_fmu.integrator import Elimination, GAParameters, GeneralizedAlpha, _newton_matrix
 
 from .test_integrator import GRAV, LEN, M_P, Pendulum
 from .test_system_lagrangian import derivative
@@ -255,3 +255,43 @@ def test_pendulum_newton_matrix_is_the_jacobian_of_the_step_equations():
         lambda q, v, dv, lam, coefficients: _newton_matrix(
             *system.iteration_matrices(q, v, dv, lam, u), system.constraint_jacobian(q),
             system.constraint_velocity_jacobian(q, v), *coefficients))
+
+
+def test_eliminating_w_gives_the_schur_complement_and_the_same_solution():
+    """integrator.Elimination: ``S = [[A, B], [C, I]]`` over ``[x, w]`` reduces to ``A - B C`` over
+    ``x``, which solves the same system when the ``w`` rows' right-hand side is zero (as in every
+    Newton iteration).  A hand-checked 3 x 3 case with a stored zero, and the pendulum's own
+    Newton matrix against dense algebra (exact products of two entries, summed in another order:
+    1e-14 of the largest entry)."""
+    # [[2, 0, 1], [0, 3, 0], [4, 0, 1]] with a stored zero at (1, 0): part of the pattern, not structural
+    rows, cols = [0, 1, 2, 1, 0, 2], [0, 0, 0, 1, 2, 2]
+    S = sp.csc_matrix(([2.0, 0.0, 4.0, 3.0, 1.0, 1.0], (rows, cols)), shape=(3, 3))
+    assert S.nnz == 6
+    plan = Elimination(S, 2)
+    reduced = plan.reduced(S)
+    np.testing.assert_array_equal(reduced.toarray(), [[2.0 - 1.0 * 4.0, 0.0], [0.0, 3.0]])
+    assert sorted(zip(*reduced.nonzero(), strict=True)) == [(0, 0), (1, 1)] and reduced.nnz == 3
+    structural = S.data != 0.0
+    np.testing.assert_array_equal(plan.reduced_structure(structural), reduced.data != 0.0)
+    # the product (0, 2) x (2, 0) is structural only if both of its factors are
+    structural[S.indptr[2]] = False  # the entry (0, 2): B
+    assert plan.reduced_structure(structural).tolist() == [True, False, True]  # (0, 0) still from A
+
+    system = DampedPendulum()
+    ga = GeneralizedAlpha(system, rho_inf=0.6, tolerance=1e-13, max_iterations=30)
+    u, h = 2.0, 0.01
+    st = ga.step(ga.initial_state(0.0, LEN * np.array([np.sin(1.0), -np.cos(1.0)]), np.array([0.3, 0.2]), u), h, u)
+    p = ga.par
+    S, _ = _newton_matrix(*system.iteration_matrices(st.q, st.v, st.dv, st.lam, u), system.constraint_jacobian(st.q),
+                          system.constraint_velocity_jacobian(st.q, st.v), (1.0 - p.alpha_m) / (1.0 - p.alpha_f),
+                          p.gamma * h, p.beta * h * h, p.gamma / (p.beta * h))
+    S = sp.csc_matrix(S)
+    m = system.n_q + 2 * system.n_c
+    dense = S.toarray()
+    reduced = Elimination(S, m).reduced(S).toarray()
+    schur = dense[:m, :m] - dense[:m, m:] @ dense[m:, :m]
+    assert np.abs(reduced - schur).max() <= 1e-14 * np.abs(dense).max()
+    b = np.concatenate([np.random.default_rng(3).standard_normal(m), np.zeros(system.n_q)])
+    np.testing.assert_allclose(np.linalg.solve(reduced, b[:m]), np.linalg.solve(dense, b)[:m], rtol=1e-10)
+    with pytest.raises(ValueError, match="w block must be the identity"):
+        Elimination(sp.csc_matrix(2.0 * S.toarray()), m)

@@ -89,9 +89,9 @@ def _add_product(cons, jac, x, transposed, out):
 @njit(error_model="numpy", inline="always")
 def newton_rhs(force, cons, jac, phi, q, v, dv, a1, lam, mu, q_hat, bh2, gamma_p, d_data, d_indices, d_indptr,
                r1, rhs):
-    """The right-hand side ``-[β h² r2 + D r1, Φ, (r4 + γ' Φ_q r1)/γ', 0]`` of the scaled GGL Newton
-    system at the iterate ``(q, v, dv, a1, λ, μ)``, ``D`` (CSR) the damping-mass block; ``r1``
-    (the position relation) is kept for :func:`newton_update`."""
+    """The right-hand side ``-[β h² r2 + D r1, Φ, (r4 + γ' Φ_q r1)/γ']`` of the scaled GGL Newton
+    system (``w`` eliminated: integrator.Elimination) at the iterate ``(q, v, dv, a1, λ, μ)``, ``D``
+    (CSR) the damping-mass block; ``r1`` (the position relation) is kept for :func:`newton_update`."""
     n_q, n_c = q.size, phi.size
     pq_mu = np.zeros(n_q)
     _add_product(cons, jac, mu, True, pq_mu)
@@ -111,12 +111,11 @@ def newton_rhs(force, cons, jac, phi, q, v, dv, a1, lam, mu, q_hat, bh2, gamma_p
     for c in range(n_c):
         rhs[n_q + c] = -phi[c]
         rhs[n_q + n_c + c] = -(r4[c] + gamma_p * pq_r1[c]) / gamma_p
-    rhs[n_q + 2 * n_c:] = 0.0
 
 
 @njit(error_model="numpy", inline="always")
 def newton_update(cons, jac, phi, sol, q, v, lam, mu, r1, bh2, gamma_p, group_of, n_groups, tolerance):
-    """Apply the Newton correction ``sol = [Δq, β h² Δλ, Δμ, w]`` in place:
+    """Apply the Newton correction ``sol = [Δq, β h² Δλ, Δμ]`` in place:
     ``v += γ' (Δq - Φ_qᵀ Δμ + r1)`` (with the old ``Φ_q``), ``q += Δq``, ``λ += Δλ``, ``μ += Δμ``;
     then ``Φ``, ``Φ_q`` at the new ``q``.  Returns ``(max |Δq|, max |Φ|, groups converged)``, the
     groups' verdict ``max |Δq_g| <= tolerance · max(1, max |q_g|)`` for every coordinate group ``g``
