@@ -242,7 +242,8 @@ class GeneralizedAlpha:
         """Scaled Newton matrix of the stabilized index-2 (GGL) form, unknowns
         ``[Δq, β h² Δλ, Δμ, w]``; rows: dynamics x β h², position constraints, velocity
         constraints / γ', ``w = Φ_qᵀ Δμ`` (see the module docstring), with ``w`` eliminated
-        (:meth:`_eliminated`) factorized in ``order`` or else the kept pivot order (:class:`SparseLU`).  The order used is part of the recorded
+        (:meth:`_eliminated`) factorized in ``order`` or else the kept pivot order
+        (:class:`SparseLU`).  The order used is part of the recorded
         point, so that a restored state factorizes the same matrix the same way."""
         p = self.par
         coefficients = ((1.0 - p.alpha_m) / (1.0 - p.alpha_f), p.gamma * h, p.beta * h * h, p.gamma / (p.beta * h))
@@ -645,7 +646,8 @@ class _NumpyIteration:
         r2 = self.integrator.system.residual(q, v, self.dv, self.u) + Pq_lam
         r4, Pq_r1 = (Pq @ np.column_stack([v, r1])).T
         c_mat = self.integrator._damping_mass  # γ' C + β' M, scaled by β h²
-        sol = self.integrator._lu.solve(-np.concatenate([bh2 * r2 + c_mat @ r1, self.r3, (r4 + gamma_p * Pq_r1) / gamma_p]))
+        sol = self.integrator._lu.solve(-np.concatenate([bh2 * r2 + c_mat @ r1, self.r3,
+                                                          (r4 + gamma_p * Pq_r1) / gamma_p]))
         dq, dmu = sol[:n_q], sol[n_q + n_c:n_q + 2 * n_c]
         norm = float(np.max(np.abs(dq))) if n_q else 0.0
         if not np.isfinite(norm) or not np.all(np.isfinite(sol)):
