@@ -495,7 +495,6 @@ class Elimination:
                 or np.any(S.data[tail.data.astype(np.intp) - 1] != 1.0)):
             raise ValueError("not a Newton matrix [[A, B], [C, I]]: its w block must be the identity")
         a, b, c = at[:m, :m].tocoo(), at[:m, m:].tocsc(), at[m:, :m].tocsr()
-        b.sort_indices()
         pairs_row, pairs_col, pairs_b, pairs_c = [], [], [], []
         for k in range(n - m):  # B_ik C_kj over every k: column k of B times row k of C
             rows, b_entries = b.indices[b.indptr[k]:b.indptr[k + 1]], b.data[b.indptr[k]:b.indptr[k + 1]]

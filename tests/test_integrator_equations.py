@@ -263,19 +263,20 @@ def test_eliminating_w_gives_the_schur_complement_and_the_same_solution():
     Newton iteration).  A hand-checked 3 x 3 case with a stored zero, and the pendulum's own
     Newton matrix against dense algebra (exact products of two entries, summed in another order:
     1e-14 of the largest entry)."""
-    # [[2, 0, 1], [0, 3, 0], [4, 0, 1]] with a stored zero at (1, 0): part of the pattern, not structural
-    rows, cols = [0, 1, 2, 1, 0, 2], [0, 0, 0, 1, 2, 2]
-    S = sp.csc_matrix(([2.0, 0.0, 4.0, 3.0, 1.0, 1.0], (rows, cols)), shape=(3, 3))
-    assert S.nnz == 6
+    # [[-, 0, 1], [0, 3, 0], [4, -, 1]] with a stored zero at (1, 0) (part of the pattern, not
+    # structural) and nothing stored at (0, 0): that entry of A - B C is the product alone
+    rows, cols = [1, 2, 1, 0, 2], [0, 0, 1, 2, 2]
+    S = sp.csc_matrix(([0.0, 4.0, 3.0, 1.0, 1.0], (rows, cols)), shape=(3, 3))
+    assert S.nnz == 5
     plan = Elimination(S, 2)
     reduced = plan.reduced(S)
-    np.testing.assert_array_equal(reduced.toarray(), [[2.0 - 1.0 * 4.0, 0.0], [0.0, 3.0]])
+    np.testing.assert_array_equal(reduced.toarray(), [[-1.0 * 4.0, 0.0], [0.0, 3.0]])
     assert sorted(zip(*reduced.nonzero(), strict=True)) == [(0, 0), (1, 1)] and reduced.nnz == 3
     structural = S.data != 0.0
     np.testing.assert_array_equal(plan.reduced_structure(structural), reduced.data != 0.0)
     # the product (0, 2) x (2, 0) is structural only if both of its factors are
-    structural[S.indptr[2]] = False  # the entry (0, 2): B
-    assert plan.reduced_structure(structural).tolist() == [True, False, True]  # (0, 0) still from A
+    structural[S.indptr[2]] = False  # the entry (0, 2) of B
+    assert plan.reduced_structure(structural).tolist() == [False, False, True]
 
     system = DampedPendulum()
     ga = GeneralizedAlpha(system, rho_inf=0.6, tolerance=1e-13, max_iterations=30)
