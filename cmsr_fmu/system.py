@@ -64,7 +64,8 @@ class ForceGroup:
     compiled_kind: int | None = None
     packed: Callable[[Inputs], np.ndarray] | None = None
     # the items that contribute at inputs u (bool (N,)); the others are exactly zero there (a slack
-    # cable segment) and the compiled Newton iteration leaves them out.  None: all of them
+    # cable segment): the compiled Newton iteration leaves them out, and a new Newton matrix gives
+    # them zero blocks without evaluating their tangents.  None: all of them
     active: Callable[[Inputs], np.ndarray] | None = None
 
 
@@ -570,11 +571,20 @@ class CMSRSystem:
             which = [0] + [1] * g.uses_v + [2] * g.uses_dv
             if (kern := self._compiled(g)) is not None:
                 n, n_loc = g.dofs.shape
-                jacobians = np.empty((len(which), n, n_loc, n_loc))
+                dofs, params = g.dofs, g.packed(u)
+                if g.active is not None:  # inactive items (slack cable segments) have zero tangents: not evaluated
+                    items = np.flatnonzero(g.active(u))
+                    dofs, params = np.ascontiguousarray(dofs[items]), np.ascontiguousarray(params[items])
+                tangents = np.empty((len(which), dofs.shape[0], n_loc, n_loc))
                 try:
-                    kern.group_jacobians(g.compiled_kind, q, v, dv, g.dofs, g.packed(u), np.array(which), jacobians)
+                    kern.group_jacobians(g.compiled_kind, q, v, dv, dofs, params, np.array(which), tangents)
                 except ZeroDivisionError:  # a degenerate iterate (a zero length): non-finite, as numpy gives
-                    jacobians[:] = np.nan
+                    tangents[:] = np.nan
+                if g.active is None:
+                    jacobians = tangents
+                else:  # every item keeps its block: the Newton matrix's sparsity pattern is kept
+                    jacobians = np.zeros((len(which), n, n_loc, n_loc))
+                    jacobians[:, items] = tangents
             else:
                 jacobians = _kernel_jacobians(g.kernel, [q[g.dofs], v[g.dofs], dv[g.dofs]], _spread(g.params(u)),
                                               which)

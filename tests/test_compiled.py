@@ -92,6 +92,34 @@ def test_force_groups_match_reference(system, seed, slack):
             assert_close(j, r, f"{g.name} d/d{['q', 'v', 'dv'][k]}")
 
 
+def test_newton_matrix_blocks_match_reference_with_slack_cables(system):
+    """The blocks a new Newton matrix is assembled from (system._force_blocks): with every other
+    cable slack the compiled path evaluates only the taut segments' tangents and gives the slack
+    ones zero blocks (every item keeps its block), which must equal the reference's complex-step
+    blocks of all of them."""
+    s = system
+    q, v, dv, lam, u = random_state(s, 2, slack=True)
+    cables = next(g for g in s.groups if g.active is not None)
+    assert 0 < cables.active(u).sum() < cables.active(u).size  # taut and slack segments both
+    compiled_blocks = s._force_blocks(q, v, dv, lam, u)
+    kernels = s.kernels
+    try:
+        s.kernels = None  # the reference path of the same system
+        reference = s._force_blocks(q, v, dv, lam, u)
+    finally:
+        s.kernels = kernels
+    for (dofs, *blocks), (ref_dofs, *ref_blocks) in zip(compiled_blocks, reference, strict=True):
+        assert dofs is ref_dofs
+        for block, ref in zip(blocks, ref_blocks, strict=True):
+            assert (block is None) == (ref is None)
+            if block is not None:
+                assert block.shape == ref.shape
+                assert_close(block, ref, "Newton matrix block")
+    slack = np.flatnonzero(~cables.active(u))
+    block = compiled_blocks[s.groups.index(cables)][1]
+    assert not block[slack].any() and block[cables.active(u)].any()
+
+
 @pytest.mark.parametrize("seed", [0, 1])
 def test_constraint_groups_match_reference(system, seed):
     s = system

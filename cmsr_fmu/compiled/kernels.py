@@ -324,18 +324,42 @@ def add_group_residual(kind, q, v, dv, dofs, params, r):
             r[dofs[e, i]] += out[i]
 
 
+@njit(error_model="numpy")
+def _mass_matrix(kind, q, p, out):
+    """``out = ∂f/∂dv = M(q)`` (n, n) of a body item (NODE_BODIES, BACKBONE_INERTIA).  Its force is
+    ``M(q) dv`` plus velocity terms that vanish with the velocity, so column ``j`` is the force at
+    ``v = 0``, ``dv = e_j`` (as ``arm_energies`` uses it): exact like the complex step, in real
+    arithmetic."""
+    n = q.size
+    zero, unit, column = np.zeros(n), np.zeros(n), np.empty(n)
+    for j in range(n):
+        unit[j] = 1.0
+        if kind == NODE_BODIES:
+            node_bodies(q, zero, unit, p, column)
+        else:
+            backbone_inertia(q, zero, unit, p, column)
+        unit[j] = 0.0
+        for i in range(n):
+            out[i, j] = column[i]
+
+
 @njit(cache=True, error_model="numpy")
 def group_jacobians(kind, q, v, dv, dofs, params, which, out):
     """``out[w, e] = ∂f_e/∂(argument which[w])`` (0: q, 1: v, 2: dv), ``(len(which), N, n, n)``,
-    exact by complex step."""
+    exact: by complex step, the mass matrix of body items by :func:`_mass_matrix`."""
     n = dofs.shape[1]
     args = np.empty((3, n), dtype=np.complex128)
     res = np.empty(n, dtype=np.complex128)
+    ql = np.empty(n)
     for e in range(dofs.shape[0]):
         for i in range(n):
             k = dofs[e, i]
             args[0, i], args[1, i], args[2, i] = q[k], v[k], dv[k]
+            ql[i] = q[k]
         for w in range(which.size):
+            if which[w] == 2 and (kind == NODE_BODIES or kind == BACKBONE_INERTIA):
+                _mass_matrix(kind, ql, params[e], out[w, e])
+                continue
             row = args[which[w]]
             for j in range(n):
                 row[j] += 1j * STEP
