@@ -11,8 +11,9 @@ for 10 s (--stop-time) with
 * PyElastica: a CosseratRod of 32 elements, PositionVerlet with the largest stable step, found by
   bisection on the number of steps per 5 ms output.
 
-Every row gives the wall time of building the model and integrating it (median of the repeats;
-imports and numba's compilation excluded), steps/s, the real-time factor and the first two bending
+Every row gives the wall time of building the model and integrating it (median of the repeats, which
+run in rounds of one run of each peer in turn, after one untimed run of each: imports, numba's
+compilation and a process's one-time loading excluded), steps/s, the real-time factor and the first two bending
 frequencies fitted to the tip z history, against the Euler-Bernoulli tip-mass frequency equation.
 The script limits OpenMP, BLAS and numba to one thread unless these variables are set:
 
@@ -286,12 +287,8 @@ def elastica_stable_substeps(stop_time: float) -> dict:
 
 
 # ----- measurement and report ------------------------------------------------------------------------------
-def measure(name: str, run: Callable[[], Run], repeats: int, elements: int, reference: list[float]) -> dict:
-    walls = []
-    for _ in range(repeats):
-        start = time.perf_counter()
-        result = run()
-        walls.append(time.perf_counter() - start)
+def summary(name: str, walls: list[float], result: Run, elements: int, reference: list[float]) -> dict:
+    """A peer's row from its timed runs' wall times and the last run's result."""
     wall = statistics.median(walls)
     freqs = bending_frequencies(result.time, result.tip_z)
     stop_time = float(result.time[-1] - result.time[0])
@@ -303,35 +300,46 @@ def measure(name: str, run: Callable[[], Run], repeats: int, elements: int, refe
             "f2_error_pct": 100 * (freqs["f2"] / reference[1] - 1)}
 
 
-def bench_cmsr(args, reference) -> dict:
-    return measure("cmsr-fmu", lambda: run_cmsr(args.stop_time), args.repeats, ELEMENTS, reference)
+def prepare_cmsr(args) -> tuple[str, Callable[[], Run], int, dict]:
+    return "cmsr-fmu", lambda: run_cmsr(args.stop_time), ELEMENTS, {}
 
 
-def bench_exudyn(args, reference) -> dict:
-    row = measure("Exudyn", lambda: run_exudyn(args.stop_time), args.repeats, ELEMENTS, reference)
-    row["settings"] = ("ObjectBeamGeometricallyExact + NodeRigidBodyRotVecLG, GenericJoint clamp (index 3), "
-                       "MassPoint on the tip node, generalized-alpha spectralRadius 1, modified Newton "
-                       "relativeTolerance 1e-8, EigenSparse, adaptiveStep off")
-    return row
+def prepare_exudyn(args) -> tuple[str, Callable[[], Run], int, dict]:
+    settings = ("ObjectBeamGeometricallyExact + NodeRigidBodyRotVecLG, GenericJoint clamp (index 3), "
+                "MassPoint on the tip node, generalized-alpha spectralRadius 1, modified Newton "
+                "relativeTolerance 1e-8, EigenSparse, adaptiveStep off")
+    return "Exudyn", lambda: run_exudyn(args.stop_time), ELEMENTS, {"settings": settings}
 
 
-def bench_elastica(args, reference) -> dict:
+def prepare_elastica(args) -> tuple[str, Callable[[], Run], int, dict]:
     start = time.perf_counter()
     simulator, _, stepper = _elastica_model()
     stepper.step(simulator, 0.0, 1e-6)  # numba compiles (or loads from its cache) on the first step
     compile_s = time.perf_counter() - start
     search = elastica_stable_substeps(args.stop_time)
-    row = measure("PyElastica", lambda: run_elastica(args.stop_time, search["substeps"]), args.repeats,
-                  ELEMENTS_ELASTICA, reference)
-    row.update(compile_s=compile_s, stable_step_search=search,
-               settings="CosseratRod, OneEndFixedBC, tip mass added to the last node mass, no damping, "
-                        "PositionVerlet")
-    return row
+    return "PyElastica", lambda: run_elastica(args.stop_time, search["substeps"]), ELEMENTS_ELASTICA, {
+        "compile_s": compile_s, "stable_step_search": search,
+        "settings": "CosseratRod, OneEndFixedBC, tip mass added to the last node mass, no damping, PositionVerlet"}
 
 
-# name: (benchmark, the modules its runs import: imported, and timed, before the timed runs)
-BENCHES = {"cmsr": (bench_cmsr, "cmsr_fmu.simulation"), "exudyn": (bench_exudyn, "exudyn.itemInterface"),
-           "elastica": (bench_elastica, "elastica")}
+def measure_interleaved(prepared: list[tuple], repeats: int, reference: list[float]) -> list[dict]:
+    """Each peer's run once untimed (a process's one-time costs: loading compiled code, first
+    allocations), then ``repeats`` rounds of one timed run of each peer in turn, so that a change of
+    the machine's speed during the benchmark hits every peer alike."""
+    results = {name: run() for name, run, _, _ in prepared}
+    walls: dict[str, list[float]] = {name: [] for name, *_ in prepared}
+    for _ in range(repeats):
+        for name, run, _, _ in prepared:
+            start = time.perf_counter()
+            results[name] = run()
+            walls[name].append(time.perf_counter() - start)
+    return [{**summary(name, walls[name], results[name], elements, reference), **extra}
+            for name, _, elements, extra in prepared]
+
+
+# name: (preparation, the modules its runs import: imported, and timed, before the timed runs)
+BENCHES = {"cmsr": (prepare_cmsr, "cmsr_fmu.simulation"), "exudyn": (prepare_exudyn, "exudyn.itemInterface"),
+           "elastica": (prepare_elastica, "elastica")}
 
 
 def machine() -> dict:
@@ -414,16 +422,18 @@ def main() -> None:
     info = machine()
     print(f"# shared beam: {info['cpu']}, {info['cores']} cores ({info['threads']} thread), Python {info['python']}")
     print(f"# {args.stop_time:g} s simulated, median of {args.repeats} runs\n")
-    rows = []
+    missing, prepared, import_s = [], [], {}
     for name in chosen:
-        bench, module = BENCHES[name]
+        prepare, module = BENCHES[name]
         if importlib.util.find_spec(module.split(".")[0]) is None:
-            rows.append({"name": LABELS[name], "status": f"not installed ({INSTALL[name]})"})
+            missing.append({"name": LABELS[name], "status": f"not installed ({INSTALL[name]})"})
             continue
         t = time.perf_counter()
         importlib.import_module(module)
-        import_s = time.perf_counter() - t
-        rows.append({**bench(args, reference), "import_s": import_s})
+        import_s[LABELS[name]] = time.perf_counter() - t
+        prepared.append(prepare(args))
+    rows = [{**row, "import_s": import_s[row["name"]]} for row in measure_interleaved(prepared, args.repeats,
+                                                                                     reference)] + missing
     print_table(rows, reference)
     print()
     print_notes(rows, reference)

@@ -101,7 +101,8 @@ def render(results: Path) -> str:
     out += ["## 1. Shared beam: cmsr-fmu, Exudyn and PyElastica side by side", "",
             "Cantilever L = 0.5 m, d = 10 mm, E = 45 MPa, nu = 0.4, rho = 1200 kg/m^3, tip mass 0.05 kg, "
             "initial velocity 0.2 m/s s/L, 10 s, rho_inf = 1 (`benchmarks/bench_peers.py`, median of "
-            f"{peers['repeats']} runs).  Reference frequencies (Euler-Bernoulli tip-mass equation): "
+            f"{peers['repeats']} runs, in rounds of one run of each code in turn after one untimed run of each)."
+            "  Reference frequencies (Euler-Bernoulli tip-mass equation): "
             f"f1 = {ref['f1']:.6f} Hz, f2 = {ref['f2']:.5f} Hz.", "",
             table(["code", "elements", "step [s]", "steps", "wall [s]", "steps/s", "real-time factor",
                    "Newton it/step", "f1 [Hz]", "f1 error [%]", "f2 [Hz]", "f2 error [%]"],
