@@ -68,6 +68,10 @@ class ForceGroup:
     # them zero blocks without evaluating their tangents.  None: all of them
     active: Callable[[Inputs], np.ndarray] | None = None
 
+    def items(self, u: Inputs) -> slice | np.ndarray:
+        """The items that contribute at inputs ``u`` (:attr:`active`): all of them, or their indices."""
+        return slice(None) if self.active is None else np.flatnonzero(self.active(u))
+
 
 @dataclass(eq=False)
 class ConstraintGroup:
@@ -109,7 +113,7 @@ class PackedModel:
     @staticmethod
     def _force(groups: list[ForceGroup], u: Inputs) -> tuple:
         """The force groups' table at inputs ``u``, with only their active items."""
-        items = [slice(None) if g.active is None else np.flatnonzero(g.active(u)) for g in groups]
+        items = [g.items(u) for g in groups]
         dofs = [g.dofs[i] for g, i in zip(groups, items, strict=True)]
         params = [np.asarray(g.packed(u), dtype=float)[i] for g, i in zip(groups, items, strict=True)]
         table = _table(zip(groups, dofs, params, strict=True), lambda g: g[0].compiled_kind, lambda g: g[1].shape[1],
@@ -571,10 +575,8 @@ class CMSRSystem:
             which = [0] + [1] * g.uses_v + [2] * g.uses_dv
             if (kern := self._compiled(g)) is not None:
                 n, n_loc = g.dofs.shape
-                dofs, params = g.dofs, g.packed(u)
-                if g.active is not None:  # inactive items (slack cable segments) have zero tangents: not evaluated
-                    items = np.flatnonzero(g.active(u))
-                    dofs, params = np.ascontiguousarray(dofs[items]), np.ascontiguousarray(params[items])
+                items = g.items(u)  # inactive items (slack cable segments) have zero tangents: not evaluated
+                dofs, params = g.dofs[items], g.packed(u)[items]
                 tangents = np.empty((len(which), dofs.shape[0], n_loc, n_loc))
                 try:
                     kern.group_jacobians(g.compiled_kind, q, v, dv, dofs, params, np.array(which), tangents)
