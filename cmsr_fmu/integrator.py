@@ -34,7 +34,9 @@ fixed point).  The matrix is assembled with ``w = Φ_qᵀ Δμ`` as a fourth, au
 it is a sum of the local blocks of the kernels, and factorized with ``w`` eliminated again
 (:class:`Elimination`: the products ``(γ' C + β' M) Φ_qᵀ`` and ``Φ_q Φ_qᵀ`` from a plan made
 once per sparsity pattern), which leaves fewer unknowns and factor entries for the triangular
-solves of every iteration.
+solves of every iteration.  A kept matrix is transported to the iterate by the bodies' rotations
+(:func:`transported`): the equations are frame indifferent, so that is the matrix a rigid rotation
+of the whole system would give.
 
 ``u`` is the system's input record, held constant over a step.  A step is a pure function of
 the previous :class:`GAState`: on failure it raises :class:`NewtonDivergence` and the caller
@@ -51,6 +53,7 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
 from . import compiled
+from .rotations import left_product_matrix, quat_conj, quat_mul, rotation_matrix
 
 
 class NewtonDivergence(RuntimeError):
@@ -120,10 +123,11 @@ class GeneralizedAlpha:
     The matrix is always a deterministic function of the recorded point ``jacobian_point``, so a
     restored state continues bitwise identically."""
 
-    # a factorization costs about as much as 15 to 30 compiled iterations (docs/solver.md): the matrix
-    # is kept while iterations at least halve the correction, and re-formed after slow steps
+    # a factorization costs about as much as 30 compiled iterations (docs/solver.md): the matrix is
+    # kept (transported by the bodies' rotations, _solve) while iterations at least halve the
+    # correction, and re-formed after slow steps
     contraction_limit = 0.5
-    refresh_after = 10
+    refresh_after = 8
     # the constraints (unit quaternion norms, clamps in m) must also hold to this at the last
     # iterate: the position tolerance alone left norm errors of a few 1e-10 under modified Newton
     constraint_tolerance = 1e-10
@@ -147,6 +151,7 @@ class GeneralizedAlpha:
         self._reduced_structure: tuple = (None, None)  # (structure, that of the reduced matrix)
         self._shifts: dict = {}  # index arrays of the Newton matrix's blocks (_shifted)
         self._coordinates = np.arange(system.n_q)[:, None]  # one row per coordinate (the w rows)
+        self._frames = _frames(system)  # what turns with which body when the kept matrix follows them (_solve)
         self.jacobian_point: tuple | None = None  # (q, v, dv, lam, h, u, pivot order) of the current matrix
         self.last_info = StepInfo()
 
@@ -199,7 +204,7 @@ class GeneralizedAlpha:
         if not self._matrix_for_step(h):
             self._factorize(state.q, state.v, state.dv, state.lam, h, u_new)
         bh2 = p.beta * h * h
-        sol = self._lu.solve(np.concatenate([bh2 * load_jump, np.zeros(2 * sys_.n_c)]))
+        sol = self._solve(np.concatenate([bh2 * load_jump, np.zeros(2 * sys_.n_c)]), state.q)
         jump = (1.0 - p.alpha_m) / ((1.0 - p.alpha_f) * bh2) * sol[: sys_.n_q]
         momentum = state.momentum
         if momentum is not None:  # the momentum's recurrences restart from the new external rate
@@ -336,6 +341,12 @@ class GeneralizedAlpha:
     def _matrix_for_step(self, h: float) -> bool:
         """A factorized matrix is held, formed for this step size (to 1e-6 relative)."""
         return self._lu is not None and abs(self.jacobian_point[4] - h) <= 1e-6 * abs(h)
+
+    def _solve(self, b: np.ndarray, q: np.ndarray) -> np.ndarray:
+        """The Newton correction ``T S⁻¹ Tᵀ b`` of the kept matrix ``S`` transported to the iterate
+        ``q`` (:func:`transported`; compiled/iteration.py ``transport``)."""
+        rotations = body_rotations(self._frames[0], self.jacobian_point[0], q)
+        return transported(self._frames, rotations, self._lu.solve(transported(self._frames, rotations, b, True)))
 
     def restore_jacobian(self, point: tuple | None) -> None:
         """Re-form the iteration matrix at a recorded point (state restore), in its pivot order."""
@@ -596,6 +607,52 @@ class SparseLU:
         return x
 
 
+def body_rotations(quats: np.ndarray, q_matrix: np.ndarray, q: np.ndarray) -> np.ndarray:
+    """``(B, 4)``: the rotation ``p_b = a_b ⊗ a_b,S*`` (normalized) of every body ``b`` (quaternion
+    dofs ``quats[b]``) from the Newton matrix's point ``q_matrix`` to the iterate ``q``."""
+    p = quat_mul(q[quats], quat_conj(q_matrix[quats]))
+    return p / np.linalg.norm(p, axis=-1, keepdims=True)
+
+
+def _frames(system: Any) -> tuple[np.ndarray, ...]:
+    """What turns with which body in the Newton unknowns ``x = [Δq, β h² Δλ, Δμ]`` (:func:`transported`):
+    ``(body quaternions (B, 4), points (K, 3), their body (K,), quaternions (J, 4), their body (J,))``,
+    indices into ``x``.  From the system's optional ``body_frames`` (the position (B, 3) and quaternion
+    (B, 4) dofs of each body: the base and the nodes) and ``turning_rows`` (constraint rows that are
+    global vectors and quaternions of body ``k``: the root clamps'), whose multipliers turn alike in
+    both multiplier blocks; none: nothing turns."""
+    empty = np.zeros((0, 3), np.int64), np.zeros((0, 4), np.int64)
+    points, quats = getattr(system, "body_frames", None) or empty
+    row_points, row_quats, row_body = getattr(system, "turning_rows", None) or (*empty, np.zeros(0, np.int64))
+    bodies = np.arange(len(quats))
+    first = (system.n_q, system.n_q + system.n_c)  # the first unknown of β h² Δλ and of Δμ
+    return (np.asarray(quats, np.int64),
+            np.concatenate([points, *(row_points + f for f in first)]).astype(np.int64),
+            np.concatenate([bodies, row_body, row_body]).astype(np.int64),
+            np.concatenate([quats, *(row_quats + f for f in first)]).astype(np.int64),
+            np.concatenate([bodies, row_body, row_body]).astype(np.int64))
+
+
+def transported(frames: tuple, rotations: np.ndarray, x: np.ndarray, transposed: bool = False) -> np.ndarray:
+    """``T x`` (or ``Tᵀ x``) of Newton unknowns or right-hand sides ``x`` (:func:`_frames`): ``T``
+    turns body ``b``'s points by ``A(p_b)`` and its quaternions by ``p_b ⊗ .`` (``L(p_b)``), and
+    leaves the rest (strains, modal coordinates, the other multipliers) alone.
+
+    Why: the system is invariant under a rigid rotation of all bodies (``U(g q) = U(q)``, the
+    kinetic energy alike; the clamps' constraint vectors turn with the base), so its Newton matrix
+    at the turned point is exactly ``T S Tᵀ``, with ``T`` orthogonal.  When every body has turned
+    by its own rotation since the matrix was formed, ``T S Tᵀ`` is the kept matrix carried along
+    with the arms' large rotation; it misses only the change of shape (the relative rotation of
+    neighbouring nodes).  Solving with it leaves the iteration's fixed point unchanged
+    (docs/solver.md, "modified Newton")."""
+    _, points, point_body, quats, quat_body = frames
+    p = quat_conj(rotations) if transposed else rotations  # A(p)ᵀ = A(p*), L(p)ᵀ = L(p*)
+    out = x.copy()
+    out[points] = np.einsum("bij,bj->bi", rotation_matrix(p)[point_body], x[points])
+    out[quats] = np.einsum("bij,bj->bi", left_product_matrix(p)[quat_body], x[quats])
+    return out
+
+
 def _accelerations(p: GAParameters, state: GAState, v_hat, h, v) -> tuple[np.ndarray, np.ndarray]:
     """``a1`` from ``v = v̂ + γ h a1`` and ``dv`` from ``(1-α_m) a1 + α_m a = (1-α_f) dv + α_f dv_old``."""
     a1 = (v - v_hat) / (h * p.gamma)
@@ -645,8 +702,8 @@ class _NumpyIteration:
         r2 = self.integrator.system.residual(q, v, self.dv, self.u) + Pq_lam
         r4, Pq_r1 = (Pq @ np.column_stack([v, r1])).T
         c_mat = self.integrator._damping_mass  # γ' C + β' M, scaled by β h²
-        sol = self.integrator._lu.solve(-np.concatenate([bh2 * r2 + c_mat @ r1, self.r3,
-                                                          (r4 + gamma_p * Pq_r1) / gamma_p]))
+        rhs = np.concatenate([bh2 * r2 + c_mat @ r1, self.r3, (r4 + gamma_p * Pq_r1) / gamma_p])
+        sol = self.integrator._solve(-rhs, q)
         dq, dmu = sol[:n_q], sol[n_q + n_c:n_q + 2 * n_c]
         norm = float(np.max(np.abs(dq))) if n_q else 0.0
         if not np.isfinite(norm) or not np.all(np.isfinite(sol)):
@@ -688,9 +745,9 @@ class _CompiledIteration:
         d = integrator._damping_mass
         return self.kernels.newton_iterations(
             self.model.force, self.model.cons, self.jac, self.phi, integrator._lu._factors,
-            (d.data, d.indices, d.indptr), q, v, self.dv, self.a1, lam, mu, self.q_hat, self.v_hat, self.state.a,
-            self.state.dv, self.coefficients, integrator._group_of, len(integrator._groups), integrator.tolerance,
-            self.r1, self.rhs, first, last, previous, policy)
+            (d.data, d.indices, d.indptr), (integrator._frames, integrator.jacobian_point[0]), q, v, self.dv, self.a1,
+            lam, mu, self.q_hat, self.v_hat, self.state.a, self.state.dv, self.coefficients, integrator._group_of,
+            len(integrator._groups), integrator.tolerance, self.r1, self.rhs, first, last, previous, policy)
 
 
 def _newton_matrix(M, C, K, Pq, Z, c_m, gamma_h, beta_h2, gamma_p) -> tuple[sp.csc_matrix, sp.spmatrix]:

@@ -288,8 +288,9 @@ class CMSRSystem:
         self.node_dofs = self.node_offset + np.arange(8 * n_nodes).reshape(n_nodes, 8)
         self.n_q = self.node_offset + 8 * n_nodes
         # the base and every node as a rigid body: their position (n, 3) and quaternion (n, 4) dofs
-        self._rigid_points = np.concatenate([[0], self.node_dofs[:, 0]])[:, None] + np.arange(3)
-        self._rigid_quats = np.concatenate([[3], self.node_dofs[:, 3]])[:, None] + np.arange(4)
+        # (integrator protocol: the bodies whose rotation the kept Newton matrix follows)
+        self.body_frames = (np.concatenate([[0], self.node_dofs[:, 0]])[:, None] + np.arange(3),
+                            np.concatenate([[3], self.node_dofs[:, 3]])[:, None] + np.arange(4))
         # groups of like coordinates, each with its own scale in the Newton stop rule
         self.coordinate_groups = {
             "base.position": np.arange(3), "base.rotation": np.arange(3, 7),
@@ -316,6 +317,11 @@ class CMSRSystem:
         self._with_inputs: tuple[Inputs, PackedModel] | None = None  # the last inputs' packed model
         self._static: PackedModel | None = None
         self.constraint_groups = self._constraint_groups()
+        # constraint rows that turn with a body (integrator protocol, with body_frames): a root clamp's
+        # position and quaternion differences are global vectors, turned by the base's rotation
+        clamps = [c.rows for c in self.constraint_groups if c.compiled_kind == compiled.ROOT_CLAMP]
+        clamp_rows = np.concatenate(clamps) if clamps else np.zeros((0, 7), dtype=np.int64)
+        self.turning_rows = (clamp_rows[:, :3], clamp_rows[:, 3:], np.zeros(len(clamp_rows), dtype=np.int64))
         self.n_c = sum(g.rows.size for g in self.constraint_groups)
         self._no_inputs = self.make_inputs()
 
@@ -770,7 +776,7 @@ class CMSRSystem:
         conserved)."""
         if self.cfg.base.fixed:
             return None
-        points, quats = self._rigid_points, self._rigid_quats
+        points, quats = self.body_frames
         basis = np.zeros((self.n_q, 6))
         if self.kernels is not None:
             self.iteration_kernels.rigid_velocity_basis(points, quats, np.ascontiguousarray(q, dtype=float), basis)
@@ -789,7 +795,7 @@ class CMSRSystem:
         from :meth:`rigid_velocity_basis` and :meth:`momentum_vector`)."""
         if (model := self._static_model()) is None or self.cfg.base.fixed:
             return None
-        return model.kernels.velocity_with_momentum(model.force, self._rigid_points, self._rigid_quats,
+        return model.kernels.velocity_with_momentum(model.force, *self.body_frames,
                                                     *(np.ascontiguousarray(x, dtype=float) for x in (q, v, target)))
 
     def external_momentum_rate(self, q, u: Inputs) -> np.ndarray:

@@ -260,7 +260,9 @@ def _warm_up(module: ModuleType, iteration: ModuleType) -> bool:
     csr = (np.zeros(0), np.zeros(0, dtype=np.int32), np.zeros(q.size + 1, dtype=np.int32))
     iteration.constraint_terms(cons, q, phi, jac)
     eye = (np.ones(34), np.arange(34, dtype=np.int32), np.arange(35, dtype=np.int32))  # L = U = I (34 x 34)
-    iteration.newton_iterations(force, cons, jac, phi, (*eye, *eye, eye[1], eye[1]), csr, q.copy(), q.copy(),
+    body = np.zeros(1, dtype=np.int64)  # one body, its point and quaternion (integrator._frames), the matrix's point
+    turning = ((dofs[:, 3:7], dofs[:, :3], body, dofs[:, 3:7], body), q)
+    iteration.newton_iterations(force, cons, jac, phi, (*eye, *eye, eye[1], eye[1]), csr, turning, q.copy(), q.copy(),
                                 q.copy(), q.copy(), phi.copy(), phi.copy(), q, q, q, q, (0.5, 0.5, 0.5, 1.0, 1.0, 1.0),
                                 np.zeros(q.size, dtype=np.int64), 1, 1e-10, r1, rhs, 1, 2, np.inf, (1e-10, 0.5, False))
     iteration.momentum(force, q, np.ones((2, 16)), np.zeros((2, 6)))

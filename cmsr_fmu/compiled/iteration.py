@@ -8,7 +8,8 @@ kernels under them are compiled and optimized once more, not once per helper):
 
 - :func:`newton_rhs`: the GGL residuals ``r1`` (position relation), ``r2 = M dv - Q + Φ_qᵀ λ``,
   ``r4 = Φ_q v`` and the scaled right-hand side of the Newton system (integrator module docstring);
-- :func:`lu_solve`: the triangular solves over SuperLU's factors;
+- :func:`lu_solve`: the triangular solves over SuperLU's factors, with the kept matrix transported
+  to the iterate by the bodies' rotations (:func:`transport`);
 - :func:`newton_update`: the corrections applied to ``q, v, λ, μ``, then ``Φ`` and ``Φ_q`` at the
   new ``q``, and the stop rule's group verdict (integrator ``_converged``).
 
@@ -154,18 +155,63 @@ def newton_update(cons, jac, phi, sol, q, v, lam, mu, r1, bh2, gamma_p, group_of
 
 
 @njit(error_model="numpy", inline="always")
-def newton_iteration(force, cons, jac, phi, factors, damping, q, v, dv, a1, lam, mu, q_hat, v_hat, a_old, dv_old,
-                     coefficients, group_of, n_groups, tolerance, r1, rhs):
+def transport(frames, q_matrix, q, x, transposed):
+    """``x <- T x`` or, ``transposed``, ``x <- Tᵀ x`` in place (integrator ``transported``), with
+    ``frames = (body quaternions (B, 4), points (K, 3), their body (K,), quaternions (J, 4), their
+    body (J,))``: the rotation ``p_b = a_b ⊗ a_b,S*`` (normalized) of every body from the matrix's
+    point ``q_matrix`` to the iterate ``q`` turns the entries ``x[points[k]]`` by ``A(p_b)`` and
+    ``x[quaternions[j]]`` by ``p_b ⊗ .``; ``Tᵀ`` is ``T`` of the conjugate rotations
+    (``A(p)ᵀ = A(p*)``, ``L(p)ᵀ = L(p*)``)."""
+    bodies, points, point_body, quats, quat_body = frames
+    sign = -1.0 if transposed else 1.0
+    turn = np.empty((bodies.shape[0], 4))
+    for b in range(bodies.shape[0]):
+        m = bodies[b]
+        s0, s1, s2, s3 = q_matrix[m[0]], q_matrix[m[1]], q_matrix[m[2]], q_matrix[m[3]]
+        a0, a1, a2, a3 = q[m[0]], q[m[1]], q[m[2]], q[m[3]]
+        # a ⊗ s* = [a0 s0 + a·s, -a0 s + s0 a - a x s] (vector parts a, s)
+        p0 = a0 * s0 + (a1 * s1 + a2 * s2 + a3 * s3)
+        p1 = -a0 * s1 + s0 * a1 - (a2 * s3 - a3 * s2)
+        p2 = -a0 * s2 + s0 * a2 - (a3 * s1 - a1 * s3)
+        p3 = -a0 * s3 + s0 * a3 - (a1 * s2 - a2 * s1)
+        n = np.sqrt(p0 * p0 + p1 * p1 + p2 * p2 + p3 * p3)
+        turn[b, 0], turn[b, 1], turn[b, 2], turn[b, 3] = p0 / n, sign * p1 / n, sign * p2 / n, sign * p3 / n
+    for k in range(points.shape[0]):  # A(p) x = (p0² - v·v) x + 2 v (v·x) + 2 p0 v x x
+        p0, p1, p2, p3 = turn[point_body[k], 0], turn[point_body[k], 1], turn[point_body[k], 2], turn[point_body[k], 3]
+        i, j, l = points[k, 0], points[k, 1], points[k, 2]
+        x0, x1, x2 = x[i], x[j], x[l]
+        c = p0 * p0 - (p1 * p1 + p2 * p2 + p3 * p3)
+        vx = 2.0 * (p1 * x0 + p2 * x1 + p3 * x2)
+        x[i] = c * x0 + vx * p1 + 2.0 * p0 * (p2 * x2 - p3 * x1)
+        x[j] = c * x1 + vx * p2 + 2.0 * p0 * (p3 * x0 - p1 * x2)
+        x[l] = c * x2 + vx * p3 + 2.0 * p0 * (p1 * x1 - p2 * x0)
+    for k in range(quats.shape[0]):  # p ⊗ x = [p0 x0 - v·x_v, p0 x_v + x0 v + v x x_v]
+        p0, p1, p2, p3 = turn[quat_body[k], 0], turn[quat_body[k], 1], turn[quat_body[k], 2], turn[quat_body[k], 3]
+        m = quats[k]
+        a, b, c, d = x[m[0]], x[m[1]], x[m[2]], x[m[3]]
+        x[m[0]] = p0 * a - (p1 * b + p2 * c + p3 * d)
+        x[m[1]] = p0 * b + a * p1 + (p2 * d - p3 * c)
+        x[m[2]] = p0 * c + a * p2 + (p3 * b - p1 * d)
+        x[m[3]] = p0 * d + a * p3 + (p1 * c - p2 * b)
+
+
+@njit(error_model="numpy", inline="always")
+def newton_iteration(force, cons, jac, phi, factors, damping, turning, q, v, dv, a1, lam, mu, q_hat, v_hat, a_old,
+                     dv_old, coefficients, group_of, n_groups, tolerance, r1, rhs):
     """One whole Newton iteration in place: :func:`newton_rhs`, the triangular solves
-    (:func:`lu_solve` over ``factors``), :func:`newton_update`, and the accelerations ``a1``
-    (acceleration-like) and ``dv`` at the new ``v`` (integrator ``_accelerations``);
-    ``coefficients = (α_m, α_f, γ, h, β h², γ')``, ``damping``: ``D`` as CSR arrays.  Returns
-    :func:`newton_update`'s ``(max |Δq|, max |Φ|, groups converged)``."""
+    (:func:`lu_solve` over ``factors``) of the kept matrix transported to the iterate
+    (:func:`transport`, ``turning = (frames, q_matrix)``), :func:`newton_update`, and the
+    accelerations ``a1`` (acceleration-like) and ``dv`` at the new ``v`` (integrator
+    ``_accelerations``); ``coefficients = (α_m, α_f, γ, h, β h², γ')``, ``damping``: ``D`` as CSR
+    arrays.  Returns :func:`newton_update`'s ``(max |Δq|, max |Φ|, groups converged)``."""
     alpha_m, alpha_f, gamma, h, bh2, gamma_p = coefficients
+    frames, q_matrix = turning
     newton_rhs(force, cons, jac, phi, q, v, dv, a1, lam, mu, q_hat, bh2, gamma_p, damping[0], damping[1], damping[2],
                r1, rhs)
     sol = np.empty(rhs.size)
+    transport(frames, q_matrix, q, rhs, True)
     lu_solve(factors[0], factors[1], factors[2], factors[3], factors[4], factors[5], factors[6], factors[7], rhs, sol)
+    transport(frames, q_matrix, q, sol, False)
     result = newton_update(cons, jac, phi, sol, q, v, lam, mu, r1, bh2, gamma_p, group_of, n_groups, tolerance)
     for i in range(v.size):
         a1[i] = (v[i] - v_hat[i]) / (h * gamma)
@@ -174,8 +220,8 @@ def newton_iteration(force, cons, jac, phi, factors, damping, q, v, dv, a1, lam,
 
 
 @njit(cache=True, error_model="numpy")
-def newton_iterations(force, cons, jac, phi, factors, damping, q, v, dv, a1, lam, mu, q_hat, v_hat, a_old, dv_old,
-                      coefficients, group_of, n_groups, tolerance, r1, rhs, first, last, previous, policy):
+def newton_iterations(force, cons, jac, phi, factors, damping, turning, q, v, dv, a1, lam, mu, q_hat, v_hat, a_old,
+                      dv_old, coefficients, group_of, n_groups, tolerance, r1, rhs, first, last, previous, policy):
     """Newton iterations ``first, first + 1, ... <= last`` (:func:`newton_iteration` each) with the
     integrator's policy (``_step``; ``policy = (constraint tolerance, contraction limit, full
     Newton)``), until the stop rule holds with the constraints (CONVERGED), a correction is not
@@ -186,9 +232,9 @@ def newton_iterations(force, cons, jac, phi, factors, damping, q, v, dv, a1, lam
     constraint_tolerance, contraction_limit, full_newton = policy
     norm = residual = np.nan
     for it in range(first, last + 1):
-        norm, residual, converged = newton_iteration(force, cons, jac, phi, factors, damping, q, v, dv, a1, lam, mu,
-                                                     q_hat, v_hat, a_old, dv_old, coefficients, group_of, n_groups,
-                                                     tolerance, r1, rhs)
+        norm, residual, converged = newton_iteration(force, cons, jac, phi, factors, damping, turning, q, v, dv, a1,
+                                                     lam, mu, q_hat, v_hat, a_old, dv_old, coefficients, group_of,
+                                                     n_groups, tolerance, r1, rhs)
         if not np.isfinite(norm):
             return NON_FINITE, it, norm, residual, previous
         if residual <= constraint_tolerance and converged:
