@@ -154,7 +154,7 @@ def newton_update(cons, jac, phi, sol, q, v, lam, mu, r1, bh2, gamma_p, group_of
 
 
 
-@njit(error_model="numpy", inline="always")
+@njit(error_model="numpy")
 def transport(frames, q_matrix, q, x, transposed):
     """``x <- T x`` or, ``transposed``, ``x <- Tᵀ x`` in place (integrator ``transported``), with
     ``frames = (body quaternions (B, 4), points (K, 3), their body (K,), quaternions (J, 4), their
