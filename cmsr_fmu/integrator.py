@@ -127,7 +127,7 @@ class GeneralizedAlpha:
     # kept (transported by the bodies' rotations, _solve) while iterations at least halve the
     # correction, and re-formed after slow steps
     contraction_limit = 0.5
-    refresh_after = 8
+    refresh_after = 10
     # the constraints (unit quaternion norms, clamps in m) must also hold to this at the last
     # iterate: the position tolerance alone left norm errors of a few 1e-10 under modified Newton
     constraint_tolerance = 1e-10
