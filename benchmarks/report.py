@@ -179,10 +179,11 @@ def render(results: Path) -> str:
                 "takes the complex-step tangents inside the compiled group loops, their assembly from local "
                 "blocks into a cached sparsity pattern, and a compiled sparse LU in a pivot order kept from "
                 "an earlier SuperLU factorization (cmsr_fmu/compiled/sparse_lu.py; SuperLU orders anew only "
-                "when a pivot fails the threshold test); it is re-formed only when the iterations slow down "
-                "(docs/solver.md, modified Newton).  The momentum projection is one compiled call.  Left: "
-                "analytic tangents (the complex-step tangents are most of a new matrix) and fewer "
-                "iterations per step.", ""]
+                "when a pivot fails the threshold test); it is kept, transported to every iterate by the "
+                "bodies' rotations, and re-formed only when the iterations slow down (docs/solver.md, "
+                "modified Newton).  The momentum projection is one compiled call.  Left: fewer iterations "
+                "per step (they need a cheaper fresh matrix: analytic tangents), and the Python around the "
+                "compiled calls and of the momentum projection.", ""]
 
     # --- targets
     ratio4 = next((r["ratio"] for r in sc if r["k"] == 4), float("nan"))
