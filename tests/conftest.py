@@ -16,3 +16,17 @@ if "CMSR_FMU_CACHE" not in os.environ:
     atexit.register(shutil.rmtree, os.environ["CMSR_FMU_CACHE"], ignore_errors=True)
 
 MODELS = Path(__file__).resolve().parent.parent / "models"
+
+
+def predictor(integrator, state, h: float):
+    """A step's predictor (Arnold & Brüls, Algorithm 1, as ``GeneralizedAlpha._step`` forms it):
+    ``q̂``, ``v̂``, the first iterate ``[q, v, λ, μ = 0]`` (fresh arrays) and its ``dv``."""
+    import numpy as np
+
+    p = integrator.par
+    q_hat = state.q + h * state.v + h * h * (0.5 - p.beta) * state.a
+    v_hat = state.v + h * (1.0 - p.gamma) * state.a
+    a1 = (p.alpha_f * state.dv - p.alpha_m * state.a) / (1.0 - p.alpha_m)
+    iterate = [q_hat + p.beta * h * h * a1, v_hat + h * p.gamma * a1, state.lam.copy(), np.zeros(state.lam.size)]
+    dv = (1.0 - p.alpha_m) / (1.0 - p.alpha_f) * a1 + (p.alpha_m * state.a - p.alpha_f * state.dv) / (1.0 - p.alpha_f)
+    return q_hat, v_hat, iterate, dv

@@ -32,7 +32,7 @@ from cmsr_fmu.integrator import GeneralizedAlpha, SparseLU, _CompiledIteration, 
 from cmsr_fmu.simulation import Simulation  # noqa: E402
 from cmsr_fmu.system import CMSRSystem, _kernel_jacobians, _spread  # noqa: E402
 
-from .conftest import MODELS  # noqa: E402
+from .conftest import MODELS, predictor  # noqa: E402
 
 TOL = 1e-12
 CASES = {
@@ -345,11 +345,7 @@ def test_newton_iteration_matches_reference(system):
     state = integrator.initial_state(0.0, q0, s.initial_velocities(q0), u)
     h = 0.005
     p = integrator.par
-    q_hat = state.q + h * state.v + h * h * (0.5 - p.beta) * state.a
-    v_hat = state.v + h * (1.0 - p.gamma) * state.a
-    a1 = (p.alpha_f * state.dv - p.alpha_m * state.a) / (1.0 - p.alpha_m)
-    iterate = [q_hat + p.beta * h * h * a1, v_hat + h * p.gamma * a1, state.lam.copy(), np.zeros(s.n_c)]
-    dv = (1.0 - p.alpha_m) / (1.0 - p.alpha_f) * a1 + (p.alpha_m * state.a - p.alpha_f * state.dv) / (1.0 - p.alpha_f)
+    q_hat, v_hat, iterate, dv = predictor(integrator, state, h)
     model = s.packed_model(u)
     assert model is not None
     kinds, counts = model.force[0], model.force[3]
@@ -403,12 +399,8 @@ def test_newton_iteration_runs_match_reference(system):
     integrator = GeneralizedAlpha(s, rho_inf=0.6, tolerance=1e-10, max_iterations=20)
     q0 = s.initial_positions()
     state = integrator.initial_state(0.0, q0, s.initial_velocities(q0), u)
-    h, p = 0.005, integrator.par
-    q_hat = state.q + h * state.v + h * h * (0.5 - p.beta) * state.a
-    v_hat = state.v + h * (1.0 - p.gamma) * state.a
-    a1 = (p.alpha_f * state.dv - p.alpha_m * state.a) / (1.0 - p.alpha_m)
-    start = [q_hat + p.beta * h * h * a1, v_hat + h * p.gamma * a1, state.lam.copy(), np.zeros(s.n_c)]
-    dv = (1.0 - p.alpha_m) / (1.0 - p.alpha_f) * a1 + (p.alpha_m * state.a - p.alpha_f * state.dv) / (1.0 - p.alpha_f)
+    h = 0.005
+    q_hat, v_hat, start, dv = predictor(integrator, state, h)
     integrator._factorize(start[0], start[1], dv, start[2], h, u)
     model = s.packed_model(u)
 

@@ -20,7 +20,7 @@ from cmsr_fmu.integrator import GAState, GeneralizedAlpha, _CompiledIteration, _
 from cmsr_fmu.rotations import left_product_matrix, quat_from_rotvec, quat_mul, rotation_matrix
 from cmsr_fmu.system import CMSRSystem
 
-from .conftest import MODELS
+from .conftest import MODELS, predictor
 
 CASES = {
     "paper": ("paper_case.toml", {}),
@@ -158,10 +158,7 @@ def test_compiled_iteration_transports_like_the_reference(system):
     h, p = 0.005, ga.par
     T = rotation_map(s, quat_from_rotvec(np.array([0.0, 0.2, 0.1])))
     ga._factorize(T @ state.q, T @ state.v, T @ state.dv, state.lam, h, u)
-    q_hat = state.q + h * state.v + h * h * (0.5 - p.beta) * state.a
-    v_hat = state.v + h * (1.0 - p.gamma) * state.a
-    a1 = (p.alpha_f * state.dv - p.alpha_m * state.a) / (1.0 - p.alpha_m)
-    start = (q_hat + p.beta * h * h * a1, v_hat + h * p.gamma * a1, state.lam, np.zeros(s.n_c))
+    q_hat, v_hat, start, _ = predictor(ga, state, h)
     results = []
     for iteration in (_CompiledIteration(ga, state, s.packed_model(u), q_hat, v_hat, h),
                       _NumpyIteration(ga, state, u, q_hat, v_hat, h)):
