@@ -155,16 +155,10 @@ def newton_update(cons, jac, phi, sol, q, v, lam, mu, r1, bh2, gamma_p, group_of
 
 
 @njit(error_model="numpy")
-def transport(frames, q_matrix, q, x, transposed):
-    """``x <- T x`` or, ``transposed``, ``x <- Tᵀ x`` in place (integrator ``transported``), with
-    ``frames = (body quaternions (B, 4), points (K, 3), their body (K,), quaternions (J, 4), their
-    body (J,))``: the rotation ``p_b = a_b ⊗ a_b,S*`` (normalized) of every body from the matrix's
-    point ``q_matrix`` to the iterate ``q`` turns the entries ``x[points[k]]`` by ``A(p_b)`` and
-    ``x[quaternions[j]]`` by ``p_b ⊗ .``; ``Tᵀ`` is ``T`` of the conjugate rotations
-    (``A(p)ᵀ = A(p*)``, ``L(p)ᵀ = L(p*)``)."""
-    bodies, points, point_body, quats, quat_body = frames
-    sign = -1.0 if transposed else 1.0
-    turn = np.empty((bodies.shape[0], 4))
+def body_turns(bodies, q_matrix, q, turn):
+    """``turn[b] = a_b ⊗ a_b,S*`` (normalized): the rotation of every body (quaternion dofs
+    ``bodies[b]``) from the matrix's point ``q_matrix`` to the iterate ``q`` (integrator
+    ``body_rotations``)."""
     for b in range(bodies.shape[0]):
         m = bodies[b]
         s0, s1, s2, s3 = q_matrix[m[0]], q_matrix[m[1]], q_matrix[m[2]], q_matrix[m[3]]
@@ -175,9 +169,21 @@ def transport(frames, q_matrix, q, x, transposed):
         p2 = -a0 * s2 + s0 * a2 - (a3 * s1 - a1 * s3)
         p3 = -a0 * s3 + s0 * a3 - (a1 * s2 - a2 * s1)
         n = np.sqrt(p0 * p0 + p1 * p1 + p2 * p2 + p3 * p3)
-        turn[b, 0], turn[b, 1], turn[b, 2], turn[b, 3] = p0 / n, sign * p1 / n, sign * p2 / n, sign * p3 / n
+        turn[b, 0], turn[b, 1], turn[b, 2], turn[b, 3] = p0 / n, p1 / n, p2 / n, p3 / n
+
+
+@njit(error_model="numpy")
+def transport(frames, turn, x, transposed):
+    """``x <- T x`` or, ``transposed``, ``x <- Tᵀ x`` in place (integrator ``transported``), with
+    ``frames = (body quaternions (B, 4), points (K, 3), their body (K,), quaternions (J, 4), their
+    body (J,))`` and the bodies' rotations ``turn`` (:func:`body_turns`): body ``b``'s rotation turns
+    the entries ``x[points[k]]`` by ``A(p_b)`` and ``x[quaternions[j]]`` by ``p_b ⊗ .``; ``Tᵀ`` is
+    ``T`` of the conjugate rotations (``A(p)ᵀ = A(p*)``, ``L(p)ᵀ = L(p*)``)."""
+    _, points, point_body, quats, quat_body = frames
+    sign = -1.0 if transposed else 1.0
     for k in range(points.shape[0]):  # A(p) x = (p0² - v·v) x + 2 v (v·x) + 2 p0 v x x
-        p0, p1, p2, p3 = turn[point_body[k], 0], turn[point_body[k], 1], turn[point_body[k], 2], turn[point_body[k], 3]
+        b = point_body[k]
+        p0, p1, p2, p3 = turn[b, 0], sign * turn[b, 1], sign * turn[b, 2], sign * turn[b, 3]
         i, j, l = points[k, 0], points[k, 1], points[k, 2]
         x0, x1, x2 = x[i], x[j], x[l]
         c = p0 * p0 - (p1 * p1 + p2 * p2 + p3 * p3)
@@ -186,13 +192,14 @@ def transport(frames, q_matrix, q, x, transposed):
         x[j] = c * x1 + vx * p2 + 2.0 * p0 * (p3 * x0 - p1 * x2)
         x[l] = c * x2 + vx * p3 + 2.0 * p0 * (p1 * x1 - p2 * x0)
     for k in range(quats.shape[0]):  # p ⊗ x = [p0 x0 - v·x_v, p0 x_v + x0 v + v x x_v]
-        p0, p1, p2, p3 = turn[quat_body[k], 0], turn[quat_body[k], 1], turn[quat_body[k], 2], turn[quat_body[k], 3]
+        b = quat_body[k]
+        p0, p1, p2, p3 = turn[b, 0], sign * turn[b, 1], sign * turn[b, 2], sign * turn[b, 3]
         m = quats[k]
-        a, b, c, d = x[m[0]], x[m[1]], x[m[2]], x[m[3]]
-        x[m[0]] = p0 * a - (p1 * b + p2 * c + p3 * d)
-        x[m[1]] = p0 * b + a * p1 + (p2 * d - p3 * c)
-        x[m[2]] = p0 * c + a * p2 + (p3 * b - p1 * d)
-        x[m[3]] = p0 * d + a * p3 + (p1 * c - p2 * b)
+        a, e, c, d = x[m[0]], x[m[1]], x[m[2]], x[m[3]]
+        x[m[0]] = p0 * a - (p1 * e + p2 * c + p3 * d)
+        x[m[1]] = p0 * e + a * p1 + (p2 * d - p3 * c)
+        x[m[2]] = p0 * c + a * p2 + (p3 * e - p1 * d)
+        x[m[3]] = p0 * d + a * p3 + (p1 * c - p2 * e)
 
 
 @njit(error_model="numpy", inline="always")
@@ -200,7 +207,7 @@ def newton_iteration(force, cons, jac, phi, factors, damping, turning, q, v, dv,
                      dv_old, coefficients, group_of, n_groups, tolerance, r1, rhs):
     """One whole Newton iteration in place: :func:`newton_rhs`, the triangular solves
     (:func:`lu_solve` over ``factors``) of the kept matrix transported to the iterate
-    (:func:`transport`, ``turning = (frames, q_matrix)``), :func:`newton_update`, and the
+    (:func:`body_turns`, :func:`transport`; ``turning = (frames, q_matrix)``), :func:`newton_update`, and the
     accelerations ``a1`` (acceleration-like) and ``dv`` at the new ``v`` (integrator
     ``_accelerations``); ``coefficients = (α_m, α_f, γ, h, β h², γ')``, ``damping``: ``D`` as CSR
     arrays.  Returns :func:`newton_update`'s ``(max |Δq|, max |Φ|, groups converged)``."""
@@ -209,9 +216,11 @@ def newton_iteration(force, cons, jac, phi, factors, damping, turning, q, v, dv,
     newton_rhs(force, cons, jac, phi, q, v, dv, a1, lam, mu, q_hat, bh2, gamma_p, damping[0], damping[1], damping[2],
                r1, rhs)
     sol = np.empty(rhs.size)
-    transport(frames, q_matrix, q, rhs, True)
+    turn = np.empty((frames[0].shape[0], 4))
+    body_turns(frames[0], q_matrix, q, turn)  # once for both passes
+    transport(frames, turn, rhs, True)
     lu_solve(factors[0], factors[1], factors[2], factors[3], factors[4], factors[5], factors[6], factors[7], rhs, sol)
-    transport(frames, q_matrix, q, sol, False)
+    transport(frames, turn, sol, False)
     result = newton_update(cons, jac, phi, sol, q, v, lam, mu, r1, bh2, gamma_p, group_of, n_groups, tolerance)
     for i in range(v.size):
         a1[i] = (v[i] - v_hat[i]) / (h * gamma)
