@@ -23,7 +23,7 @@ from numba import njit
 from ..components.backbone import GAUSS_POINTS, GAUSS_WEIGHTS, hermite_shape
 from ..derivatives import STEP
 from . import BACKBONE_ELASTIC, BACKBONE_INERTIA, BASE, CABLES, FIXED_POSE, NODE_BODIES, ROOT_CLAMP, UNIT_NORM
-from .backbone_kernels import _MASS0, _axis_e1, _F_times, backbone_elastic, backbone_inertia
+from .backbone_kernels import _axis_e1, _F_times, _mass_row, backbone_elastic, backbone_inertia
 
 _INT0 = np.ascontiguousarray(GAUSS_WEIGHTS @ hermite_shape(GAUSS_POINTS, 0))  # ∫ H_a dξ
 
@@ -451,35 +451,39 @@ def body_momentum(q, v, p, out):
     _linear_angular(q[0], q[1], q[2], (p[0] * v[0], p[0] * v[1], p[0] * v[2]), spin, out)
 
 
+@njit(error_model="numpy", inline="always")
+def _node_tangent(q, v, o):
+    """``t = (1 + ε) f(a)`` and ``ṫ = (1 + ε) F(a) ȧ + ε̇ f(a)`` of the node at ``q[o:o+8]``."""
+    a = (q[o + 3], q[o + 4], q[o + 5], q[o + 6])
+    f = _axis_e1(a)
+    fd = _F_times(a, (v[o + 3], v[o + 4], v[o + 5], v[o + 6]))
+    s = 1.0 + q[o + 7]
+    return (s * f[0], s * f[1], s * f[2]), (s * fd[0] + v[o + 7] * f[0], s * fd[1] + v[o + 7] * f[1],
+                                            s * fd[2] + v[o + 7] * f[2])
+
+
 @njit(error_model="numpy")
 def element_momentum(q, v, p, out):
     """Backbone element (backbone.element_momentum), parameters ``[l, ρA]``: ``ρA l Σ_a (∫N_a) ė_a``
-    and ``Σ_ab m_ab e_a x ė_b`` over ``e = [r_i, t_i, r_j, t_j]``, ``N = [H1, l H2, H3, l H4]``."""
+    and ``Σ_ab m_ab e_a x ė_b`` over ``e = [r_i, t_i, r_j, t_j]``, ``N = [H1, l H2, H3, l H4]``
+    (scalars and tuples only: no array allocated, it runs for every field of the momentum projection)."""
     l, rho_l = p[0], p[1] * p[0]
-    e = np.empty((4, 3))
-    de = np.empty((4, 3))
-    for k in range(2):  # nodes: t = (1 + ε) f(a), ṫ = (1 + ε) F(a) ȧ + ε̇ f(a)
-        o = 8 * k
-        f = _axis_e1((q[o + 3], q[o + 4], q[o + 5], q[o + 6]))
-        fd = _F_times((q[o + 3], q[o + 4], q[o + 5], q[o + 6]), (v[o + 3], v[o + 4], v[o + 5], v[o + 6]))
-        for i in range(3):
-            e[2 * k, i], de[2 * k, i] = q[o + i], v[o + i]
-            e[2 * k + 1, i] = (1.0 + q[o + 7]) * f[i]
-            de[2 * k + 1, i] = (1.0 + q[o + 7]) * fd[i] + v[o + 7] * f[i]
+    t_i, dt_i = _node_tangent(q, v, 0)
+    t_j, dt_j = _node_tangent(q, v, 8)
+    e = ((q[0], q[1], q[2]), t_i, (q[8], q[9], q[10]), t_j)
+    de = ((v[0], v[1], v[2]), dt_i, (v[8], v[9], v[10]), dt_j)
     scale = (1.0, l, 1.0, l)
-    out[:] = 0.0
+    lin0 = lin1 = lin2 = ang0 = ang1 = ang2 = 0.0
     for a in range(4):
-        m0 = m1 = m2 = 0.0  # Σ_b m_ab ė_b
-        for b in range(4):
-            m_ab = rho_l * scale[a] * scale[b] * _MASS0[a, b]
-            m0 += m_ab * de[b, 0]
-            m1 += m_ab * de[b, 1]
-            m2 += m_ab * de[b, 2]
-        for i in range(3):
-            out[i] += rho_l * scale[a] * _INT0[a] * de[a, i]
-        out[3] += e[a, 1] * m2 - e[a, 2] * m1
-        out[4] += e[a, 2] * m0 - e[a, 0] * m2
-        out[5] += e[a, 0] * m1 - e[a, 1] * m0
+        m = _mass_row(a, rho_l, scale[a], l, de[0], de[1], de[2], de[3])  # Σ_b m_ab ė_b
+        w = rho_l * scale[a] * _INT0[a]
+        lin0 += w * de[a][0]
+        lin1 += w * de[a][1]
+        lin2 += w * de[a][2]
+        ang0 += e[a][1] * m[2] - e[a][2] * m[1]
+        ang1 += e[a][2] * m[0] - e[a][0] * m[2]
+        ang2 += e[a][0] * m[1] - e[a][1] * m[0]
+    out[0], out[1], out[2], out[3], out[4], out[5] = lin0, lin1, lin2, ang0, ang1, ang2
 
 
 @njit(error_model="numpy", inline="always")
