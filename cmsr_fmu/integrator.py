@@ -362,14 +362,15 @@ class GeneralizedAlpha:
         ``max |Δq_g| <= tolerance · max(1, max |q_g|)`` (SI units)."""
         return all(np.abs(dq[g]).max() <= self.tolerance * max(1.0, np.abs(q[g]).max()) for g in self._groups)
 
-    def _iteration(self, state: GAState, u, q_hat, v_hat, h):
-        """The algebra of a Newton iteration of the step from ``state``: compiled when the system
-        packs into one model (cmsr_fmu/compiled/iteration.py), else the reference numpy form."""
+    def _iteration(self, state: GAState, u, h):
+        """The predictor and the algebra of the Newton iterations of the step from ``state``:
+        compiled when the system packs into one model (cmsr_fmu/compiled/iteration.py), else the
+        reference numpy form."""
         packed = getattr(self.system, "packed_model", None)
         model = packed(u) if packed is not None and self._kernels is not None else None
         if model is None:
-            return _NumpyIteration(self, state, u, q_hat, v_hat, h)
-        return _CompiledIteration(self, state, model, q_hat, v_hat, h)
+            return _NumpyIteration(self, state, u, h)
+        return _CompiledIteration(self, state, model, h)
 
     # ----- one step -----
     def step(self, state: GAState, h: float, u: Any, t_new: float | None = None) -> GAState:
@@ -396,21 +397,15 @@ class GeneralizedAlpha:
                 raise
 
     def _step(self, state: GAState, h: float, u: Any, t1: float, full_newton: bool = False) -> GAState:
-        p, sys_ = self.par, self.system
+        sys_ = self.system
         n_c = sys_.n_c
-        bh2 = p.beta * h * h
-        # predictor (Arnold & Brüls, Algorithm 1); μ = 0
-        a1 = (p.alpha_f * state.dv - p.alpha_m * state.a) / (1.0 - p.alpha_m)
-        q_hat = state.q + h * state.v + h * h * (0.5 - p.beta) * state.a
-        v_hat = state.v + h * (1.0 - p.gamma) * state.a
-        q = q_hat + bh2 * a1
-        v = v_hat + h * p.gamma * a1
-        lam = state.lam.copy()  # q, v, λ, μ: the step's own arrays, which the iteration updates in place
+        # the predictor (Arnold & Brüls, Algorithm 1; μ = 0) with Φ, Φ_q and the accelerations there
+        iteration = self._iteration(state, u, h)
+        q, v = iteration.first_iterate  # q, v, λ, μ: the step's own arrays, which the iteration updates in place
+        lam = state.lam.copy()
         mu = np.zeros(n_c)
         refactorizations = 0
         stale = not self._matrix_for_step(h) or self.last_info.iterations > self.refresh_after
-        iteration = self._iteration(state, u, q_hat, v_hat, h)
-        iteration.start(q, v)  # Φ, Φ_q and the accelerations at the current iterate, carried along
         # the constraints are checked at the new iterate rather than by one more iteration: with a
         # stale matrix they are off by (Φ_q - Φ_q,stale) Δq
         policy = (self.constraint_tolerance, self.contraction_limit, full_newton)
@@ -665,11 +660,17 @@ class _NumpyIteration:
     applies the correction to ``q, v, λ, μ`` in place, and evaluates the constraints, the stop rule
     and the accelerations ``a1``, ``dv`` at the new iterate."""
 
-    def __init__(self, integrator: GeneralizedAlpha, state: GAState, u, q_hat, v_hat, h):
+    def __init__(self, integrator: GeneralizedAlpha, state: GAState, u, h):
         p = integrator.par
-        self.integrator, self.state, self.u, self.q_hat, self.v_hat, self.h = integrator, state, u, q_hat, v_hat, h
+        self.integrator, self.state, self.u, self.h = integrator, state, u, h
         self.bh2, self.gamma_p = p.beta * h * h, p.gamma / (p.beta * h)
         self.n_q, self.n_c = integrator.system.n_q, integrator.system.n_c
+        # the predictor (Arnold & Brüls, Algorithm 1): dv = 0, so (1-α_m) a1 + α_m a = α_f dv_old
+        a1 = (p.alpha_f * state.dv - p.alpha_m * state.a) / (1.0 - p.alpha_m)
+        self.q_hat = state.q + h * state.v + h * h * (0.5 - p.beta) * state.a
+        self.v_hat = state.v + h * (1.0 - p.gamma) * state.a
+        self.first_iterate = (self.q_hat + self.bh2 * a1, self.v_hat + h * p.gamma * a1)
+        self.start(*self.first_iterate)
 
     def start(self, q, v):
         self.r3, self.Pq = self.integrator.system.constraint_terms(q)
@@ -721,18 +722,26 @@ class _CompiledIteration:
     """:class:`_NumpyIteration` as one compiled call per iteration on the system's packed model
     (compiled/iteration.py ``newton_iteration``)."""
 
-    def __init__(self, integrator: GeneralizedAlpha, state: GAState, model, q_hat, v_hat, h):
+    def __init__(self, integrator: GeneralizedAlpha, state: GAState, model, h):
         p = integrator.par
         self.integrator, self.model, self.kernels = integrator, model, model.kernels
-        self.state, self.q_hat, self.v_hat, self.h = state, q_hat, v_hat, h
+        self.state, self.h = state, h
         self.coefficients = (p.alpha_m, p.alpha_f, p.gamma, h, p.beta * h * h, p.gamma / (p.beta * h))
         n_q, n_c = integrator.system.n_q, integrator.system.n_c
         self.phi, self.jac, self.r1 = np.empty(n_c), np.empty(model.jac_size), np.empty(n_q)
         self.rhs = np.empty(n_q + 2 * n_c)
+        self.q_hat, self.v_hat, q, v, self.a1, self.dv = (np.empty(n_q) for _ in range(6))
+        self.kernels.predictor(state.q, state.v, state.a, state.dv, p.alpha_m, p.alpha_f, p.gamma, p.beta, h,
+                               self.q_hat, self.v_hat, q, v, self.a1, self.dv)
+        self.kernels.constraint_terms(model.cons, q, self.phi, self.jac)
+        self.first_iterate = (q, v)
 
     def start(self, q, v):
+        p = self.integrator.par
         self.kernels.constraint_terms(self.model.cons, q, self.phi, self.jac)
-        self.a1, self.dv = _accelerations(self.integrator.par, self.state, self.v_hat, self.h, v)
+        self.a1, self.dv = np.empty(q.size), np.empty(q.size)
+        self.kernels.accelerations(p.alpha_m, p.alpha_f, p.gamma, self.h, v, self.v_hat, self.state.a, self.state.dv,
+                                   self.a1, self.dv)
 
     def iterate(self, q, v, lam, mu):
         """One iteration: a run of one, without the constraint check in the verdict."""

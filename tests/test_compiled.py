@@ -345,7 +345,7 @@ def test_newton_iteration_matches_reference(system):
     state = integrator.initial_state(0.0, q0, s.initial_velocities(q0), u)
     h = 0.005
     p = integrator.par
-    q_hat, v_hat, iterate, dv = predictor(integrator, state, h)
+    _, _, iterate, dv = predictor(integrator, state, h)
     model = s.packed_model(u)
     assert model is not None
     kinds, counts = model.force[0], model.force[3]
@@ -361,10 +361,10 @@ def test_newton_iteration_matches_reference(system):
     verdicts = []
     for k in range(20):
         integrator._factorize(iterate[0], iterate[1], dv, iterate[2], h, u)  # full Newton
-        fast = one_iteration(_CompiledIteration(integrator, state, model, q_hat, v_hat, h), iterate)
+        fast = one_iteration(_CompiledIteration(integrator, state, model, h), iterate)
         kern, s.kernels = s.kernels, None
         try:
-            slow = one_iteration(_NumpyIteration(integrator, state, u, q_hat, v_hat, h), iterate)
+            slow = one_iteration(_NumpyIteration(integrator, state, u, h), iterate)
         finally:
             s.kernels = kern
         q_scale = np.max(np.abs(slow[0][0]))
@@ -381,11 +381,41 @@ def test_newton_iteration_matches_reference(system):
     assert not verdicts[0] and verdicts[-1], verdicts
     bad = [x.copy() for x in iterate]
     bad[1][0] = np.nan
-    it = _CompiledIteration(integrator, state, model, q_hat, v_hat, h)
+    it = _CompiledIteration(integrator, state, model, h)
     it.start(bad[0], bad[1])
     q1 = bad[0].copy()
     assert np.isnan(it.iterate(q1, *bad[1:])[0])
     assert np.array_equal(q1, bad[0])
+
+
+def test_step_predictor_matches_algorithm(system):
+    """The step's first iterate, compiled (``iteration.predictor``) and reference
+    (``_NumpyIteration``), against Arnold & Brüls' Algorithm 1 as written in the tests
+    (conftest.predictor): ``q̂``, ``v̂``, ``q``, ``v`` equal to the last bit (the same floating-point
+    operations in the same order), from a state with nonzero ``a`` and ``dv`` (after a step); the
+    accelerations there (the compiled and the reference alike to the bit) and ``Φ``."""
+    s = system
+    u = s.make_inputs(tensions=np.full((s.n_arms, s.cfg.cables_per_arm), 0.3))
+    integrator = GeneralizedAlpha(s, rho_inf=0.6, tolerance=1e-10, max_iterations=20)
+    q0 = s.initial_positions()
+    h = 0.005
+    state = integrator.step(integrator.initial_state(0.0, q0, s.initial_velocities(q0), u), h, u)
+    assert np.any(state.a != state.dv)
+    q_hat, v_hat, (q, v, _, _), dv = predictor(integrator, state, h)
+    fast = _CompiledIteration(integrator, state, s.packed_model(u), h)
+    kern, s.kernels = s.kernels, None
+    try:
+        slow = _NumpyIteration(integrator, state, u, h)
+    finally:
+        s.kernels = kern
+    for it in (fast, slow):
+        for what, x, ref in (("q̂", it.q_hat, q_hat), ("v̂", it.v_hat, v_hat), ("q", it.first_iterate[0], q),
+                             ("v", it.first_iterate[1], v)):
+            assert np.array_equal(x, ref), what
+        # dv = 0 at the predictor but for round-off (of the accelerations' size)
+        assert np.max(np.abs(it.dv - dv)) <= 1e-12 * np.max(np.abs(state.a)), "dv"
+    assert np.array_equal(fast.dv, slow.dv) and np.array_equal(fast.a1, slow.a1)
+    assert np.max(np.abs(fast.phi - s.constraint(q))) <= 1e-15
 
 
 def test_newton_iteration_runs_match_reference(system):
@@ -400,7 +430,7 @@ def test_newton_iteration_runs_match_reference(system):
     q0 = s.initial_positions()
     state = integrator.initial_state(0.0, q0, s.initial_velocities(q0), u)
     h = 0.005
-    q_hat, v_hat, start, dv = predictor(integrator, state, h)
+    _, _, start, dv = predictor(integrator, state, h)
     integrator._factorize(start[0], start[1], dv, start[2], h, u)
     model = s.packed_model(u)
 
@@ -415,11 +445,11 @@ def test_newton_iteration_runs_match_reference(system):
     cases = (((20, False, start), compiled.CONVERGED), ((20, True, start), compiled.REFACTOR),
              ((1, False, start), compiled.EXHAUSTED), ((20, False, bad), compiled.NON_FINITE))
     for args, expected in cases:
-        (status, it, norm, residual, previous), q = run(_CompiledIteration(integrator, state, model, q_hat, v_hat, h),
+        (status, it, norm, residual, previous), q = run(_CompiledIteration(integrator, state, model, h),
                                                         *args)
         kern, s.kernels = s.kernels, None
         try:
-            reference, q_ref = run(_NumpyIteration(integrator, state, u, q_hat, v_hat, h), *args)
+            reference, q_ref = run(_NumpyIteration(integrator, state, u, h), *args)
         finally:
             s.kernels = kern
         assert status == expected == reference[0] and it == reference[1], (expected, status, it, reference)

@@ -158,10 +158,10 @@ def test_compiled_iteration_transports_like_the_reference(system):
     h, p = 0.005, ga.par
     T = rotation_map(s, quat_from_rotvec(np.array([0.0, 0.2, 0.1])))
     ga._factorize(T @ state.q, T @ state.v, T @ state.dv, state.lam, h, u)
-    q_hat, v_hat, start, _ = predictor(ga, state, h)
+    start = predictor(ga, state, h)[2]
     results = []
-    for iteration in (_CompiledIteration(ga, state, s.packed_model(u), q_hat, v_hat, h),
-                      _NumpyIteration(ga, state, u, q_hat, v_hat, h)):
+    for iteration in (_CompiledIteration(ga, state, s.packed_model(u), h),
+                      _NumpyIteration(ga, state, u, h)):
         q, v, lam, mu = (x.copy() for x in start)
         iteration.start(q, v)
         norm, _, _ = iteration.iterate(q, v, lam, mu)

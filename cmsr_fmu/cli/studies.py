@@ -454,7 +454,8 @@ def register(sub) -> None:
     p.add_argument("--quick", action="store_true", help=f"{paper.QUICK_STOP:g} s runs and three sweep points "
                                                         "(a smoke test, not a reproduction)")
     p.add_argument("--sweep", default=None, metavar="E1,E2,...",
-                   help="backbone moduli of the Fig. 17/18 sweep in Pa (default: 12 values from 30 to 150 MPa)")
+                   help=f"backbone moduli of the Fig. 17/18 sweep in Pa (default: {len(paper.SWEEP_E)} values from "
+                        f"{min(paper.SWEEP_E) / 1e6:g} to {max(paper.SWEEP_E) / 1e6:g} MPa)")
     p.add_argument("--cache", default=None, metavar="DIR",
                    help="keep each simulation's result in DIR and reuse it (an interrupted run resumes)")
     p.add_argument("--workers", type=int, default=None, metavar="N",

@@ -265,6 +265,8 @@ def _warm_up(module: ModuleType, iteration: ModuleType) -> bool:
     iteration.newton_iterations(force, cons, jac, phi, (*eye, *eye, eye[1], eye[1]), csr, turning, q.copy(), q.copy(),
                                 q.copy(), q.copy(), phi.copy(), phi.copy(), q, q, q, q, (0.5, 0.5, 0.5, 1.0, 1.0, 1.0),
                                 np.zeros(q.size, dtype=np.int64), 1, 1e-10, r1, rhs, 1, 2, np.inf, (1e-10, 0.5, False))
+    iteration.predictor(q, q, q, q, 0.4, 0.5, 0.6, 0.3, 0.005, *(np.empty(16) for _ in range(6)))
+    iteration.accelerations(0.4, 0.5, 0.6, 0.005, q, q, q, q, np.empty(16), np.empty(16))
     iteration.momentum(force, q, np.ones((2, 16)), np.zeros((2, 6)))
     iteration.arm_energies(force, q, q)
     one, first, column = np.ones(1), np.zeros(1, dtype=np.int32), np.array([0, 1], dtype=np.int32)  # 1x1 L, U
@@ -276,7 +278,8 @@ def _warm_up(module: ModuleType, iteration: ModuleType) -> bool:
     iteration.velocity_with_momentum(force, dofs[:, :3], dofs[:, 3:7], q, q, np.ones(6))  # (no momentum: NaN)
     drivers = (module.add_group_momentum, module.add_cable_lengths, module.floating_body_energies,
                module.add_block_product, module.add_group_residual, module.group_constraints,
-               iteration.constraint_terms, iteration.newton_iterations,
+               iteration.constraint_terms, iteration.newton_iterations, iteration.predictor,
+               iteration.accelerations,
                iteration.momentum,
                iteration.rigid_velocity_basis, iteration.velocity_with_momentum, iteration.lu_solve,
                iteration.lu_symbolic, iteration.lu_numeric,

@@ -222,10 +222,33 @@ def newton_iteration(force, cons, jac, phi, factors, damping, turning, q, v, dv,
     lu_solve(factors[0], factors[1], factors[2], factors[3], factors[4], factors[5], factors[6], factors[7], rhs, sol)
     transport(frames, turn, sol, False)
     result = newton_update(cons, jac, phi, sol, q, v, lam, mu, r1, bh2, gamma_p, group_of, n_groups, tolerance)
+    accelerations(alpha_m, alpha_f, gamma, h, v, v_hat, a_old, dv_old, a1, dv)
+    return result
+
+
+@njit(cache=True, error_model="numpy")
+def predictor(q_old, v_old, a_old, dv_old, alpha_m, alpha_f, gamma, beta, h, q_hat, v_hat, q, v, a1, dv):
+    """The step's first iterate in place (integrator ``_NumpyIteration.__init__``; Arnold & Brüls,
+    Algorithm 1, ``dv = 0``): ``q̂ = q + h v + h² (1/2 - β) a``, ``v̂ = v + h (1 - γ) a``, ``a1``
+    from ``(1-α_m) a1 + α_m a = α_f dv_old``, ``q = q̂ + β h² a1``, ``v = v̂ + γ h a1``; then ``a1``
+    and ``dv`` at that ``v`` (:func:`accelerations`).  The numpy reference's operations in its order."""
+    c_q, c_v, bh2, gh = h * h * (0.5 - beta), h * (1.0 - gamma), beta * h * h, h * gamma
+    for i in range(q.size):
+        a1[i] = (alpha_f * dv_old[i] - alpha_m * a_old[i]) / (1.0 - alpha_m)
+        q_hat[i] = q_old[i] + h * v_old[i] + c_q * a_old[i]
+        v_hat[i] = v_old[i] + c_v * a_old[i]
+        q[i] = q_hat[i] + bh2 * a1[i]
+        v[i] = v_hat[i] + gh * a1[i]
+    accelerations(alpha_m, alpha_f, gamma, h, v, v_hat, a_old, dv_old, a1, dv)
+
+
+@njit(cache=True, error_model="numpy")
+def accelerations(alpha_m, alpha_f, gamma, h, v, v_hat, a_old, dv_old, a1, dv):
+    """``a1`` from ``v = v̂ + γ h a1`` and ``dv`` from ``(1-α_m) a1 + α_m a = (1-α_f) dv + α_f dv_old``
+    in place (integrator ``_accelerations``)."""
     for i in range(v.size):
         a1[i] = (v[i] - v_hat[i]) / (h * gamma)
         dv[i] = ((1.0 - alpha_m) * a1[i] + alpha_m * a_old[i] - alpha_f * dv_old[i]) / (1.0 - alpha_f)
-    return result
 
 
 @njit(cache=True, error_model="numpy")

@@ -17,6 +17,7 @@ What is chosen here, not printed in the paper (see docs/paper_reproduction.md):
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import json
 import multiprocessing
@@ -289,15 +290,19 @@ class _Runner:
             self._store(label, key, res, time.perf_counter() - t0)
         return self.runs[label].result
 
-    def prefetch(self, planned: Mapping[str, tuple[ModelConfig, object]], workers: int) -> None:
+    @contextlib.contextmanager
+    def prefetching(self, planned: Mapping[str, tuple[ModelConfig, object]], workers: int):
         """Run the ``planned`` simulations (label -> (configuration, tensions)) that are not done or
-        cached yet, in ``workers`` processes at once (``workers <= 1``: nothing here, each runs when
-        it is asked for).  The results are the same as in this process, bit for bit."""
+        cached yet in ``workers`` processes at once, in ``planned``'s order, while the body of the
+        ``with`` runs in this process; they are all stored when it ends (``workers <= 1``: nothing
+        here, each runs when it is asked for).  The results are the same as in this process, bit
+        for bit."""
         pending = {label: (cfg, tensions, self._key(cfg, tensions)) for label, (cfg, tensions) in planned.items()}
         pending = {label: job for label, job in pending.items()
                    if label not in self.runs and not self._load(label, job[2])}
         workers = min(workers, len(pending))
         if workers <= 1:
+            yield
             return
         compiled.load()  # compiled (the first time) here, once: the workers load it from the cache
         if self.progress:
@@ -306,9 +311,15 @@ class _Runner:
         with ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn")) as pool:
             futures = {pool.submit(_simulate_job, cfg, self.stop, tensions): label
                        for label, (cfg, tensions, _) in pending.items()}
+            yield
             for future in as_completed(futures):
                 label = futures[future]
                 self._store(label, pending[label][2], *future.result())
+
+    def prefetch(self, planned: Mapping[str, tuple[ModelConfig, object]], workers: int) -> None:
+        """:meth:`prefetching` with nothing else to do meanwhile."""
+        with self.prefetching(planned, workers):
+            pass
 
     def _load(self, label: str, key: str) -> bool:
         """Take the run from the cache folder, if it holds it."""
@@ -435,28 +446,32 @@ class _Study:
                               "tension_50N": {"cable_index": TENSION_50N_CABLE, "tension_N": TENSION_50N}}
 
     def _simulations(self) -> dict[str, tuple[ModelConfig, np.ndarray | None]]:
-        """Every nonlinear simulation of the study: label -> (configuration, cable tensions)."""
+        """Every nonlinear simulation of the study: label -> (configuration, cable tensions), the
+        longest first (the parallel workers take them in this order, so that none is left with a
+        long run at the end): the 50 N runs (taut cables, 1.2-2x the others' wall time), case (b),
+        then the rest."""
         main = self.cfg[E_MAIN]
-        runs = {f"case a, {_mpa(E)}": (self.cfg[E], None) for E in self.sweep}
+        runs = {f"case a, {_mpa(E_MAIN)}, 50 N": (main, self.T50)}
+        for tol in TOLERANCES_50N:
+            runs[f"case a, {_mpa(E_MAIN)}, 50 N, tolerance {tol:g}"] = (
+                config_mod.with_overrides(main, {"solver.tolerance": tol}), self.T50)
         opposite = config_mod.with_overrides(main, {"arm.initial_velocity_pattern": "opposite"})
         runs[f"case b, {_mpa(E_MAIN)}"] = (opposite, None)
+        runs.update({f"case a, {_mpa(E)}": (self.cfg[E], None) for E in self.sweep})
         v = (np.asarray(self.base_cfg.arm.initial_tip_velocity) * EXCITATION_SCALE).tolist()
         for E in (E_MAIN, E_STIFF):
             runs[f"case a, {_mpa(E)}, excitation x{EXCITATION_SCALE:g}"] = (
                 config_mod.with_overrides(self.cfg[E], {"arm.initial_tip_velocity": v}), None)
-        runs[f"case a, {_mpa(E_MAIN)}, 50 N"] = (main, self.T50)
-        for tol in TOLERANCES_50N:
-            runs[f"case a, {_mpa(E_MAIN)}, 50 N, tolerance {tol:g}"] = (
-                config_mod.with_overrides(main, {"solver.tolerance": tol}), self.T50)
         return runs
 
     def simulation(self, label: str) -> SimulationResult:
         """The result of one of :meth:`_simulations`."""
         return self.run(label, *self.planned[label])
 
-    def prefetch(self, workers: int) -> None:
-        """Run every simulation of the study in ``workers`` processes at once (:meth:`_Runner.prefetch`)."""
-        self.run.prefetch(self.planned, workers)
+    def prefetching(self, workers: int):
+        """Run every simulation of the study in ``workers`` processes at once while the ``with``
+        body runs here (:meth:`_Runner.prefetching`)."""
+        return self.run.prefetching(self.planned, workers)
 
     def save(self, fig, stem: str, cols) -> None:
         _save(fig, self.plt, self.out, stem, cols)
@@ -675,8 +690,8 @@ def reproduce(out_dir: str | Path, *, quick: bool = False, progress: bool = True
     1: one after the other in this process); the results do not depend on it."""
     with style():  # the figures' style is that of cmsr plot / snapshot
         study = _Study(out_dir, quick, progress, sweep_E, cache_dir)
-        study.table4()
-        study.prefetch(available_cores() if workers is None else workers)
+        with study.prefetching(available_cores() if workers is None else workers):
+            study.table4()  # the linear analyses, here while the workers simulate
         case_a = study.cases_a_and_b()
         stiff = study.edge_vibration(case_a)
         study.energies(case_a, stiff)
