@@ -533,9 +533,11 @@ class CMSRSystem:
         """Every force and constraint group as flat arrays for the compiled Newton iteration
         (cmsr_fmu/compiled/iteration.py), with the parameters of inputs ``u``; None on the
         reference path or when a group has no compiled twin (a dead load)."""
-        if self.kernels is None or any(g.compiled_kind is None for g in self.groups):
+        if self.kernels is None:
             return None
         if self._packed is None:
+            if any(g.compiled_kind is None for g in self.groups):
+                return None
             self._packed = PackedModel.of(self.groups, self.constraint_groups, self.iteration_kernels, u)
         if self._with_inputs is None or self._with_inputs[0] is not u:  # Inputs are immutable: one packing each
             self._with_inputs = (u, self._packed.with_inputs(self.groups, u))
@@ -732,12 +734,13 @@ class CMSRSystem:
         out["total"] = out["base"] + out["arrays"] + out["arms"]
         return out
 
-    def backbone_strain_energy_parts(self, q) -> dict[str, float]:
-        """The backbones' strain energy split into its axial, bending and torsion terms (J)."""
-        qe = q[self.backbone.dofs]
+    def backbone_strain_energy_parts(self, q) -> dict[str, np.ndarray]:
+        """The backbones' strain energy split into its axial, bending and torsion terms (J), each
+        ``(...)`` for coordinates ``q (..., n_q)`` (many configurations in one call)."""
+        qe = q[..., self.backbone.dofs]
         zero = dict(EA=0.0, EI=0.0, GJ=0.0)
-        return {part: float(np.sum(bb.element_strain_energy(qe, self.element_lengths, replace(
-                    self.section, **{**zero, key: getattr(self.section, key)}))))
+        return {part: np.sum(bb.element_strain_energy(qe, self.element_lengths, replace(
+                    self.section, **{**zero, key: getattr(self.section, key)})), axis=-1)
                 for part, key in (("axial", "EA"), ("bending", "EI"), ("torsion", "GJ"))}
 
     def momentum(self, q, v) -> tuple[np.ndarray, np.ndarray]:

@@ -188,7 +188,8 @@ def classify(system: CMSRSystem, q: np.ndarray, freq: np.ndarray, shapes: np.nda
     M = system.iteration_matrices(q, zero, zero, np.zeros(system.n_c), system.make_inputs())[0]
     out = []
     tip_rows = [system.tip_dofs(a)[:3] for a in range(system.n_arms)]
-    for f, phi in zip(freq, shapes.T, strict=True):
+    strains = backbone_strain_fractions(system, q, shapes) if system.n_arms else [{} for _ in freq]
+    for f, phi, strain in zip(freq, shapes.T, strains, strict=True):
         e = system.energies(q, phi)
         kin = {"base": e["base.kinetic"], "arrays": e["arrays.kinetic"], "arms": e["arms.kinetic"]}
         total = sum(kin.values()) or 1.0
@@ -203,29 +204,27 @@ def classify(system: CMSRSystem, q: np.ndarray, freq: np.ndarray, shapes: np.nda
             direction = "xyz"[int(np.argmax(tip))] if tip.max() > 0 else "-"
         else:
             direction = "-"
-        strain = backbone_strain_fractions(system, q, phi) if system.n_arms else {}
         out.append(Mode(frequency=float(f), shape=phi, energy=frac, symmetry=sym,
                         component=max(frac, key=frac.get), tip_direction=direction,
                         deformation=max(strain, key=strain.get) if strain else "-", strain=strain))
     return out
 
 
-def backbone_strain_fractions(system: CMSRSystem, q: np.ndarray, phi: np.ndarray) -> dict[str, float]:
-    """How a mode's backbone strain energy divides into axial, bending and torsion: the second
-    difference of each term along the mode, ``U(q + sφ) + U(q - sφ) - 2 U(q)``, with the
-    quaternions renormalized (the mode is tangent to their unit spheres)."""
-    s = 1e-5 / max(float(np.abs(phi).max()), 1e-300)
+def backbone_strain_fractions(system: CMSRSystem, q: np.ndarray, shapes: np.ndarray) -> list[dict[str, float]]:
+    """How each mode's (column of ``shapes``) backbone strain energy divides into axial, bending and
+    torsion: the second difference of each term along the mode, ``U(q + sφ) + U(q - sφ) - 2 U(q)``,
+    with the quaternions renormalized (the mode is tangent to their unit spheres); all modes in
+    one evaluation of the energies."""
+    phi = np.asarray(shapes, dtype=float).T  # (modes, n_q)
+    s = 1e-5 / np.maximum(np.abs(phi).max(axis=1), 1e-300)
     quats = system.node_dofs[:, 3:7]
-
-    def along(sign: float) -> dict[str, float]:
-        x = q + sign * s * phi
-        x[quats] /= np.linalg.norm(x[quats], axis=1, keepdims=True)
-        return system.backbone_strain_energy_parts(x)
-
-    plus, minus, here = along(1.0), along(-1.0), system.backbone_strain_energy_parts(q)
-    second = {k: max(plus[k] + minus[k] - 2.0 * here[k], 0.0) for k in here}
-    total = sum(second.values())
-    return {k: v / total for k, v in second.items()} if total > 0 else {}
+    x = q + np.stack([s, -s])[:, :, None] * phi  # (2, modes, n_q): q + sφ, q - sφ
+    x[..., quats] /= np.linalg.norm(x[..., quats], axis=-1, keepdims=True)
+    along, here = system.backbone_strain_energy_parts(x), system.backbone_strain_energy_parts(q)
+    second = np.column_stack([np.maximum(along[k][0] + along[k][1] - 2.0 * here[k], 0.0) for k in here])
+    total = second.sum(axis=1)
+    return [{k: float(v) for k, v in zip(here, row / t, strict=True)} if t > 0 else {}
+            for row, t in zip(second, total, strict=True)]
 
 
 # ----- the analyses the paper quotes -----------------------------------------------------------
