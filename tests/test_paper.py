@@ -168,14 +168,16 @@ def test_regression_pin_first_arm_frequency_under_50N(cfg):
 
 
 def test_runs_in_worker_processes_equal_runs_in_this_process(tmp_path):
-    """``reproduce`` runs its simulations in parallel processes: the same results bit for bit as in
-    this process, kept in and read back from the cache folder; a label asked for with another
-    configuration than it ran with is an error, not that run's result."""
+    """``reproduce`` runs its simulations in parallel processes (stored when the ``with`` body that
+    runs meanwhile ends): the same results bit for bit as in this process, kept in and read back
+    from the cache folder; a label asked for with another configuration than it ran with is an
+    error, not that run's result."""
     cfg = paper.load()
     planned = {"case a": (cfg, None),
                "case b": (config.with_overrides(cfg, {"arm.initial_velocity_pattern": "opposite"}), None)}
     parallel = paper._Runner(0.05, progress=False, cache_dir=tmp_path)
-    parallel.prefetch(planned, workers=2)
+    with parallel.prefetching(planned, workers=2):  # this process is free meanwhile (reproduce's linear analyses)
+        assert not parallel.runs
     assert set(parallel.runs) == set(planned)
     serial, cached = paper._Runner(0.05, progress=False), paper._Runner(0.05, progress=False, cache_dir=tmp_path)
     cached.prefetch(planned, workers=2)  # all in the cache folder: nothing to run
