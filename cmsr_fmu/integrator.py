@@ -45,7 +45,7 @@ still holds the untouched old state, so it can retry with a smaller step.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -92,6 +92,10 @@ class StepInfo:
     correction: float = 0.0
     constraint_residual: float = 0.0
     refactorizations: int = 0
+    # iterations the kept Newton matrix needed in the first step it served from the step's
+    # predictor: the reference of the re-form rule (GeneralizedAlpha); 0 while unknown (a matrix
+    # re-formed within a step starts closer to the solution: its next step sets it)
+    matrix_iterations: int = 0
 
 
 @dataclass(frozen=True)
@@ -119,14 +123,21 @@ class GeneralizedAlpha:
     """Generalized-α with modified Newton: the factorized iteration matrix is kept across
     iterations and steps and re-formed (at the current iterate) when the step size changes,
     when an iteration contracts by less than ``contraction_limit``, or after a step that needed
-    more than ``refresh_after`` iterations; a step that fails is retried once with full Newton.
+    more than ``refresh_margin`` iterations more than the matrix needed in its first step
+    (``StepInfo.matrix_iterations``), or more than ``refresh_after`` while that is not known; a
+    step that fails is retried once with full Newton.
     The matrix is always a deterministic function of the recorded point ``jacobian_point``, so a
     restored state continues bitwise identically."""
 
-    # a factorization costs about as much as 30 compiled iterations (docs/solver.md): the matrix is
+    # a factorization costs about as much as 40 compiled iterations (docs/solver.md): the matrix is
     # kept (transported by the bodies' rotations, _solve) while iterations at least halve the
-    # correction, and re-formed after slow steps
+    # correction, and re-formed once it has aged by this many iterations per step.  Relative to
+    # what the matrix needed when fresh, since that differs between models (4-5 on the paper case,
+    # about 9 on a beam at ρ∞ = 1, where any fixed threshold re-formed too often or too late)
     contraction_limit = 0.5
+    refresh_margin = 4
+    # the limit while the matrix's first step is not known (it was re-formed within a hard step,
+    # near that step's solution): the last step's count, absolute
     refresh_after = 10
     # the constraints (unit quaternion norms, clamps in m) must also hold to this at the last
     # iterate: the position tolerance alone left norm errors of a few 1e-10 under modified Newton
@@ -203,6 +214,7 @@ class GeneralizedAlpha:
             return state
         if not self._matrix_for_step(h):
             self._factorize(state.q, state.v, state.dv, state.lam, h, u_new)
+            self.last_info = replace(self.last_info, matrix_iterations=0)  # a new matrix: its first step tells
         bh2 = p.beta * h * h
         sol = self._solve(np.concatenate([bh2 * load_jump, np.zeros(2 * sys_.n_c)]), state.q)
         jump = (1.0 - p.alpha_m) / ((1.0 - p.alpha_f) * bh2) * sol[: sys_.n_q]
@@ -405,7 +417,9 @@ class GeneralizedAlpha:
         lam = state.lam.copy()
         mu = np.zeros(n_c)
         refactorizations = 0
-        stale = not self._matrix_for_step(h) or self.last_info.iterations > self.refresh_after
+        fresh = self.last_info.matrix_iterations  # what the kept matrix needed in its first step (0: unknown)
+        limit = fresh + self.refresh_margin if fresh else self.refresh_after
+        stale = not self._matrix_for_step(h) or self.last_info.iterations > limit
         # the constraints are checked at the new iterate rather than by one more iteration: with a
         # stale matrix they are off by (Φ_q - Φ_q,stale) Δq
         policy = (self.constraint_tolerance, self.contraction_limit, full_newton)
@@ -413,7 +427,7 @@ class GeneralizedAlpha:
         while True:
             if stale:
                 self._factorize(q, v, iteration.dv, lam, h, u)
-                refactorizations += 1
+                refactorizations, fresh = refactorizations + 1, 0
             # iterations in place until converged, failed, or the matrix must be re-formed
             status, iterations, norm, constraint_residual, previous = iteration.run(
                 q, v, lam, mu, first, self.max_iterations, previous, policy)
@@ -428,7 +442,9 @@ class GeneralizedAlpha:
                                        f"no convergence to {self.tolerance:g} in {self.max_iterations} iterations")
             stale, first = True, iterations + 1  # REFACTOR
         a1, dv = iteration.a1, iteration.dv
-        self.last_info = StepInfo(iterations, norm, constraint_residual, refactorizations)
+        if not fresh and first == 1:  # the first step the matrix served from its predictor
+            fresh = iterations
+        self.last_info = StepInfo(iterations, norm, constraint_residual, refactorizations, fresh)
         v, momentum = self._project_momentum(state, q, v, u, h)
         return GAState(t=t1, q=q, v=v, dv=dv, a=a1, lam=lam, momentum=momentum)
 

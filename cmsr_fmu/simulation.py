@@ -243,7 +243,9 @@ class Simulation:
                        "jacobian.order": ("i8", (2, n_q + 2 * n_c)),
                        "flags": ("i8", (2,)),  # [momentum record present, Newton matrix point present]
                        "info": ("f8", (2,)),  # last step: correction, constraint residual
-                       "counters": ("i8", (4,))})  # last step: iterations, re-formed matrices; steps, split steps
+                       # last step: iterations, re-formed matrices; steps, split steps; the Newton matrix's
+                       # iterations in its first step (StepInfo.matrix_iterations)
+                       "counters": ("i8", (5,))})
         return layout
 
     def get_state(self) -> dict[str, np.ndarray]:
@@ -264,8 +266,8 @@ class Simulation:
                   "jacobian.order": np.array([identity, identity]) if order is None else order.record(),
                   "flags": np.array([s.momentum is not None, ga.jacobian_point is not None], dtype=np.int64),
                   "info": np.array([info.correction, info.constraint_residual]),
-                  "counters": np.array([info.iterations, info.refactorizations, self.steps_taken, self.substeps],
-                                       dtype=np.int64)}
+                  "counters": np.array([info.iterations, info.refactorizations, self.steps_taken, self.substeps,
+                                        info.matrix_iterations], dtype=np.int64)}
         return {name: np.array(value) for name, value in record.items()}
 
     def state_problems(self, record: Mapping[str, np.ndarray]) -> list[str]:
@@ -322,9 +324,11 @@ class Simulation:
                              momentum=r["momentum"] if has_momentum else None)
         self.inputs = self._inputs_from(r["inputs"])
         self._state_inputs = self._inputs_from(r["state_inputs"])
-        iterations, refactorizations, self.steps_taken, self.substeps = (int(x) for x in r["counters"])
+        iterations, refactorizations, self.steps_taken, self.substeps, matrix_iterations = (
+            int(x) for x in r["counters"])
         self.integrator.last_info = StepInfo(iterations=iterations, correction=float(r["info"][0]),
-                                             constraint_residual=float(r["info"][1]), refactorizations=refactorizations)
+                                             constraint_residual=float(r["info"][1]), refactorizations=refactorizations,
+                                             matrix_iterations=matrix_iterations)
         point = None
         if has_point:
             point = (r["jacobian.q"], r["jacobian.v"], r["jacobian.dv"], r["jacobian.lam"], float(r["jacobian.h"][0]),

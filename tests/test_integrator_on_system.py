@@ -112,8 +112,9 @@ def test_each_step_satisfies_the_scheme(system, rho_inf):
 
 def test_the_factorization_is_kept_and_re_formed_as_documented(free_base):
     # GeneralizedAlpha's docstring: the factorized matrix is kept across iterations and steps, and
-    # re-formed when the step size changes, after a step that needed more than refresh_after
-    # iterations, and when an iteration contracts by less than contraction_limit
+    # re-formed when the step size changes, after a step that needed more than refresh_margin
+    # iterations more than the matrix's first step (more than refresh_after while that is not
+    # known), and when an iteration contracts by less than contraction_limit
     s = free_base
     ga = integrator(s)
     u = pulled(s)
@@ -121,24 +122,37 @@ def test_the_factorization_is_kept_and_re_formed_as_documented(free_base):
     assert ga.jacobian_point is None  # the initial state forms no Newton matrix
     st = ga.step(st, H, u)
     assert ga.last_info.refactorizations == 1 and ga.jacobian_point[4] == H
+    first = ga.last_info.iterations
+    assert ga.last_info.matrix_iterations == first  # formed before the step's first iteration
     point = ga.jacobian_point
     for _ in range(3):
         st = ga.step(st, H, u)
         assert ga.last_info.refactorizations == 0 and ga.jacobian_point is point
-        assert ga.last_info.iterations <= ga.refresh_after
+        assert ga.last_info.matrix_iterations == first  # the matrix's reference is kept with it
+        assert ga.last_info.iterations <= first + ga.refresh_margin
     st = ga.step(st, 0.5 * H, u)  # a new step size: a new matrix at the first iterate
     assert ga.last_info.refactorizations >= 1 and ga.jacobian_point[4] == 0.5 * H
-    for iterations, expected in ((ga.refresh_after, 0), (ga.refresh_after + 1, 1)):
+    for iterations, expected in ((first + ga.refresh_margin, 0), (first + ga.refresh_margin + 1, 1)):
         ga.step(st, 0.5 * H, u)  # a matrix for this step size, formed at a nearby point
-        ga.last_info = StepInfo(iterations=iterations)  # as after a slow step
+        ga.last_info = StepInfo(iterations=iterations, matrix_iterations=first)  # as after a slow step
         ga.step(st, 0.5 * H, u)
         assert ga.last_info.refactorizations == expected, iterations
+        assert expected == 0 or ga.last_info.matrix_iterations == ga.last_info.iterations  # a new reference
+    for iterations, expected in ((ga.refresh_after, 0), (ga.refresh_after + 1, 1)):  # its first step not known
+        ga.last_info = StepInfo(iterations=iterations)
+        ga.step(st, 0.5 * H, u)
+        assert ga.last_info.refactorizations == expected, iterations
+        assert ga.last_info.matrix_iterations == ga.last_info.iterations  # now it is
     # a matrix formed far from the iterate contracts slowly: it is re-formed within the step
     near = ga.jacobian_point
     ga.restore_jacobian((near[0], near[1], near[2], 1e6 * (near[3] + 1.0), near[4], near[5]))  # huge λ
     ga.last_info = StepInfo(iterations=1)
     ga.step(st, 0.5 * H, u)
     assert 1 <= ga.last_info.refactorizations < ga.last_info.iterations  # re-formed, not a full-Newton retry
+    assert ga.last_info.matrix_iterations == 0  # formed near the solution: the next step tells what it needs
+    point = ga.jacobian_point
+    ga.step(st, 0.5 * H, u)
+    assert ga.jacobian_point is point and ga.last_info.matrix_iterations == ga.last_info.iterations
     assert np.abs(ga.jacobian_point[3]).max() < 1e-3 * np.abs(1e6 * (near[3] + 1.0)).max()
 
 
