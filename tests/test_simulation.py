@@ -98,10 +98,12 @@ def test_output_plan_gives_every_output_group_its_own_values(model):
 
 def test_state_round_trip_is_bitwise(sim):
     sim.advance(0.05)
-    saved = sim.get_state()
+    saved, info = sim.get_state(), sim.last_step
+    assert info.matrix_iterations > 0  # the re-form rule's reference is part of the state
     sim.advance(0.1)
     ref = sim.output_vector()
     sim.set_state(saved)
+    assert sim.last_step == info  # every field, so the next step decides on its matrix as before
     sim.advance(0.1)
     assert np.array_equal(sim.output_vector(), ref)
 
