@@ -18,6 +18,12 @@ if "CMSR_FMU_CACHE" not in os.environ:
 MODELS = Path(__file__).resolve().parent.parent / "models"
 
 
+def model_start(integrator, u):
+    """The integrator's initial state at its system's own initial positions and velocities."""
+    q0 = integrator.system.initial_positions()
+    return integrator.initial_state(0.0, q0, integrator.system.initial_velocities(q0), u)
+
+
 def predictor(integrator, state, h: float):
     """A step's predictor (Arnold & Brüls, Algorithm 1, as ``GeneralizedAlpha._step`` forms it):
     ``q̂``, ``v̂``, the first iterate ``[q, v, λ, μ = 0]`` (fresh arrays) and its ``dv``."""

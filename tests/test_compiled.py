@@ -32,7 +32,7 @@ from cmsr_fmu.integrator import GeneralizedAlpha, SparseLU, _CompiledIteration, 
 from cmsr_fmu.simulation import Simulation  # noqa: E402
 from cmsr_fmu.system import CMSRSystem, _kernel_jacobians, _spread  # noqa: E402
 
-from .conftest import MODELS, predictor  # noqa: E402
+from .conftest import MODELS, model_start, predictor  # noqa: E402
 
 TOL = 1e-12
 CASES = {
@@ -341,8 +341,7 @@ def test_newton_iteration_matches_reference(system):
     tensions[:, ::2] = 0.0
     u = s.make_inputs(tensions=tensions, base_force=rng.standard_normal(3), base_torque=rng.standard_normal(3))
     integrator = GeneralizedAlpha(s, rho_inf=0.6, tolerance=1e-10, max_iterations=20)
-    q0 = s.initial_positions()
-    state = integrator.initial_state(0.0, q0, s.initial_velocities(q0), u)
+    state = model_start(integrator, u)
     h = 0.005
     p = integrator.par
     _, _, iterate, dv = predictor(integrator, state, h)
@@ -397,9 +396,8 @@ def test_step_predictor_matches_algorithm(system):
     s = system
     u = s.make_inputs(tensions=np.full((s.n_arms, s.cfg.cables_per_arm), 0.3))
     integrator = GeneralizedAlpha(s, rho_inf=0.6, tolerance=1e-10, max_iterations=20)
-    q0 = s.initial_positions()
     h = 0.005
-    state = integrator.step(integrator.initial_state(0.0, q0, s.initial_velocities(q0), u), h, u)
+    state = integrator.step(model_start(integrator, u), h, u)
     assert np.any(state.a != state.dv)
     q_hat, v_hat, (q, v, _, _), dv = predictor(integrator, state, h)
     fast = _CompiledIteration(integrator, state, s.packed_model(u), h)
@@ -427,8 +425,7 @@ def test_newton_iteration_runs_match_reference(system):
     s = system
     u = s.make_inputs(tensions=np.full((s.n_arms, s.cfg.cables_per_arm), 0.3))
     integrator = GeneralizedAlpha(s, rho_inf=0.6, tolerance=1e-10, max_iterations=20)
-    q0 = s.initial_positions()
-    state = integrator.initial_state(0.0, q0, s.initial_velocities(q0), u)
+    state = model_start(integrator, u)
     h = 0.005
     _, _, start, dv = predictor(integrator, state, h)
     integrator._factorize(start[0], start[1], dv, start[2], h, u)

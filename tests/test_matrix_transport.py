@@ -20,7 +20,7 @@ from cmsr_fmu.integrator import GAState, GeneralizedAlpha, _CompiledIteration, _
 from cmsr_fmu.rotations import left_product_matrix, quat_from_rotvec, quat_mul, rotation_matrix
 from cmsr_fmu.system import CMSRSystem
 
-from .conftest import MODELS, predictor
+from .conftest import MODELS, model_start, predictor
 
 CASES = {
     "paper": ("paper_case.toml", {}),
@@ -128,8 +128,7 @@ def test_a_kept_matrix_steps_a_turned_system_like_a_fresh_one(system):
     s = system
     u = s.make_inputs(tensions=np.full((s.n_arms, s.cfg.cables_per_arm), 2.0))
     ga = GeneralizedAlpha(s, rho_inf=0.6, tolerance=1e-13, max_iterations=30)
-    q0 = s.initial_positions()
-    state = ga.initial_state(0.0, q0, s.initial_velocities(q0), u)
+    state = model_start(ga, u)
     h = 0.005
     fresh = ga.step(state, h, u)
     info = ga.last_info
@@ -153,8 +152,7 @@ def test_compiled_iteration_transports_like_the_reference(system):
     s = system
     u = s.make_inputs(tensions=np.full((s.n_arms, s.cfg.cables_per_arm), 1.0))
     ga = GeneralizedAlpha(s, rho_inf=0.6, tolerance=1e-13, max_iterations=30)
-    q0 = s.initial_positions()
-    state = ga.initial_state(0.0, q0, s.initial_velocities(q0), u)
+    state = model_start(ga, u)
     h, p = 0.005, ga.par
     T = rotation_map(s, quat_from_rotvec(np.array([0.0, 0.2, 0.1])))
     ga._factorize(T @ state.q, T @ state.v, T @ state.dv, state.lam, h, u)
