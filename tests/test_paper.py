@@ -180,7 +180,8 @@ def test_runs_in_worker_processes_equal_runs_in_this_process(tmp_path):
         assert not parallel.runs
     assert set(parallel.runs) == set(planned)
     serial, cached = paper._Runner(0.05, progress=False), paper._Runner(0.05, progress=False, cache_dir=tmp_path)
-    cached.prefetch(planned, workers=2)  # all in the cache folder: nothing to run
+    with cached.prefetching(planned, workers=2):  # all in the cache folder: nothing to run
+        pass
     for label, (c, tensions) in planned.items():
         reference = serial(label, c, tensions)
         for runner in (parallel, cached):

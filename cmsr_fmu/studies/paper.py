@@ -316,11 +316,6 @@ class _Runner:
                 label = futures[future]
                 self._store(label, pending[label][2], *future.result())
 
-    def prefetch(self, planned: Mapping[str, tuple[ModelConfig, object]], workers: int) -> None:
-        """:meth:`prefetching` with nothing else to do meanwhile."""
-        with self.prefetching(planned, workers):
-            pass
-
     def _load(self, label: str, key: str) -> bool:
         """Take the run from the cache folder, if it holds it."""
         cached = self._cache_file(key)
