@@ -168,17 +168,26 @@ def test_regression_pin_first_arm_frequency_under_50N(cfg):
 
 
 def test_runs_in_worker_processes_equal_runs_in_this_process(tmp_path):
-    """``reproduce`` runs its simulations in parallel processes (stored when the ``with`` body that
-    runs meanwhile ends): the same results bit for bit as in this process, kept in and read back
-    from the cache folder; a label asked for with another configuration than it ran with is an
-    error, not that run's result."""
+    """``reproduce`` runs its simulations in parallel processes while the ``with`` body works on
+    them as they come (a run asked for is waited for, the rest are stored when the body ends): the
+    same results bit for bit as in this process, kept in and read back from the cache folder; a
+    label asked for with another configuration than it ran with is an error, not that run's
+    result; an error in the body is raised, with no run left pending."""
     cfg = paper.load()
     planned = {"case a": (cfg, None),
                "case b": (config.with_overrides(cfg, {"arm.initial_velocity_pattern": "opposite"}), None)}
     parallel = paper._Runner(0.05, progress=False, cache_dir=tmp_path)
-    with parallel.prefetching(planned, workers=2):  # this process is free meanwhile (reproduce's linear analyses)
+    with parallel.prefetching(planned, workers=2):
         assert not parallel.runs
+        parallel("case b", *planned["case b"])  # waits for that run only
+        assert set(parallel.runs) == {"case b"}
+        with pytest.raises(RuntimeError, match="two configurations"):
+            parallel("case a", planned["case b"][0])  # still running in its worker
     assert set(parallel.runs) == set(planned)
+    failing = paper._Runner(0.05, progress=False)
+    with pytest.raises(KeyError, match="no such run"), failing.prefetching(planned, workers=2):
+        raise KeyError("no such run")
+    assert not failing._pending and not failing.runs
     serial, cached = paper._Runner(0.05, progress=False), paper._Runner(0.05, progress=False, cache_dir=tmp_path)
     with cached.prefetching(planned, workers=2):  # all in the cache folder: nothing to run
         pass

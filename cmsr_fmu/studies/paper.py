@@ -18,13 +18,15 @@ What is chosen here, not printed in the paper (see docs/paper_reproduction.md):
 from __future__ import annotations
 
 import contextlib
+import functools
 import hashlib
 import json
 import multiprocessing
 import sys
+import threading
 import time
 from collections.abc import Mapping, Sequence
-from concurrent.futures import ProcessPoolExecutor, as_completed
+from concurrent.futures import Future, ProcessPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -249,7 +251,7 @@ class _Run:
 
 
 def _simulate_job(cfg: ModelConfig, stop: float, tensions) -> tuple[SimulationResult, float]:
-    """One simulation of the study and its wall time, in a worker process (:meth:`_Runner.prefetch`)."""
+    """One simulation of the study and its wall time, in a worker process (:meth:`_Runner.prefetching`)."""
     t0 = time.perf_counter()
     result = simulate(cfg, stop, tensions=tensions)
     return result, time.perf_counter() - t0
@@ -258,7 +260,7 @@ def _simulate_job(cfg: ModelConfig, stop: float, tensions) -> tuple[SimulationRe
 class _Runner:
     """Runs each labelled simulation once; with ``cache_dir`` the results are also kept as CSV
     files named by a hash of (configuration, tensions, stop time), so an interrupted
-    ``reproduce`` resumes without re-running finished simulations.  :meth:`prefetch` runs a
+    ``reproduce`` resumes without re-running finished simulations.  :meth:`prefetching` runs a
     study's simulations in parallel processes; a label asked for later with another
     configuration than it ran with is an error, never a stale result."""
 
@@ -266,6 +268,9 @@ class _Runner:
         self.stop, self.progress, self.runs, self.total = stop, progress, {}, total
         self.cache = Path(cache_dir) if cache_dir is not None else None
         self._keys: dict[str, str] = {}  # label -> the key of the configuration it ran with
+        self._pending: dict[str, tuple[Future, str]] = {}  # label -> (its run in a worker, its key)
+        self._finished = 0  # runs done (progress messages)
+        self._lock = threading.Lock()
 
     def _key(self, cfg: ModelConfig, tensions) -> str:
         return json.dumps([config_mod.to_dict(cfg), None if tensions is None else np.asarray(tensions).tolist(),
@@ -278,25 +283,29 @@ class _Runner:
 
     def __call__(self, label: str, cfg: ModelConfig, tensions=None) -> SimulationResult:
         key = self._key(cfg, tensions)
+        if label in self._pending:  # running in a worker (:meth:`prefetching`): wait for it, only
+            self._collect(label)
         if label in self.runs:
             if self._keys[label] != key:
                 raise RuntimeError(f"paper study: the run {label!r} was asked for with two configurations")
             return self.runs[label].result
         if not self._load(label, key):
             if self.progress:
-                self._say(f"[paper {self._done() + 1}/{self.total}] {label}: simulating 0-{self.stop:g} s ...")
+                self._say(f"[paper {self._finished + 1}/{self.total}] {label}: simulating 0-{self.stop:g} s ...")
             t0 = time.perf_counter()
             res = simulate(cfg, self.stop, tensions=tensions)
             self._store(label, key, res, time.perf_counter() - t0)
+            self._announce(label, res, self.runs[label].wall)
         return self.runs[label].result
 
     @contextlib.contextmanager
     def prefetching(self, planned: Mapping[str, tuple[ModelConfig, object]], workers: int):
         """Run the ``planned`` simulations (label -> (configuration, tensions)) that are not done or
         cached yet in ``workers`` processes at once, in ``planned``'s order, while the body of the
-        ``with`` runs in this process; they are all stored when it ends (``workers <= 1``: nothing
-        here, each runs when it is asked for).  The results are the same as in this process, bit
-        for bit."""
+        ``with`` runs in this process.  A run the body asks for waits for that run only (the body
+        works on the results as they come); all are stored when the body ends; if it raises, the
+        runs not started are cancelled.  ``workers <= 1``: nothing here, each runs when it is asked
+        for.  The results are the same as in this process, bit for bit."""
         pending = {label: (cfg, tensions, self._key(cfg, tensions)) for label, (cfg, tensions) in planned.items()}
         pending = {label: job for label, job in pending.items()
                    if label not in self.runs and not self._load(label, job[2])}
@@ -309,12 +318,36 @@ class _Runner:
             self._say(f"[paper] {len(pending)} simulations of 0-{self.stop:g} s in {workers} processes ...")
         # spawn: a fresh interpreter per worker (no forked threads or locks of this process)
         with ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn")) as pool:
-            futures = {pool.submit(_simulate_job, cfg, self.stop, tensions): label
-                       for label, (cfg, tensions, _) in pending.items()}
-            yield
-            for future in as_completed(futures):
-                label = futures[future]
-                self._store(label, pending[label][2], *future.result())
+            for label, (cfg, tensions, key) in pending.items():
+                future = pool.submit(_simulate_job, cfg, self.stop, tensions)
+                future.add_done_callback(functools.partial(self._on_done, label))
+                self._pending[label] = (future, key)
+            try:
+                yield
+                for label in list(self._pending):
+                    self._collect(label)
+            finally:
+                for future, _ in self._pending.values():
+                    future.cancel()
+                self._pending.clear()
+
+    def _collect(self, label: str) -> None:
+        """Store the run of ``label`` from its worker, once it has finished."""
+        future, key = self._pending.pop(label)
+        self._store(label, key, *future.result())
+
+    def _on_done(self, label: str, future: Future) -> None:
+        """Progress message of a worker's run when it finishes (called in the pool's thread)."""
+        if future.cancelled() or future.exception() is not None:
+            return
+        self._announce(label, *future.result())
+
+    def _announce(self, label: str, res: SimulationResult, wall: float) -> None:
+        with self._lock:
+            self._finished += 1
+            if self.progress:
+                self._say(f"[paper {self._finished}/{self.total}] {label}: done in {wall:.0f} s wall, "
+                          f"edge amplitude {1e3 * edge_amplitude(res, self.stop):.2f} mm")
 
     def _load(self, label: str, key: str) -> bool:
         """Take the run from the cache folder, if it holds it."""
@@ -335,12 +368,6 @@ class _Runner:
             cached.parent.mkdir(parents=True, exist_ok=True)
             res.to_csv(cached)
             cached.with_suffix(".json").write_text(json.dumps({"label": label, "wall_s": wall}))
-        if self.progress:
-            self._say(f"[paper {self._done()}/{self.total}] {label}: done in {wall:.0f} s wall, "
-                      f"edge amplitude {1e3 * edge_amplitude(res, self.stop):.2f} mm")
-
-    def _done(self) -> int:
-        return sum(isinstance(r, _Run) for r in self.runs.values())
 
     @staticmethod
     def _say(text: str) -> None:
@@ -685,13 +712,15 @@ def reproduce(out_dir: str | Path, *, quick: bool = False, progress: bool = True
     1: one after the other in this process); the results do not depend on it."""
     with style():  # the figures' style is that of cmsr plot / snapshot
         study = _Study(out_dir, quick, progress, sweep_E, cache_dir)
+        # the linear analyses first, then each figure as soon as its runs are done (in the order in
+        # which the workers take them), here while the workers simulate the rest
         with study.prefetching(available_cores() if workers is None else workers):
-            study.table4()  # the linear analyses, here while the workers simulate
-        case_a = study.cases_a_and_b()
-        stiff = study.edge_vibration(case_a)
-        study.energies(case_a, stiff)
-        study.modulus_sweep()
-        study.tension_case(case_a)
-        study.excitation_scaling()
-        study.routing_radius_sweep(quick)
+            study.table4()
+            study.routing_radius_sweep(quick)
+            case_a = study.cases_a_and_b()
+            study.tension_case(case_a)
+            stiff = study.edge_vibration(case_a)
+            study.energies(case_a, stiff)
+            study.modulus_sweep()
+            study.excitation_scaling()
         return study.finish()
