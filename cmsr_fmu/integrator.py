@@ -92,9 +92,12 @@ class StepInfo:
     correction: float = 0.0
     constraint_residual: float = 0.0
     refactorizations: int = 0
-    # iterations the kept Newton matrix needed in the first step it served from the step's
-    # predictor: the reference of the re-form rule (GeneralizedAlpha); 0 while unknown (a matrix
-    # re-formed within a step starts closer to the solution: its next step sets it)
+    # the re-form rule's record of the kept Newton matrix (GeneralizedAlpha): the iterations of the
+    # first step it served from the step's predictor (0 while unknown: a matrix re-formed within a
+    # step starts closer to the solution, its next step sets it), and the steps it has served (this
+    # one included) with their iterations
+    matrix_first: int = 0
+    matrix_steps: int = 0
     matrix_iterations: int = 0
 
 
@@ -122,22 +125,31 @@ class GAParameters:
 class GeneralizedAlpha:
     """Generalized-α with modified Newton: the factorized iteration matrix is kept across
     iterations and steps and re-formed (at the current iterate) when the step size changes,
-    when an iteration contracts by less than ``contraction_limit``, or after a step that needed
-    more than ``refresh_margin`` iterations more than the matrix needed in its first step
-    (``StepInfo.matrix_iterations``), or more than ``refresh_after`` while that is not known; a
+    when an iteration contracts by less than ``contraction_limit``, after a step that needed more
+    iterations than the matrix has cost per step so far (its formation counted as
+    ``refresh_cost`` iterations), and after a step that needed more than ``refresh_margin``
+    iterations more than the matrix's first step (more than ``refresh_after`` while that is not
+    known); the record is ``StepInfo.matrix_first``, ``matrix_steps``, ``matrix_iterations``.  A
     step that fails is retried once with full Newton.
     The matrix is always a deterministic function of the recorded point ``jacobian_point``, so a
     restored state continues bitwise identically."""
 
-    # a factorization costs about as much as 40 compiled iterations (docs/solver.md): the matrix is
-    # kept (transported by the bodies' rotations, _solve) while iterations at least halve the
-    # correction, and re-formed once it has aged by this many iterations per step.  Relative to
-    # what the matrix needed when fresh, since that differs between models (4-5 on the paper case,
-    # about 9 on a beam at ρ∞ = 1, where any fixed threshold re-formed too often or too late)
+    # A new matrix (complex-step tangents, assembly, sparse LU) costs as much as 50-56 compiled
+    # iterations on the paper case, under 50 N and on the shared beam (measured, docs/solver.md).
+    # The kept matrix (transported by the bodies' rotations, _solve) is re-formed before a step
+    # when the last step needed more iterations than the matrix's average per step so far, its
+    # formation counted as refresh_cost: while a matrix's cost per step grows with its age,
+    # re-forming once a step costs more than that average keeps the average lowest (the
+    # replacement rule of renewal theory), whatever a fresh matrix needs on the model (4-5
+    # iterations on the paper case, 6-7 under 50 N, 9 on a beam at ρ∞ = 1).
+    refresh_cost = 55
+    # Guards: within a step when an iteration contracts by less than contraction_limit; before a
+    # step after one that needed refresh_margin iterations more than the matrix's first step, or
+    # refresh_after while that is not known (a matrix re-formed within a hard step starts near that
+    # step's solution: its next step sets it).  In hard dynamics (the sudden pull of
+    # tests/test_reliability_long.py) a matrix kept by the average alone aged into failing steps.
     contraction_limit = 0.5
-    refresh_margin = 4
-    # the limit while the matrix's first step is not known (it was re-formed within a hard step,
-    # near that step's solution): the last step's count, absolute
+    refresh_margin = 8
     refresh_after = 10
     # the constraints (unit quaternion norms, clamps in m) must also hold to this at the last
     # iterate: the position tolerance alone left norm errors of a few 1e-10 under modified Newton
@@ -213,8 +225,8 @@ class GeneralizedAlpha:
         if not np.any(load_jump):
             return state
         if not self._matrix_for_step(h):
-            self._factorize(state.q, state.v, state.dv, state.lam, h, u_new)
-            self.last_info = replace(self.last_info, matrix_iterations=0)  # a new matrix: its first step tells
+            self._factorize(state.q, state.v, state.dv, state.lam, h, u_new)  # a new matrix: a new record
+            self.last_info = replace(self.last_info, matrix_first=0, matrix_steps=0, matrix_iterations=0)
         bh2 = p.beta * h * h
         sol = self._solve(np.concatenate([bh2 * load_jump, np.zeros(2 * sys_.n_c)]), state.q)
         jump = (1.0 - p.alpha_m) / ((1.0 - p.alpha_f) * bh2) * sol[: sys_.n_q]
@@ -417,9 +429,11 @@ class GeneralizedAlpha:
         lam = state.lam.copy()
         mu = np.zeros(n_c)
         refactorizations = 0
-        fresh = self.last_info.matrix_iterations  # what the kept matrix needed in its first step (0: unknown)
+        info = self.last_info
+        fresh, steps, total = info.matrix_first, info.matrix_steps, info.matrix_iterations  # the kept matrix's record
         limit = fresh + self.refresh_margin if fresh else self.refresh_after
-        stale = not self._matrix_for_step(h) or self.last_info.iterations > limit
+        stale = (not self._matrix_for_step(h) or info.iterations > limit
+                 or info.iterations * steps > self.refresh_cost + total)
         # the constraints are checked at the new iterate rather than by one more iteration: with a
         # stale matrix they are off by (Φ_q - Φ_q,stale) Δq
         policy = (self.constraint_tolerance, self.contraction_limit, full_newton)
@@ -427,7 +441,7 @@ class GeneralizedAlpha:
         while True:
             if stale:
                 self._factorize(q, v, iteration.dv, lam, h, u)
-                refactorizations, fresh = refactorizations + 1, 0
+                refactorizations, fresh, steps, total = refactorizations + 1, 0, 0, 0
             # iterations in place until converged, failed, or the matrix must be re-formed
             status, iterations, norm, constraint_residual, previous = iteration.run(
                 q, v, lam, mu, first, self.max_iterations, previous, policy)
@@ -444,7 +458,8 @@ class GeneralizedAlpha:
         a1, dv = iteration.a1, iteration.dv
         if not fresh and first == 1:  # the first step the matrix served from its predictor
             fresh = iterations
-        self.last_info = StepInfo(iterations, norm, constraint_residual, refactorizations, fresh)
+        self.last_info = StepInfo(iterations, norm, constraint_residual, refactorizations, fresh, steps + 1,
+                                  total + iterations)
         v, momentum = self._project_momentum(state, q, v, u, h)
         return GAState(t=t1, q=q, v=v, dv=dv, a=a1, lam=lam, momentum=momentum)
 

@@ -244,8 +244,8 @@ class Simulation:
                        "flags": ("i8", (2,)),  # [momentum record present, Newton matrix point present]
                        "info": ("f8", (2,)),  # last step: correction, constraint residual
                        # last step: iterations, re-formed matrices; steps, split steps; the Newton matrix's
-                       # iterations in its first step (StepInfo.matrix_iterations)
-                       "counters": ("i8", (5,))})
+                       # record (StepInfo.matrix_first, matrix_steps, matrix_iterations)
+                       "counters": ("i8", (7,))})
         return layout
 
     def get_state(self) -> dict[str, np.ndarray]:
@@ -267,7 +267,8 @@ class Simulation:
                   "flags": np.array([s.momentum is not None, ga.jacobian_point is not None], dtype=np.int64),
                   "info": np.array([info.correction, info.constraint_residual]),
                   "counters": np.array([info.iterations, info.refactorizations, self.steps_taken, self.substeps,
-                                        info.matrix_iterations], dtype=np.int64)}
+                                        info.matrix_first, info.matrix_steps, info.matrix_iterations],
+                                       dtype=np.int64)}
         return {name: np.array(value) for name, value in record.items()}
 
     def state_problems(self, record: Mapping[str, np.ndarray]) -> list[str]:
@@ -324,11 +325,11 @@ class Simulation:
                              momentum=r["momentum"] if has_momentum else None)
         self.inputs = self._inputs_from(r["inputs"])
         self._state_inputs = self._inputs_from(r["state_inputs"])
-        iterations, refactorizations, self.steps_taken, self.substeps, matrix_iterations = (
-            int(x) for x in r["counters"])
+        iterations, refactorizations, self.steps_taken, self.substeps, *record = (int(x) for x in r["counters"])
         self.integrator.last_info = StepInfo(iterations=iterations, correction=float(r["info"][0]),
                                              constraint_residual=float(r["info"][1]), refactorizations=refactorizations,
-                                             matrix_iterations=matrix_iterations)
+                                             matrix_first=record[0], matrix_steps=record[1],
+                                             matrix_iterations=record[2])
         point = None
         if has_point:
             point = (r["jacobian.q"], r["jacobian.v"], r["jacobian.dv"], r["jacobian.lam"], float(r["jacobian.h"][0]),

@@ -112,47 +112,59 @@ def test_each_step_satisfies_the_scheme(system, rho_inf):
 
 def test_the_factorization_is_kept_and_re_formed_as_documented(free_base):
     # GeneralizedAlpha's docstring: the factorized matrix is kept across iterations and steps, and
-    # re-formed when the step size changes, after a step that needed more than refresh_margin
-    # iterations more than the matrix's first step (more than refresh_after while that is not
-    # known), and when an iteration contracts by less than contraction_limit
+    # re-formed when the step size changes, after a step that needed more iterations than the
+    # matrix's average per step so far (its formation counted as refresh_cost iterations), after a
+    # step that needed more than refresh_margin iterations more than the matrix's first step (more
+    # than refresh_after while that is not known), and when an iteration contracts by less than
+    # contraction_limit
     s = free_base
     ga = integrator(s)
     u = pulled(s)
     st = moving_state(s, ga, u)
+
+    def record():
+        return ga.last_info.matrix_first, ga.last_info.matrix_steps, ga.last_info.matrix_iterations
+
     assert ga.jacobian_point is None  # the initial state forms no Newton matrix
     st = ga.step(st, H, u)
     assert ga.last_info.refactorizations == 1 and ga.jacobian_point[4] == H
-    first = ga.last_info.iterations
-    assert ga.last_info.matrix_iterations == first  # formed before the step's first iteration
-    point = ga.jacobian_point
-    for _ in range(3):
+    point, first = ga.jacobian_point, ga.last_info.iterations
+    assert record() == (first, 1, first)  # formed before the step's first iteration
+    total = first
+    for k in range(3):
         st = ga.step(st, H, u)
+        total += ga.last_info.iterations
         assert ga.last_info.refactorizations == 0 and ga.jacobian_point is point
-        assert ga.last_info.matrix_iterations == first  # the matrix's reference is kept with it
-        assert ga.last_info.iterations <= first + ga.refresh_margin
+        assert record() == (first, k + 2, total)  # the record is kept with the matrix
     st = ga.step(st, 0.5 * H, u)  # a new step size: a new matrix at the first iterate
     assert ga.last_info.refactorizations >= 1 and ga.jacobian_point[4] == 0.5 * H
-    for iterations, expected in ((first + ga.refresh_margin, 0), (first + ga.refresh_margin + 1, 1)):
+
+    def next_step_re_forms(iterations, fresh, steps, total):
         ga.step(st, 0.5 * H, u)  # a matrix for this step size, formed at a nearby point
-        ga.last_info = StepInfo(iterations=iterations, matrix_iterations=first)  # as after a slow step
+        ga.last_info = StepInfo(iterations=iterations, matrix_first=fresh, matrix_steps=steps,
+                                matrix_iterations=total)  # as after a step with that record
         ga.step(st, 0.5 * H, u)
-        assert ga.last_info.refactorizations == expected, iterations
-        assert expected == 0 or ga.last_info.matrix_iterations == ga.last_info.iterations  # a new reference
-    for iterations, expected in ((ga.refresh_after, 0), (ga.refresh_after + 1, 1)):  # its first step not known
-        ga.last_info = StepInfo(iterations=iterations)
-        ga.step(st, 0.5 * H, u)
-        assert ga.last_info.refactorizations == expected, iterations
-        assert ga.last_info.matrix_iterations == ga.last_info.iterations  # now it is
+        re_formed = ga.last_info.refactorizations
+        assert record()[1] == (1 if re_formed else steps + 1)  # a new record, or the kept one
+        return re_formed
+
+    # the average: 10 steps of 65 iterations in all, (55 + 65) / 10 = 12 per step (the margin allows 16)
+    assert ga.refresh_cost == 55 and ga.refresh_margin == 8 and ga.refresh_after == 10
+    assert [next_step_re_forms(n, 8, 10, 65) for n in (12, 13)] == [0, 1]
+    # the margin over the first step, on a young matrix (its average still holds its formation)
+    assert [next_step_re_forms(n, 8, 1, 8) for n in (16, 17)] == [0, 1]
+    # the first step not known: the absolute limit
+    assert [next_step_re_forms(n, 0, 1, n) for n in (10, 11)] == [0, 1]
     # a matrix formed far from the iterate contracts slowly: it is re-formed within the step
     near = ga.jacobian_point
     ga.restore_jacobian((near[0], near[1], near[2], 1e6 * (near[3] + 1.0), near[4], near[5]))  # huge λ
     ga.last_info = StepInfo(iterations=1)
     ga.step(st, 0.5 * H, u)
     assert 1 <= ga.last_info.refactorizations < ga.last_info.iterations  # re-formed, not a full-Newton retry
-    assert ga.last_info.matrix_iterations == 0  # formed near the solution: the next step tells what it needs
+    assert record()[:2] == (0, 1)  # formed near the solution: the next step tells what it needs
     point = ga.jacobian_point
     ga.step(st, 0.5 * H, u)
-    assert ga.jacobian_point is point and ga.last_info.matrix_iterations == ga.last_info.iterations
+    assert ga.jacobian_point is point and record()[:2] == (ga.last_info.iterations, 2)
     assert np.abs(ga.jacobian_point[3]).max() < 1e-3 * np.abs(1e6 * (near[3] + 1.0)).max()
 
 

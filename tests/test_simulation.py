@@ -99,7 +99,7 @@ def test_output_plan_gives_every_output_group_its_own_values(model):
 def test_state_round_trip_is_bitwise(sim):
     sim.advance(0.05)
     saved, info = sim.get_state(), sim.last_step
-    assert info.matrix_iterations > 0  # the re-form rule's reference is part of the state
+    assert info.matrix_steps > 0 and info.matrix_iterations > 0  # the re-form rule's record is part of the state
     sim.advance(0.1)
     ref = sim.output_vector()
     sim.set_state(saved)
