@@ -318,14 +318,14 @@ class GeneralizedAlpha:
             if not _same_pattern(probe, S):  # another block structure: no shared pattern
                 return None
             self._structure = (S, probe.data != 0.0)
-        stray = (S.data != 0.0) & ~self._structure[1]
-        if stray.any():
+        stray = np.flatnonzero((S.data != 0.0) & ~self._structure[1])
+        if stray.size:
             # mathematically zero entries that round-off makes nonzero (1e-40 seen) are left out of the
             # factors; a real one (not expected at a generic point) joins the structure, in a new order
-            column_max = np.maximum.reduceat(np.abs(S.data), S.indptr[:-1])[_column_of(S.indptr)]
-            real = stray & (np.abs(S.data) > 1e-12 * column_max)
-            if real.any():
-                self._structure = (S, self._structure[1] | real)
+            real = stray[np.abs(S.data[stray]) > 1e-12 * _column_max(S, stray)]
+            if real.size:
+                self._structure = (S, self._structure[1].copy())
+                self._structure[1][real] = True
                 self._order = None
         return self._structure[1]
 
@@ -575,6 +575,13 @@ def _same_pattern(a: sp.csc_matrix, b: sp.csc_matrix) -> bool:
 def _column_of(indptr: np.ndarray) -> np.ndarray:
     """The column of every stored entry of a CSC matrix."""
     return np.repeat(np.arange(indptr.size - 1), np.diff(indptr))
+
+
+def _column_max(S: sp.csc_matrix, entries: np.ndarray) -> np.ndarray:
+    """``max |S_ij|`` over the column of each of the stored ``entries`` (indices into ``S.data``; a
+    handful: the round-off entries outside a structure)."""
+    columns = np.searchsorted(S.indptr, entries, side="right") - 1
+    return np.array([np.abs(S.data[S.indptr[c]:S.indptr[c + 1]]).max() for c in columns.tolist()])
 
 
 class SparseLU:

@@ -136,6 +136,19 @@ def test_the_integrator_factorizes_over_the_structure_of_its_system():
     assert np.array_equal(structure, probe.data != 0.0)
     assert structure.sum() < 0.9 * structure.size
     assert ga._lu._factors[0].size + ga._lu._factors[3].size < 2.0 * structure.sum()
+    # an entry outside the structure: round-off (1e-12 of its column's largest) is left out, a real
+    # value joins the structure, and the pivot order is asked for again
+    outside = np.flatnonzero(~structure)[:2]
+    for value, joins in ((1e-13, False), (1e-11, True)):
+        later = matrix.copy()
+        column = np.searchsorted(later.indptr, outside, side="right") - 1
+        later.data[outside] = value * np.array([np.abs(later[:, c].data).max() for c in column])
+        ga._structure, ga._order = (matrix, structure), ga._lu.order
+        marked = ga._structure_of(later, coefficients)
+        expected = structure.copy()
+        expected[outside] = joins
+        assert np.array_equal(marked, expected)
+        assert (marked is structure) == (not joins) and (ga._order is None) == joins
 
 
 def test_singular_and_non_finite_matrices_are_refused(kernels):

@@ -26,7 +26,7 @@ from numba import njit
 
 from ..components.backbone import GAUSS_POINTS, GAUSS_WEIGHTS, hermite_shape
 
-__all__ = ["backbone_elastic", "backbone_inertia", "backbone_strain_energy"]
+__all__ = ["backbone_elastic", "backbone_inertia", "backbone_inertia_velocity", "backbone_strain_energy"]
 
 # 4-point Gauss-Legendre on ξ ∈ [0, 1] and the Hermite derivatives there, (4 Gauss, 4 blocks);
 # frozen into the compiled code as constants
@@ -302,6 +302,24 @@ def _tangent_acceleration(q, v, dv, k):
 
 
 @njit(error_model="numpy", inline="always")
+def _velocity_term_derivative(q, v, w, k):
+    """``∂γ_t/∂v · w`` of the node at ``q[k:k+8]``: ``γ_t = 2 ε̇ F(a) ȧ + (1+eps) F(ȧ) ȧ`` is quadratic
+    in the velocity and ``F(x) y = F(y) x``, so it is ``2 (ε̇ F(a) w_a + w_eps F(a) ȧ + (1+eps) F(ȧ) w_a)``."""
+    a = (q[k + 3], q[k + 4], q[k + 5], q[k + 6])
+    da = (v[k + 3], v[k + 4], v[k + 5], v[k + 6])
+    wa = (w[k + 3], w[k + 4], w[k + 5], w[k + 6])
+    onep = 1.0 + q[k + 7]
+    fa_wa = _F_times(a, wa)
+    fa_da = _F_times(a, da)
+    fda_wa = _F_times(da, wa)
+    return (
+        2.0 * (v[k + 7] * fa_wa[0] + w[k + 7] * fa_da[0] + onep * fda_wa[0]),
+        2.0 * (v[k + 7] * fa_wa[1] + w[k + 7] * fa_da[1] + onep * fda_wa[1]),
+        2.0 * (v[k + 7] * fa_wa[2] + w[k + 7] * fa_da[2] + onep * fda_wa[2]),
+    )
+
+
+@njit(error_model="numpy", inline="always")
 def _mass_row(a, rl, sa, l, e0, e1, e2, e3):
     """Row ``a`` of ``m ë``: ``Σ_b (ρA l) s_a s_b ∫ H_a H_b dξ  ë_b`` (``s = [1, l, 1, l]``)."""
     return _comb4(
@@ -330,6 +348,19 @@ def _node_force(q, k, yr, yt, out):
     out[k + 7] = _dot(_axis_e1(a), yt)
 
 
+@njit(error_model="numpy", inline="always")
+def _add_mass_times(q, l, rho_a, e0, e1, e2, e3, out):
+    """``out = Bᵀ M_e ë`` for ``ë`` on the blocks ``[r_i, t_i, r_j, t_j]``: ``M_e = m ⊗ I3``,
+    ``m_ab = ρA l s_a s_b ∫ H_a H_b dξ``, ``s = [1, l, 1, l]``."""
+    rl = rho_a * l
+    y0 = _mass_row(0, rl, 1.0, l, e0, e1, e2, e3)
+    y1 = _mass_row(1, rl, l, l, e0, e1, e2, e3)
+    y2 = _mass_row(2, rl, 1.0, l, e0, e1, e2, e3)
+    y3 = _mass_row(3, rl, l, l, e0, e1, e2, e3)
+    _node_force(q, 0, y0, y1, out)
+    _node_force(q, 8, y2, y3, out)
+
+
 @njit(error_model="numpy")
 def backbone_inertia(q, v, dv, p, out):
     """``out = Bᵀ M_e (B q̈ + γ)``, the translational inertia force of the element (model.md §6;
@@ -340,11 +371,13 @@ def backbone_inertia(q, v, dv, p, out):
     e1 = _tangent_acceleration(q, v, dv, 0)
     e2 = (dv[8], dv[9], dv[10])
     e3 = _tangent_acceleration(q, v, dv, 8)
-    # M_e ë with M_e = m ⊗ I3, m_ab = ρA l s_a s_b ∫ H_a H_b dξ, s = [1, l, 1, l]
-    rl = rho_a * l
-    y0 = _mass_row(0, rl, 1.0, l, e0, e1, e2, e3)
-    y1 = _mass_row(1, rl, l, l, e0, e1, e2, e3)
-    y2 = _mass_row(2, rl, 1.0, l, e0, e1, e2, e3)
-    y3 = _mass_row(3, rl, l, l, e0, e1, e2, e3)
-    _node_force(q, 0, y0, y1, out)
-    _node_force(q, 8, y2, y3, out)
+    _add_mass_times(q, l, rho_a, e0, e1, e2, e3, out)
+
+
+@njit(error_model="numpy")
+def backbone_inertia_velocity(q, v, w, p, out):
+    """``out = ∂(Bᵀ M_e (B q̈ + γ))/∂v · w = Bᵀ M_e ∂γ/∂v · w``, the velocity tangent of
+    :func:`backbone_inertia` along ``w``, in real arithmetic (exact: ``γ`` is quadratic in ``v``)."""
+    zero = (0.0, 0.0, 0.0)
+    _add_mass_times(q, p[0], p[1], zero, _velocity_term_derivative(q, v, w, 0), zero,
+                    _velocity_term_derivative(q, v, w, 8), out)

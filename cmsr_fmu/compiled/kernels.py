@@ -23,7 +23,14 @@ from numba import njit
 from ..components.backbone import GAUSS_POINTS, GAUSS_WEIGHTS, hermite_shape
 from ..derivatives import STEP
 from . import BACKBONE_ELASTIC, BACKBONE_INERTIA, BASE, CABLES, FIXED_POSE, NODE_BODIES, ROOT_CLAMP, UNIT_NORM
-from .backbone_kernels import _axis_e1, _F_times, _mass_row, backbone_elastic, backbone_inertia
+from .backbone_kernels import (
+    _axis_e1,
+    _F_times,
+    _mass_row,
+    backbone_elastic,
+    backbone_inertia,
+    backbone_inertia_velocity,
+)
 
 _INT0 = np.ascontiguousarray(GAUSS_WEIGHTS @ hermite_shape(GAUSS_POINTS, 0))  # ∫ H_a dξ
 
@@ -101,6 +108,18 @@ def node_bodies(q, v, dv, p, out):
         out[3 + i] = 0.0
     _add_GT_times(a, p[1] * dw[0], p[2] * dw[1], p[3] * dw[2], 4.0, out, 3)
     _add_GT_times(da, p[1] * w[0], p[2] * w[1], p[3] * w[2], 8.0, out, 3)
+
+
+@njit(error_model="numpy")
+def node_bodies_velocity(q, v, w, p, out):
+    """``∂f/∂v · w`` of :func:`node_bodies`, in real arithmetic (exact): its velocity term
+    ``8 G(ȧ)ᵀ J G(a) ȧ`` is quadratic in ``ȧ``, so it is ``8 G(w_a)ᵀ J G(a) ȧ + 8 G(ȧ)ᵀ J G(a) w_a``."""
+    w_body = _G_times(q[3:7], v, 3)  # body angular velocity / 2
+    dw_body = _G_times(q[3:7], w, 3)  # its derivative along w
+    for i in range(7):
+        out[i] = 0.0
+    _add_GT_times(w[3:7], p[1] * w_body[0], p[2] * w_body[1], p[3] * w_body[2], 8.0, out, 3)
+    _add_GT_times(v[3:7], p[1] * dw_body[0], p[2] * dw_body[1], p[3] * dw_body[2], 8.0, out, 3)
 
 
 @njit(error_model="numpy", inline="always")
@@ -325,19 +344,23 @@ def add_group_residual(kind, q, v, dv, dofs, params, r):
 
 
 @njit(error_model="numpy")
-def _mass_matrix(kind, q, p, out):
-    """``out = ∂f/∂dv = M(q)`` (n, n) of a body item (NODE_BODIES, BACKBONE_INERTIA).  Its force is
-    ``M(q) dv`` plus velocity terms that vanish with the velocity, so column ``j`` is the force at
-    ``v = 0``, ``dv = e_j`` (as ``arm_energies`` uses it): exact like the complex step, in real
-    arithmetic."""
+def _body_jacobian(kind, argument, q, v, p, out):
+    """``out = ∂f/∂dv = M(q)`` (``argument`` 2) or ``∂f/∂v`` (1), (n, n), of a body item (NODE_BODIES,
+    BACKBONE_INERTIA), exact like the complex step, in real arithmetic: its force is ``M(q) dv`` plus
+    velocity terms quadratic in ``v``, so column ``j`` of ``M`` is the force at ``v = 0``, ``dv = e_j``
+    (as ``arm_energies`` uses it), and that of ``∂f/∂v`` the velocity terms' derivative along ``e_j``."""
     n = q.size
     zero, unit, column = np.zeros(n), np.zeros(n), np.empty(n)
     for j in range(n):
         unit[j] = 1.0
-        if kind == NODE_BODIES:
+        if argument == 2 and kind == NODE_BODIES:
             node_bodies(q, zero, unit, p, column)
-        else:
+        elif argument == 2:
             backbone_inertia(q, zero, unit, p, column)
+        elif kind == NODE_BODIES:
+            node_bodies_velocity(q, v, unit, p, column)
+        else:
+            backbone_inertia_velocity(q, v, unit, p, column)
         unit[j] = 0.0
         for i in range(n):
             out[i, j] = column[i]
@@ -346,19 +369,19 @@ def _mass_matrix(kind, q, p, out):
 @njit(cache=True, error_model="numpy")
 def group_jacobians(kind, q, v, dv, dofs, params, which, out):
     """``out[w, e] = ∂f_e/∂(argument which[w])`` (0: q, 1: v, 2: dv), ``(len(which), N, n, n)``,
-    exact: by complex step, the mass matrix of body items by :func:`_mass_matrix`."""
+    exact: by complex step, those along v and dv of body items by :func:`_body_jacobian`."""
     n = dofs.shape[1]
     args = np.empty((3, n), dtype=np.complex128)
     res = np.empty(n, dtype=np.complex128)
-    ql = np.empty(n)
+    ql, vl = np.empty(n), np.empty(n)
     for e in range(dofs.shape[0]):
         for i in range(n):
             k = dofs[e, i]
             args[0, i], args[1, i], args[2, i] = q[k], v[k], dv[k]
-            ql[i] = q[k]
+            ql[i], vl[i] = q[k], v[k]
         for w in range(which.size):
-            if which[w] == 2 and (kind == NODE_BODIES or kind == BACKBONE_INERTIA):
-                _mass_matrix(kind, ql, params[e], out[w, e])
+            if which[w] > 0 and (kind == NODE_BODIES or kind == BACKBONE_INERTIA):
+                _body_jacobian(kind, which[w], ql, vl, params[e], out[w, e])
                 continue
             row = args[which[w]]
             for j in range(n):
