@@ -200,6 +200,24 @@ def test_cli_sweep_help_has_examples(capsys):
     assert "examples:" in capsys.readouterr().out
 
 
+def test_workers_zero_means_one_per_available_core(monkeypatch):
+    """``--workers 0``: one worker per core this process may run on (its CPU affinity, as in a
+    container or under taskset), not per core of the machine."""
+    asked = []
+
+    def run_local(tasks, workers):  # stands in for the pool: records its size, runs nothing
+        asked.append(workers)
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(sw, "available_cores", lambda: 3)
+    monkeypatch.setattr(sw, "_run_local", run_local)
+    for workers in (0, 2):
+        with pytest.raises(KeyboardInterrupt):
+            sw.sweep(CANTILEVER, points=POINTS, metrics=METRICS, stop_time=1.0, workers=workers, progress=False,
+                     overrides=FAST)
+    assert asked == [3, 2]
+
+
 # ----- the FMU backend ------------------------------------------------------------------------
 def test_fmu_backend_gives_the_api_results(tmp_path):
     """``--fmu``: each point through CMSR.fmu (FMPy, the varied values as parameter start

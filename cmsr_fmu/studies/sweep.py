@@ -44,6 +44,7 @@ import numpy as np
 
 from cmsr_fmu import config as config_mod
 from cmsr_fmu.config import ModelConfig
+from cmsr_fmu.host import available_cores
 
 __all__ = ["sweep", "run_point", "evaluate", "simulate", "time_metrics", "beat_period", "envelope", "grid",
            "parse_vary", "read_points", "read_results", "sweep_keys", "METRICS", "DEFAULT_METRICS", "SweepError"]
@@ -656,7 +657,7 @@ def sweep(config: str | Path | ModelConfig | Mapping | None = None, vary: Mappin
     if not (stop > 0 and dt > 0 and dt <= stop):
         raise SweepError(f"stop time {stop!r} and output interval {dt!r} must be > 0 (interval <= stop time)")
     if scheduler is None:
-        workers = (os.cpu_count() or 1) if not workers else int(workers)
+        workers = available_cores() if not workers else int(workers)  # the cores this process may use
         if workers < 1:
             raise SweepError(f"--workers {workers}: must be >= 1")
     fmu_model = None
