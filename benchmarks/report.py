@@ -176,12 +176,14 @@ def render(results: Path) -> str:
                 "and constraint groups (cmsr_fmu/compiled/iteration.py): per iteration the residual, the "
                 "constraints and their Jacobian, the right-hand side, the triangular solves, the update and "
                 "the stop rule, until the step converges or the matrix must be re-formed.  A new Newton matrix "
-                "takes the complex-step tangents inside the compiled group loops, their assembly from local "
+                "takes the exact tangents inside the compiled group loops (complex step; the body items' "
+                "rate tangents in closed form), their assembly from local "
                 "blocks into a cached sparsity pattern, and a compiled sparse LU in a pivot order kept from "
                 "an earlier SuperLU factorization (cmsr_fmu/compiled/sparse_lu.py; SuperLU orders anew only "
                 "when a pivot fails the threshold test); it is kept, transported to every iterate by the "
-                "bodies' rotations, and re-formed only when the iterations slow down (docs/solver.md, "
-                "modified Newton).  The momentum projection is one compiled call.  Left: fewer iterations "
+                "bodies' rotations, and re-formed when a step costs more iterations than the matrix's average "
+                "so far, its formation counted as the 55 iterations it costs, or when the iterations slow "
+                "down (docs/solver.md, modified Newton).  The momentum projection is one compiled call.  Left: fewer iterations "
                 "per step (they need a cheaper fresh matrix: analytic tangents), and the Python around the "
                 "compiled calls and of the momentum projection.", ""]
 
