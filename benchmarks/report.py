@@ -183,8 +183,9 @@ def render(results: Path) -> str:
                 "when a pivot fails the threshold test); it is kept, transported to every iterate by the "
                 "bodies' rotations, and re-formed when a step costs more iterations than the matrix's average "
                 "so far, its formation counted as the 55 iterations it costs, or when the iterations slow "
-                "down (docs/solver.md, modified Newton).  The momentum projection is one compiled call.  Left: fewer iterations "
-                "per step (they need a cheaper fresh matrix: analytic tangents), and the Python around the "
+                "down (docs/solver.md, modified Newton).  The momentum projection is one compiled call.  "
+                "Left: fewer iterations per step (they need a cheaper fresh matrix: analytic tangents), and "
+                "the Python around the "
                 "compiled calls and of the momentum projection.", ""]
 
     # --- targets

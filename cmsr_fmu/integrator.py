@@ -127,10 +127,11 @@ class GeneralizedAlpha:
     iterations and steps and re-formed (at the current iterate) when the step size changes,
     when an iteration contracts by less than ``contraction_limit``, after a step that needed more
     iterations than the matrix has cost per step so far (its formation counted as
-    ``refresh_cost`` iterations), and after a step that needed more than ``refresh_margin``
-    iterations more than the matrix's first step (more than ``refresh_after`` while that is not
-    known); the record is ``StepInfo.matrix_first``, ``matrix_steps``, ``matrix_iterations``.  A
-    step that fails is retried once with full Newton.
+    ``refresh_cost`` iterations) and more than ``refresh_noise`` over its first step, and after a
+    step that needed more than ``refresh_margin`` iterations more than the matrix's first step
+    (more than ``refresh_after`` while that is not known); the record is
+    ``StepInfo.matrix_first``, ``matrix_steps``, ``matrix_iterations``.  A step that fails is
+    retried once with full Newton.
     The matrix is always a deterministic function of the recorded point ``jacobian_point``, so a
     restored state continues bitwise identically."""
 
@@ -141,8 +142,12 @@ class GeneralizedAlpha:
     # formation counted as refresh_cost: while a matrix's cost per step grows with its age,
     # re-forming once a step costs more than that average keeps the average lowest (the
     # replacement rule of renewal theory), whatever a fresh matrix needs on the model (4-5
-    # iterations on the paper case, 6-7 under 50 N, 9 on a beam at ρ∞ = 1).
+    # iterations on the paper case, 6-7 under 50 N, 9 on a beam at ρ∞ = 1).  A step counts as a
+    # sign of age only with more than refresh_noise iterations over the matrix's first step: the
+    # counts also vary by one without ageing (at rest 1-2 per step, where the average alone
+    # re-formed 8x as often).
     refresh_cost = 55
+    refresh_noise = 1
     # Guards: within a step when an iteration contracts by less than contraction_limit; before a
     # step after one that needed refresh_margin iterations more than the matrix's first step, or
     # refresh_after while that is not known (a matrix re-formed within a hard step starts near that
@@ -432,8 +437,8 @@ class GeneralizedAlpha:
         info = self.last_info
         fresh, steps, total = info.matrix_first, info.matrix_steps, info.matrix_iterations  # the kept matrix's record
         limit = fresh + self.refresh_margin if fresh else self.refresh_after
-        stale = (not self._matrix_for_step(h) or info.iterations > limit
-                 or info.iterations * steps > self.refresh_cost + total)
+        aged = info.iterations > fresh + self.refresh_noise and info.iterations * steps > self.refresh_cost + total
+        stale = not self._matrix_for_step(h) or info.iterations > limit or aged
         # the constraints are checked at the new iterate rather than by one more iteration: with a
         # stale matrix they are off by (Φ_q - Φ_q,stale) Δq
         policy = (self.constraint_tolerance, self.contraction_limit, full_newton)

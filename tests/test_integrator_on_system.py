@@ -113,7 +113,8 @@ def test_each_step_satisfies_the_scheme(system, rho_inf):
 def test_the_factorization_is_kept_and_re_formed_as_documented(free_base):
     # GeneralizedAlpha's docstring: the factorized matrix is kept across iterations and steps, and
     # re-formed when the step size changes, after a step that needed more iterations than the
-    # matrix's average per step so far (its formation counted as refresh_cost iterations), after a
+    # matrix's average per step so far (its formation counted as refresh_cost iterations) and more
+    # than refresh_noise over its first step, after a
     # step that needed more than refresh_margin iterations more than the matrix's first step (more
     # than refresh_after while that is not known), and when an iteration contracts by less than
     # contraction_limit
@@ -149,8 +150,11 @@ def test_the_factorization_is_kept_and_re_formed_as_documented(free_base):
         return re_formed
 
     # the average: 10 steps of 65 iterations in all, (55 + 65) / 10 = 12 per step (the margin allows 16)
-    assert ga.refresh_cost == 55 and ga.refresh_margin == 8 and ga.refresh_after == 10
+    assert ga.refresh_cost == 55 and ga.refresh_margin == 8 and ga.refresh_after == 10 and ga.refresh_noise == 1
     assert [next_step_re_forms(n, 8, 10, 65) for n in (12, 13)] == [0, 1]
+    # above the average of an old matrix (100 steps, (55 + 150) / 100 = 2.05) but only one more
+    # than its first step: noise, not age
+    assert [next_step_re_forms(n, 2, 100, 150) for n in (3, 4)] == [0, 1]
     # the margin over the first step, on a young matrix (its average still holds its formation)
     assert [next_step_re_forms(n, 8, 1, 8) for n in (16, 17)] == [0, 1]
     # the first step not known: the absolute limit
