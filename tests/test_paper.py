@@ -167,7 +167,7 @@ def test_regression_pin_first_arm_frequency_under_50N(cfg):
     assert f1 == pytest.approx(0.1006, abs=5e-4)  # our model: 0.1006 Hz; the paper prints 0.11
 
 
-def test_runs_in_worker_processes_equal_runs_in_this_process(tmp_path):
+def test_runs_in_worker_processes_equal_runs_in_this_process(tmp_path, capsys):
     """``reproduce`` runs its simulations in parallel processes while the ``with`` body works on
     them as they come (a run asked for is waited for, the rest are stored when the body ends): the
     same results bit for bit as in this process, kept in and read back from the cache folder; a
@@ -197,3 +197,10 @@ def test_runs_in_worker_processes_equal_runs_in_this_process(tmp_path):
             np.testing.assert_array_equal(runner(label, c, tensions).values, reference.values)
     with pytest.raises(RuntimeError, match="two configurations"):
         parallel("case a", planned["case b"][0])
+    # the progress count includes the runs taken from the cache folder
+    resumed = paper._Runner(0.05, progress=True, cache_dir=tmp_path, total=2)
+    resumed._cache_file(resumed._key(*planned["case b"])).unlink()
+    resumed("case a", *planned["case a"])
+    capsys.readouterr()
+    resumed("case b", *planned["case b"])
+    assert "[paper 2/2] case b: simulating" in capsys.readouterr().err

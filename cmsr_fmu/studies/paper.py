@@ -269,7 +269,7 @@ class _Runner:
         self.cache = Path(cache_dir) if cache_dir is not None else None
         self._keys: dict[str, str] = {}  # label -> the key of the configuration it ran with
         self._pending: dict[str, tuple[Future, str]] = {}  # label -> (its run in a worker, its key)
-        self._finished = 0  # runs done (progress messages)
+        self._finished = 0  # runs done, cached ones included (progress messages)
         self._lock = threading.Lock()
 
     def _key(self, cfg: ModelConfig, tensions) -> str:
@@ -359,6 +359,8 @@ class _Runner:
         res = SimulationResult(names, data["time"], np.column_stack([data[n] for n in names]))
         wall = float(json.loads(cached.with_suffix(".json").read_text())["wall_s"])
         self.runs[label], self._keys[label] = _Run(label, res, wall), key
+        with self._lock:
+            self._finished += 1  # a run done before: the progress count includes it
         return True
 
     def _store(self, label: str, key: str, res: SimulationResult, wall: float) -> None:
@@ -712,8 +714,8 @@ def reproduce(out_dir: str | Path, *, quick: bool = False, progress: bool = True
     1: one after the other in this process); the results do not depend on it."""
     with style():  # the figures' style is that of cmsr plot / snapshot
         study = _Study(out_dir, quick, progress, sweep_E, cache_dir)
-        # the linear analyses first, then each figure as soon as its runs are done (in the order in
-        # which the workers take them), here while the workers simulate the rest
+        # the linear analyses first, then each figure as soon as its runs are done (roughly in the
+        # order in which they finish), here while the workers simulate the rest
         with study.prefetching(available_cores() if workers is None else workers):
             study.table4()
             study.routing_radius_sweep(quick)
