@@ -259,17 +259,18 @@ class GeneralizedAlpha:
         sys_, par = self.system, self.par
         if state.momentum is None:
             return v, None
-        p, p_a, rate = state.momentum
         rate1 = sys_.external_momentum_rate(q, u)
+        compiled_step = getattr(sys_, "momentum_step", None)
+        projected = None if compiled_step is None else compiled_step(q, v, state.momentum, rate1,
+                                                                     (par.alpha_m, par.alpha_f, par.gamma, h))
+        if projected is not None:
+            return projected
+        p, p_a, rate = state.momentum
         p_a1 = ((1.0 - par.alpha_f) * rate1 + par.alpha_f * rate - par.alpha_m * p_a) / (1.0 - par.alpha_m)
         p1 = p + h * ((1.0 - par.gamma) * p_a + par.gamma * p_a1)
-        projected = getattr(sys_, "velocity_with_momentum", None)
-        projected = None if projected is None else projected(q, v, p1)  # compiled, or None
-        if projected is None:
-            basis = sys_.rigid_velocity_basis(q)
-            moments = sys_.momentum_vector(q, np.vstack([basis.T, v]))  # of the six fields and of v, one call
-            projected = v + basis @ np.linalg.solve(moments[:6].T, p1 - moments[6])
-        return projected, np.array([p1, p_a1, rate1])
+        basis = sys_.rigid_velocity_basis(q)
+        moments = sys_.momentum_vector(q, np.vstack([basis.T, v]))  # of the six fields and of v, one call
+        return v + basis @ np.linalg.solve(moments[:6].T, p1 - moments[6]), np.array([p1, p_a1, rate1])
 
     # ----- iteration matrix -----
     def _factorize(self, q, v, dv, lam, h, u, order: PivotOrder | None = None) -> None:

@@ -792,14 +792,18 @@ class CMSRSystem:
         basis[quats, 3:] = 0.5 * np.swapaxes(E_matrix(q[quats]), -1, -2)
         return basis
 
-    def velocity_with_momentum(self, q, v, target) -> np.ndarray | None:
-        """The integrator's momentum projection ``v + R Λ⁻¹ (target - Rᵀ M v)`` in one compiled call
-        (integrator protocol, optional); None on the reference path (the integrator then forms it
-        from :meth:`rigid_velocity_basis` and :meth:`momentum_vector`)."""
+    def momentum_step(self, q, v, momentum, rate1, coefficients) -> tuple[np.ndarray, np.ndarray] | None:
+        """The integrator's momentum projection of one step in one compiled call (integrator
+        protocol, optional): the target's recurrences from ``momentum = [p, p_a, F]`` with the new
+        external rate ``rate1`` and ``coefficients = (α_m, α_f, γ, h)``, then ``v + R Λ⁻¹ (p+ - Rᵀ M v)``;
+        returns the projected ``v`` and ``[p+, p_a+, F+]``.  None on the reference path (the
+        integrator then forms both from :meth:`rigid_velocity_basis` and :meth:`momentum_vector`)."""
         if (model := self._static_model()) is None or self.cfg.base.fixed:
             return None
-        return model.kernels.velocity_with_momentum(model.force, *self.body_frames,
-                                                    *(np.ascontiguousarray(x, dtype=float) for x in (q, v, target)))
+        momentum_new = np.empty((3, 6))
+        projected = model.kernels.momentum_step(model.force, *self.body_frames, *(
+            np.ascontiguousarray(x, dtype=float) for x in (q, v, momentum, rate1)), *coefficients, momentum_new)
+        return projected, momentum_new
 
     def external_momentum_rate(self, q, u: Inputs) -> np.ndarray:
         """``[dL/dt, dH/dt]`` (6,) of the base force and torque (body frame, at the centroid)."""

@@ -28,7 +28,7 @@ pytest.importorskip("numba")
 
 from cmsr_fmu import compiled, config  # noqa: E402
 from cmsr_fmu.host import available_cores  # noqa: E402
-from cmsr_fmu.integrator import GeneralizedAlpha, SparseLU, _CompiledIteration, _NumpyIteration  # noqa: E402
+from cmsr_fmu.integrator import GAState, GeneralizedAlpha, SparseLU, _CompiledIteration, _NumpyIteration  # noqa: E402
 from cmsr_fmu.simulation import Simulation  # noqa: E402
 from cmsr_fmu.system import CMSRSystem, _kernel_jacobians, _spread  # noqa: E402
 
@@ -186,26 +186,31 @@ def test_momentum_and_constraint_products_match_reference(system):
 
 
 def test_momentum_projection_matches_reference(system):
-    """The compiled projection onto a momentum (system.velocity_with_momentum) against the
-    integrator's reference formula ``v + R Λ⁻¹ (p - Rᵀ M v)``; the result has that momentum."""
+    """The compiled momentum step (system.momentum_step: the target's generalized-α recurrences and
+    the projection ``v + R Λ⁻¹ (p+ - Rᵀ M v)``) against the integrator's reference path, at
+    ``rho_inf = 0.8`` (``α_m != α_f``) under a base force and torque; the result has the target."""
     s = system
-    q, v, *_ = random_state(s, 12)
-    if s.cfg.base.fixed:
-        assert s.velocity_with_momentum(q, v, np.zeros(6)) is None  # no projection for a fixed base
+    q, v, dv, *_ = random_state(s, 12)
+    rng = np.random.default_rng(13)
+    coefficients = (0.4, 0.5, 0.6, 0.005)
+    if s.cfg.base.fixed:  # no projection for a fixed base
+        assert s.momentum_step(q, v, np.zeros((3, 6)), np.zeros(6), coefficients) is None
         return
-    target = s.momentum_vector(q, v) + np.random.default_rng(13).standard_normal(6)
-    fast = s.velocity_with_momentum(q, v, target)
+    integrator = GeneralizedAlpha(s, rho_inf=0.8, tolerance=1e-13, max_iterations=25)
+    state = GAState(t=0.0, q=q, v=v, dv=dv, a=dv, lam=np.zeros(s.n_c),
+                    momentum=np.vstack([s.momentum_vector(q, v), rng.standard_normal((2, 6))]))
+    pushed = s.make_inputs(base_force=rng.standard_normal(3), base_torque=rng.standard_normal(3))
+    fast_v, fast_momentum = integrator._project_momentum(state, q, v, pushed, 0.005)
     kern, s.kernels = s.kernels, None
     try:
-        assert s.velocity_with_momentum(q, v, target) is None
-        basis = s.rigid_velocity_basis(q)
-        moments = s.momentum_vector(q, np.vstack([basis.T, v]))
-        reference = v + basis @ np.linalg.solve(moments[:6].T, target - moments[6])
-        reached = s.momentum_vector(q, fast)
+        assert s.momentum_step(q, v, state.momentum, np.zeros(6), coefficients) is None
+        reference_v, reference_momentum = integrator._project_momentum(state, q, v, pushed, 0.005)
+        reached = s.momentum_vector(q, fast_v)
     finally:
         s.kernels = kern
-    assert_close(fast, reference, "projected velocity")
-    assert_close(reached, target, "momentum of the projected velocity")
+    assert_close(fast_momentum, reference_momentum, "momentum record [p+, p_a+, F+]")
+    assert_close(fast_v, reference_v, "projected velocity")
+    assert_close(reached, fast_momentum[0], "momentum of the projected velocity")
 
 
 def test_simulation_same_both_ways(monkeypatch):

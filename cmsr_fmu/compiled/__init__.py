@@ -275,13 +275,14 @@ def _warm_up(module: ModuleType, iteration: ModuleType) -> bool:
     iteration.lu_numeric(column, first, np.zeros(1, dtype=np.int64), one, *patterns, 0.1, np.zeros(1), np.zeros(1),
                          np.zeros(1))
     iteration.rigid_velocity_basis(dofs[:, :3], dofs[:, 3:7], q, np.zeros((16, 6)))
-    iteration.velocity_with_momentum(force, dofs[:, :3], dofs[:, 3:7], q, q, np.ones(6))  # (no momentum: NaN)
+    iteration.momentum_step(force, dofs[:, :3], dofs[:, 3:7], q, q, np.ones((3, 6)), np.ones(6), 0.4, 0.5, 0.6, 0.005,
+                            np.empty((3, 6)))  # (no momentum: NaN)
     drivers = (module.add_group_momentum, module.add_cable_lengths, module.floating_body_energies,
                module.add_block_product, module.add_group_residual, module.group_constraints,
                iteration.constraint_terms, iteration.newton_iterations, iteration.predictor,
                iteration.accelerations,
                iteration.momentum,
-               iteration.rigid_velocity_basis, iteration.velocity_with_momentum, iteration.lu_solve,
+               iteration.rigid_velocity_basis, iteration.momentum_step, iteration.lu_solve,
                iteration.lu_symbolic, iteration.lu_numeric,
                iteration.arm_energies)
     return any(sum(d.stats.cache_misses.values()) for d in drivers)

@@ -352,11 +352,23 @@ def rigid_velocity_basis(points, quats, q, basis):
 
 
 @njit(cache=True, error_model="numpy")
-def velocity_with_momentum(force, points, quats, q, v, target):
-    """``v + R Λ⁻¹ (target - Rᵀ M v)``, ``Λ = Rᵀ M R`` (integrator._project_momentum): the
-    smallest change of ``v`` in the mass metric that gives it the momentum ``target`` (6,), with
-    ``R`` the rigid-motion fields of :func:`rigid_velocity_basis` and the momenta of :func:`momentum`.
-    ``Λ``, the locked inertia of the whole system, is symmetric positive definite: Cholesky."""
+def momentum_step(force, points, quats, q, v, momentum_old, rate1, alpha_m, alpha_f, gamma, h, momentum_new):
+    """The momentum projection of one step (integrator._project_momentum) in one call.
+
+    The target momentum by the generalized-α recurrences from ``momentum_old = [p, p_a, F]``
+    (3, 6) with the new external rate ``F+ = rate1``: ``(1-α_m) p_a+ + α_m p_a = (1-α_f) F+ + α_f F``,
+    ``p+ = p + h (1-γ) p_a + h γ p_a+``; ``momentum_new`` gets ``[p+, p_a+, F+]``.  Returns
+    ``v + R Λ⁻¹ (p+ - Rᵀ M v)``, ``Λ = Rᵀ M R``: the smallest change of ``v`` in the mass metric
+    with the momentum ``p+``, with ``R`` the rigid-motion fields of :func:`rigid_velocity_basis` and
+    the momenta of :func:`momentum`.  ``Λ``, the locked inertia of the whole system, is symmetric
+    positive definite: Cholesky."""
+    for i in range(6):
+        p_a1 = ((1.0 - alpha_f) * rate1[i] + alpha_f * momentum_old[2, i] - alpha_m * momentum_old[1, i]) \
+            / (1.0 - alpha_m)
+        momentum_new[0, i] = momentum_old[0, i] + h * ((1.0 - gamma) * momentum_old[1, i] + gamma * p_a1)
+        momentum_new[1, i] = p_a1
+        momentum_new[2, i] = rate1[i]
+    target = momentum_new[0]
     n_q = q.size
     basis = np.empty((n_q, 6))
     rigid_velocity_basis(points, quats, q, basis)
