@@ -183,10 +183,9 @@ def render(results: Path) -> str:
                 "when a pivot fails the threshold test); it is kept, transported to every iterate by the "
                 "bodies' rotations, and re-formed when a step costs more iterations than the matrix's average "
                 "so far, its formation counted as the 55 iterations it costs, or when the iterations slow "
-                "down (docs/solver.md, modified Newton).  The momentum projection is one compiled call.  "
-                "Left: fewer iterations per step (they need a cheaper fresh matrix: analytic tangents), and "
-                "the Python around the "
-                "compiled calls and of the momentum projection.", ""]
+                "down (docs/solver.md, modified Newton).  The momentum projection, the target momentum's "
+                "recurrences with it, is one compiled call.  Left: fewer iterations per step (they need a "
+                "cheaper fresh matrix: analytic tangents), and the Python around the compiled calls.", ""]
 
     # --- targets
     ratio4 = next((r["ratio"] for r in sc if r["k"] == 4), float("nan"))
@@ -240,6 +239,11 @@ def render(results: Path) -> str:
             f"({api['iterations_per_step']:.2f} Newton iterations per step), i.e. "
             f"{fmu['ms_per_internal_step_api'] / budget_ms:.0f}x over budget (previous section for where it goes).",
             ""]
+    if "Exudyn" in by:
+        out += ["The absolute targets (real-time factor, wall and start times) depend on the machine, the ratios to "
+                "the peers and the element scaling much less: Exudyn's wall time for the shared beam in the same run, "
+                f"{by['Exudyn']['wall_median']:.2f} s, says how fast this machine was when comparing with other "
+                "results.", ""]
     return "\n".join(out)
 
 
