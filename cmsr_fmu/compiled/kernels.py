@@ -240,7 +240,7 @@ def floating_body_energies(q, v, Mb, base_mass, base_inertia, modal_stiffness):
     return own, total - own, elastic
 
 
-@njit(error_model="numpy")
+@njit(error_model="numpy", inline="always")  # inlined: a call per item cost ~0.1 µs
 def _force(kind, q, v, dv, p, out):
     if kind == BASE:
         base(q, v, dv, p, out)
@@ -316,7 +316,7 @@ def fixed_pose(q, p, phi, jac):
         jac[i, i] = 1.0
 
 
-@njit(error_model="numpy")
+@njit(error_model="numpy", inline="always")  # inlined: a call per item cost ~0.1 µs
 def _constraint(kind, q, p, phi, jac):
     if kind == UNIT_NORM:
         unit_norm(q, p, phi, jac)
