@@ -772,12 +772,11 @@ class _CompiledIteration:
         self.state, self.h = state, h
         self.coefficients = (p.alpha_m, p.alpha_f, p.gamma, h, p.beta * h * h, p.gamma / (p.beta * h))
         n_q, n_c = integrator.system.n_q, integrator.system.n_c
-        self.phi, self.jac, self.r1 = np.empty(n_c), np.empty(model.jac_size), np.empty(n_q)
-        self.rhs = np.empty(n_q + 2 * n_c)
-        self.q_hat, self.v_hat, q, v, self.a1, self.dv = (np.empty(n_q) for _ in range(6))
+        # the step's vectors in one block (q, v, a1 and dv become the new state's)
+        self.q_hat, self.v_hat, q, v, self.a1, self.dv, self.r1 = np.empty((7, n_q))
+        self.phi, self.jac, self.rhs = np.empty(n_c), np.empty(model.jac_size), np.empty(n_q + 2 * n_c)
         self.kernels.predictor(state.q, state.v, state.a, state.dv, p.alpha_m, p.alpha_f, p.gamma, p.beta, h,
-                               self.q_hat, self.v_hat, q, v, self.a1, self.dv)
-        self.kernels.constraint_terms(model.cons, q, self.phi, self.jac)
+                               self.q_hat, self.v_hat, q, v, self.a1, self.dv, model.cons, self.phi, self.jac)
         self.first_iterate = (q, v)
 
     def start(self, q, v):

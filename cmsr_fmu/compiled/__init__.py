@@ -265,7 +265,7 @@ def _warm_up(module: ModuleType, iteration: ModuleType) -> bool:
     iteration.newton_iterations(force, cons, jac, phi, (*eye, *eye, eye[1], eye[1]), csr, turning, q.copy(), q.copy(),
                                 q.copy(), q.copy(), phi.copy(), phi.copy(), q, q, q, q, (0.5, 0.5, 0.5, 1.0, 1.0, 1.0),
                                 np.zeros(q.size, dtype=np.int64), 1, 1e-10, r1, rhs, 1, 2, np.inf, (1e-10, 0.5, False))
-    iteration.predictor(q, q, q, q, 0.4, 0.5, 0.6, 0.3, 0.005, *(np.empty(16) for _ in range(6)))
+    iteration.predictor(q, q, q, q, 0.4, 0.5, 0.6, 0.3, 0.005, *np.empty((6, 16)), cons, phi, jac)
     iteration.accelerations(0.4, 0.5, 0.6, 0.005, q, q, q, q, np.empty(16), np.empty(16))
     iteration.momentum(force, q, np.ones((2, 16)), np.zeros((2, 6)))
     iteration.arm_energies(force, q, q)

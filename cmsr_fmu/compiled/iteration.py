@@ -242,11 +242,13 @@ def newton_iteration(force, cons, jac, phi, factors, damping, turning, q, v, dv,
 
 
 @njit(cache=True, error_model="numpy")
-def predictor(q_old, v_old, a_old, dv_old, alpha_m, alpha_f, gamma, beta, h, q_hat, v_hat, q, v, a1, dv):
+def predictor(q_old, v_old, a_old, dv_old, alpha_m, alpha_f, gamma, beta, h, q_hat, v_hat, q, v, a1, dv, cons, phi,
+              jac):
     """The step's first iterate in place (integrator ``_NumpyIteration.__init__``; Arnold & Brüls,
     Algorithm 1, ``dv = 0``): ``q̂ = q + h v + h² (1/2 - β) a``, ``v̂ = v + h (1 - γ) a``, ``a1``
     from ``(1-α_m) a1 + α_m a = α_f dv_old``, ``q = q̂ + β h² a1``, ``v = v̂ + γ h a1``; then ``a1``
-    and ``dv`` at that ``v`` (:func:`accelerations`).  The numpy reference's operations in its order."""
+    and ``dv`` at that ``v`` (:func:`accelerations`), and ``Φ``, ``Φ_q`` at that ``q``
+    (:func:`constraint_terms`).  The numpy reference's operations in its order."""
     c_q, c_v, bh2, gh = h * h * (0.5 - beta), h * (1.0 - gamma), beta * h * h, h * gamma
     for i in range(q.size):
         a1[i] = (alpha_f * dv_old[i] - alpha_m * a_old[i]) / (1.0 - alpha_m)
@@ -255,6 +257,7 @@ def predictor(q_old, v_old, a_old, dv_old, alpha_m, alpha_f, gamma, beta, h, q_h
         q[i] = q_hat[i] + bh2 * a1[i]
         v[i] = v_hat[i] + gh * a1[i]
     accelerations(alpha_m, alpha_f, gamma, h, v, v_hat, a_old, dv_old, a1, dv)
+    constraint_terms(cons, q, phi, jac)
 
 
 @njit(cache=True, error_model="numpy")
