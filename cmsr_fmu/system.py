@@ -13,7 +13,7 @@ from __future__ import annotations
 import hashlib
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
-from functools import lru_cache
+from functools import cached_property, lru_cache
 from pathlib import Path
 
 import numpy as np
@@ -40,6 +40,11 @@ class Inputs:
     base_force: np.ndarray
     base_torque: np.ndarray
     load_scale: float = 1.0  # factor on the dead loads added with ``add_dead_load`` (load stepping)
+
+    @cached_property
+    def base_loaded(self) -> bool:
+        """A base force or torque is applied (asked at every step: kept, as the record is immutable)."""
+        return bool(self.base_force.any() or self.base_torque.any())
 
     def same_as(self, other: Inputs) -> bool:
         if other is self:  # held inputs: the same (immutable) record
@@ -807,7 +812,7 @@ class CMSRSystem:
 
     def external_momentum_rate(self, q, u: Inputs) -> np.ndarray:
         """``[dL/dt, dH/dt]`` (6,) of the base force and torque (body frame, at the centroid)."""
-        if not (u.base_force.any() or u.base_torque.any()):
+        if not u.base_loaded:
             return np.zeros(6)
         force, torque = rotate(q[3:7], np.stack([u.base_force, u.base_torque]))
         return np.concatenate([force, cross(q[:3], force) + torque])

@@ -6,7 +6,8 @@ machine the plate eigensolver took 7.8 s instead of 0.03 s.  The library therefo
 numerics with one BLAS thread, scoped to its own calls (:func:`one_thread`, via threadpoolctl),
 so a program around it keeps its own setting.  A user's explicit choice wins: with
 ``CMSR_FMU_THREADS``, ``OMP_NUM_THREADS``, ``OPENBLAS_NUM_THREADS`` or ``MKL_NUM_THREADS`` set in
-the environment nothing is changed (``CMSR_FMU_THREADS=n`` asks for ``n`` threads).
+the environment nothing is changed (``CMSR_FMU_THREADS=n`` asks for ``n`` threads); the variables
+are read once per process, at the first use.
 Without threadpoolctl (a minimal FMU host) the numerics run with whatever the host has.
 """
 
@@ -24,8 +25,11 @@ LOGGER = logging.getLogger("cmsr_fmu")
 _controller: Any = None
 
 
+@functools.cache
 def _limits() -> int | None:
-    """The thread count to impose, or None to leave the user's setting alone."""
+    """The thread count to impose, or None to leave the user's setting alone; read once per process,
+    at the first use (the BLAS libraries read their variables once too, when they load; the four
+    lookups took 10 µs, paid at every ``advance``)."""
     own = os.environ.get("CMSR_FMU_THREADS")
     if own:
         return max(1, int(own))
