@@ -34,16 +34,19 @@ class Output:
 class OutputGroup:
     """Outputs computed together: ``value(system, q, v, step_info)`` returns all of them, in order.
     A group of coordinates or velocities says which: ``picks = ("q" or "v", dofs(system))``, and
-    :class:`OutputPlan` gathers all of those at once."""
+    :class:`OutputPlan` gathers all of those at once.  A ``diagnostic`` group is also part of the
+    system's ``diagnostics(q, v)``, which gives all such groups in one compiled call, in output order."""
 
     outputs: tuple[Output, ...]
     value: Callable
     picks: tuple[str, Callable] | None = None
+    diagnostic: bool = False
 
 
-def _vector(prefix: str, components, unit: str, text: str, value: Callable) -> OutputGroup:
+def _vector(prefix: str, components, unit: str, text: str, value: Callable, diagnostic: bool = False) -> OutputGroup:
     """A vector output ``prefix.<component>``; ``text`` may use ``{c}`` for the component."""
-    return OutputGroup(tuple(Output(f"{prefix}.{c}", unit, text.format(c=c)) for c in components), value)
+    return OutputGroup(tuple(Output(f"{prefix}.{c}", unit, text.format(c=c)) for c in components), value,
+                       diagnostic=diagnostic)
 
 
 def _picked(prefix: str, components, unit: str, text: str, vector: str, dofs: Callable) -> OutputGroup:
@@ -78,7 +81,7 @@ def output_groups(cfg: ModelConfig) -> list[OutputGroup]:
                 "attitude of the base, unit quaternion (scalar first, rotates body to inertial), {c}",
                 "q", lambda s: np.arange(3, 7)),
         _vector("base.angular_velocity", XYZ, "rad/s", "angular velocity of the base, body frame, {c}",
-                lambda s, q, v, info: s.body_angular_velocity(q, v)),
+                lambda s, q, v, info: s.body_angular_velocity(q, v), diagnostic=True),
     ]
     for i in range(cfg.arm.count):
         groups += _arm_groups(i)
@@ -89,18 +92,18 @@ def output_groups(cfg: ModelConfig) -> list[OutputGroup]:
                             f"transverse deflection of solar array {k} at the middle of its free edge")]
             edge += [Output(f"array[{k}].edge.corner{n}", "m",
                             f"transverse deflection of solar array {k} at free-edge corner {n}") for n in (1, 2)]
-        groups.append(OutputGroup(tuple(edge), lambda s, q, v, info: s.edge_deflections(q).ravel()))
+        groups.append(OutputGroup(tuple(edge), lambda s, q, v, info: s.edge_deflections(q).ravel(), diagnostic=True))
     groups.append(OutputGroup(tuple(Output(f"energy.{key}", "J", text) for key, text in ENERGIES),
-                              lambda s, q, v, info: _energies(s.energies(q, v))))
+                              lambda s, q, v, info: _energies(s.energies(q, v)), diagnostic=True))
     momentum = [Output(f"momentum.linear.{c}", "N.s", f"total linear momentum, inertial frame, {c}") for c in XYZ]
     momentum += [Output(f"momentum.angular.{c}", "N.m.s",
                         f"total angular momentum about the inertial origin, inertial frame, {c}") for c in XYZ]
-    groups.append(OutputGroup(tuple(momentum), lambda s, q, v, info: s.momentum_vector(q, v)))
+    groups.append(OutputGroup(tuple(momentum), lambda s, q, v, info: s.momentum_vector(q, v), diagnostic=True))
     if cfg.arm.count and cfg.cables_per_arm:
         cables = tuple(Output(f"arm[{i}].cable[{j}].length", "m", f"path length of cable {j} of arm {i} through its "
                               "routing holes (the controller's sensor)")
                        for i in range(1, cfg.arm.count + 1) for j in range(1, cfg.cables_per_arm + 1))
-        groups.append(OutputGroup(cables, lambda s, q, v, info: s.cable_lengths(q).ravel()))
+        groups.append(OutputGroup(cables, lambda s, q, v, info: s.cable_lengths(q).ravel(), diagnostic=True))
     groups.append(OutputGroup((
         Output("solver.iterations", "1", "Newton iterations of the last internal step", integer=True),
         Output("solver.constraint_residual", "1",
@@ -130,30 +133,38 @@ def output_values(groups: list[OutputGroup], system, q: np.ndarray, v: np.ndarra
 
 class OutputPlan:
     """:func:`output_values` of one system, for evaluating them often (a simulation's outputs):
-    the groups that pick coordinates or velocities are gathered in one indexing each, the others
-    write their slice of a preallocated vector."""
+    the groups that pick coordinates or velocities are gathered in one indexing each, the
+    diagnostic groups come from one call of the system's ``diagnostics`` (compiled; when it gives
+    None, from their own values), the others write their slice of a preallocated vector."""
 
     def __init__(self, groups: list[OutputGroup], system):
         self.system, self.size = system, sum(len(g.outputs) for g in groups)
         picked: dict[str, tuple[list, list]] = {"q": ([], []), "v": ([], [])}
-        self.computed = []
+        self.computed, self.diagnostic = [], []  # (slice, value) of the other groups, of the diagnostic ones
+        diagnostic_slots = []
         start = 0
         for g in groups:
             stop = start + len(g.outputs)
-            if g.picks is None:
-                self.computed.append((slice(start, stop), g.value))
-            else:
+            if g.picks is not None:
                 slots, dofs = picked[g.picks[0]]
                 slots.extend(range(start, stop))
                 dofs.extend(np.asarray(g.picks[1](system)).tolist())
+            elif g.diagnostic:
+                self.diagnostic.append((slice(start, stop), g.value))
+                diagnostic_slots.extend(range(start, stop))
+            else:
+                self.computed.append((slice(start, stop), g.value))
             start = stop
-        self.q_slots, self.q_dofs, self.v_slots, self.v_dofs = (
-            np.array(x, dtype=np.intp) for x in (*picked["q"], *picked["v"]))
+        self.q_slots, self.q_dofs, self.v_slots, self.v_dofs, self.diagnostic_slots = (
+            np.array(x, dtype=np.intp) for x in (*picked["q"], *picked["v"], diagnostic_slots))
 
     def values(self, q: np.ndarray, v: np.ndarray, info) -> np.ndarray:
         out = np.empty(self.size)
         out[self.q_slots] = q[self.q_dofs]
         out[self.v_slots] = v[self.v_dofs]
-        for where, value in self.computed:
+        diagnostics = self.system.diagnostics(q, v) if self.diagnostic else None
+        if diagnostics is not None:
+            out[self.diagnostic_slots] = diagnostics
+        for where, value in self.computed + (self.diagnostic if diagnostics is None else []):
             out[where] = value(self.system, q, v, info)
         return out

@@ -321,6 +321,7 @@ class CMSRSystem:
         self._packed: PackedModel | None = None
         self._with_inputs: tuple[Inputs, PackedModel] | None = None  # the last inputs' packed model
         self._static: PackedModel | None = None
+        self._diagnostic_data: tuple | None = None  # the arguments of the compiled diagnostics
         self.constraint_groups = self._constraint_groups()
         # constraint rows that turn with a body (integrator protocol, with body_frames): a root clamp's
         # position and quaternion differences are global vectors, turned by the base's rotation
@@ -767,6 +768,36 @@ class CMSRSystem:
         out = np.empty((velocities.shape[0], 6))
         model.kernels.momentum(model.force, np.ascontiguousarray(q, dtype=float), velocities, out)
         return out.reshape(np.shape(v)[:-1] + (6,))
+
+    def diagnostics(self, q, v) -> np.ndarray | None:
+        """The outputs computed from ``(q, v)`` in one compiled call (compiled/iteration.py
+        ``diagnostics``), in output order: :meth:`body_angular_velocity`, :meth:`edge_deflections`,
+        :meth:`energies` (the outputs' six), :meth:`momentum_vector` and :meth:`cable_lengths` (those
+        of the model's outputs: none without arms or cables); None on the reference path."""
+        if (model := self._static_model()) is None:
+            return None
+        if self._diagnostic_data is None:
+            self._diagnostic_data = self._diagnostic_arguments()
+        size, *arguments = self._diagnostic_data
+        out = np.empty(size)
+        model.kernels.diagnostics(model.force, *(np.ascontiguousarray(x, dtype=float) for x in (q, v)), *arguments,
+                                  out)
+        return out
+
+    def _diagnostic_arguments(self) -> tuple:
+        """``(size, base, edge, cable)`` of :meth:`diagnostics`, as the kernel takes them."""
+        fb, cfg = self.floating, self.cfg
+        real = np.ascontiguousarray
+        base = (7 + self.n_eta, real(self.Mb, dtype=float), float(fb.base_mass), real(fb.base_inertia, dtype=float),
+                real(fb.modal_stiffness, dtype=float))
+        modes = self.edge_modes if self.n_arrays else np.zeros((3, 0))
+        edge = (self.eta_offset, self.n_arrays, real(modes, dtype=float))
+        if self.cables is None:
+            cable = (np.zeros((0, 14), dtype=np.int64), np.zeros((0, 3)), np.zeros(0, dtype=np.int64))
+        else:
+            cable = (self.cables.dofs, real(self.cable_holes, dtype=float), _index(self.cable_of_segment))
+        n_cables = self.n_arms * cfg.cables_per_arm if cfg.arm.count and cfg.cables_per_arm else 0
+        return 3 + 3 * self.n_arrays + 12 + n_cables, base, edge, cable
 
     def _static_model(self) -> PackedModel | None:
         """The packed model without inputs, for what does not depend on them (momentum, energies)."""

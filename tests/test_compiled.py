@@ -28,7 +28,15 @@ pytest.importorskip("numba")
 
 from cmsr_fmu import compiled, config  # noqa: E402
 from cmsr_fmu.host import available_cores  # noqa: E402
-from cmsr_fmu.integrator import GAState, GeneralizedAlpha, SparseLU, _CompiledIteration, _NumpyIteration  # noqa: E402
+from cmsr_fmu.integrator import (  # noqa: E402
+    GAState,
+    GeneralizedAlpha,
+    SparseLU,
+    StepInfo,
+    _CompiledIteration,
+    _NumpyIteration,
+)
+from cmsr_fmu.outputs import OutputPlan, output_groups  # noqa: E402
 from cmsr_fmu.simulation import Simulation  # noqa: E402
 from cmsr_fmu.system import CMSRSystem, _kernel_jacobians, _spread  # noqa: E402
 
@@ -510,6 +518,32 @@ def test_energies_match_reference(system):
     assert fast.keys() == slow.keys()
     for key in slow:
         assert_close(np.array(fast[key]), np.array(slow[key]), key)
+
+
+def test_diagnostic_outputs_match_reference(system):
+    """The outputs that one compiled call gives (system.diagnostics: the base's angular velocity,
+    the edge deflections, the energies, the momentum, the cable lengths) against each output group
+    on the reference path, and the simulation's output plan built from them."""
+    s = system
+    q, v, *_ = random_state(s, 13)
+    groups = [g for g in output_groups(s.cfg) if g.diagnostic]
+    assert len(groups) == 3 + (s.n_arrays > 0) + (s.cables is not None)
+    fast = s.diagnostics(q, v)
+    kern, s.kernels = s.kernels, None
+    try:
+        assert s.diagnostics(q, v) is None  # the reference path: the plan asks the groups
+        slow = [np.asarray(g.value(s, q, v, StepInfo()), dtype=float).ravel() for g in groups]
+        plain = OutputPlan(output_groups(s.cfg), s).values(q, v, StepInfo())
+    finally:
+        s.kernels = kern
+    assert fast.size == sum(x.size for x in slow)
+    at = 0
+    for g, ref in zip(groups, slow, strict=True):
+        assert_close(fast[at:at + ref.size], ref, g.outputs[0].name.rsplit(".", 1)[0])
+        at += ref.size
+    plan = OutputPlan(output_groups(s.cfg), s)
+    assert_close(plan.values(q, v, StepInfo()), plain, "output plan")
+    assert np.array_equal(plan.values(q, v, StepInfo())[plan.diagnostic_slots], fast)
 
 
 def test_cable_lengths_match_reference(system):

@@ -91,7 +91,14 @@ def test_output_plan_gives_every_output_group_its_own_values(model):
     plan, q, v, info = sim._outputs, sim.state.q, sim.state.v, sim.last_step
     assert plan.size == len(sim.output_names) and plan.q_slots.size + plan.v_slots.size >= 10
     expected = output_values(output_groups(sim.cfg), sim.system, q, v, info)
-    np.testing.assert_array_equal(sim.output_vector(), expected)
+    out = sim.output_vector()
+    others = np.setdiff1d(np.arange(plan.size), plan.diagnostic_slots)
+    np.testing.assert_array_equal(out[others], expected[others])
+    # the diagnostic groups come from one compiled call: the same formulas in another order of
+    # operations, so equal to round-off (group by group against the reference path: test_compiled.py)
+    assert len(plan.diagnostic) >= 4
+    for where, _ in plan.diagnostic:
+        assert np.max(np.abs(out[where] - expected[where])) <= 1e-12 * np.max(np.abs(expected[where]))
     tip = sim.outputs()["arm[1].tip.position.x"]
     assert tip == q[sim.system.tip_dofs(0)[0]] and tip != 0.0
 

@@ -269,6 +269,9 @@ def _warm_up(module: ModuleType, iteration: ModuleType) -> bool:
     iteration.accelerations(0.4, 0.5, 0.6, 0.005, q, q, q, q, np.empty(16), np.empty(16))
     iteration.momentum(force, q, np.ones((2, 16)), np.zeros((2, 6)))
     iteration.arm_energies(force, q, q)
+    base = (8, np.eye(7), 1.0, np.ones(3), np.ones(1))  # base + one mode, as system._diagnostic_arguments
+    cable = (dofs[:, :14].copy(), params[:, :3].copy(), np.zeros(1, dtype=np.int64))
+    iteration.diagnostics(force, q, q, base, (7, 0, np.zeros((3, 0))), cable, np.zeros(16))
     one, first, column = np.ones(1), np.zeros(1, dtype=np.int32), np.array([0, 1], dtype=np.int32)  # 1x1 L, U
     iteration.lu_solve(one, first, column, one, first, column, first, first, one, np.zeros(1))
     patterns = iteration.lu_symbolic(column, first, 1)
@@ -284,5 +287,5 @@ def _warm_up(module: ModuleType, iteration: ModuleType) -> bool:
                iteration.momentum,
                iteration.rigid_velocity_basis, iteration.momentum_step, iteration.lu_solve,
                iteration.lu_symbolic, iteration.lu_numeric,
-               iteration.arm_energies)
+               iteration.arm_energies, iteration.diagnostics)
     return any(sum(d.stats.cache_misses.values()) for d in drivers)

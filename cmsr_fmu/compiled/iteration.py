@@ -30,7 +30,15 @@ from numba import njit
 
 from . import BACKBONE_ELASTIC, BACKBONE_INERTIA, BASE, CONVERGED, EXHAUSTED, GROWING, NODE_BODIES, NON_FINITE, REFACTOR
 from .backbone_kernels import backbone_strain_energy
-from .kernels import _force, add_group_momentum, add_group_residual, group_constraints
+from .kernels import (
+    _force,
+    _G_times,
+    add_cable_lengths,
+    add_group_momentum,
+    add_group_residual,
+    floating_body_energies,
+    group_constraints,
+)
 from .sparse_lu import numeric as lu_numeric  # noqa: F401  (the factorization with a kept pivot order)
 from .sparse_lu import symbolic as lu_symbolic  # noqa: F401
 
@@ -341,6 +349,47 @@ def arm_energies(force, q, v):
         d0 += items * n
         p0 += items * m
     return kinetic, strain
+
+
+@njit(cache=True, error_model="numpy")
+def diagnostics(force, q, v, base, edge, cable, out):
+    """The computed outputs of a state in one call (system.diagnostics; outputs.output_groups, in
+    their order): ``out = [w' (3), edge deflections (n_arrays x 3), energies (6), L (3), H (3), cable
+    lengths]`` with the base's body angular velocity ``w' = 2 G(a0) ȧ0``, the arrays' transverse
+    deflections ``η_k · edge modes`` (system.edge_deflections), the energies ``[base, arrays kinetic,
+    arrays elastic, arms kinetic, arms strain, total]`` (system.energies), the total momentum
+    (:func:`momentum`) and the cables' path lengths (system.cable_lengths).  ``base = (n_b, M_b,
+    base mass, base inertia (3), modal stiffness)`` (:func:`floating_body_energies` on
+    ``q[:n_b]``), ``edge = (first modal coordinate, number of arrays, edge modes (3, n_modes))``, ``cable = (segment
+    dofs (N, 14), holes (N, 3), cable of each segment (N,))``."""
+    w = _G_times(q[3:7], v, 3)
+    for i in range(3):
+        out[i] = 2.0 * w[i]
+    eta_offset, n_arrays, edge_modes = edge
+    n_modes = edge_modes.shape[1]
+    at = 3
+    for k in range(n_arrays):
+        for c in range(3):
+            s = 0.0
+            for j in range(n_modes):
+                s += q[eta_offset + k * n_modes + j] * edge_modes[c, j]
+            out[at] = s
+            at += 1
+    n_b, mass_matrix, base_mass, base_inertia, modal_stiffness = base
+    base_t, arrays_t, arrays_u = floating_body_energies(q[:n_b], v[:n_b], mass_matrix, base_mass, base_inertia,
+                                                        modal_stiffness)
+    arms_t, arms_u = arm_energies(force, q, v)
+    energies = (base_t, arrays_t, arrays_u, arms_t, arms_u, base_t + (arrays_t + arrays_u) + (arms_t + arms_u))
+    for i in range(6):
+        out[at + i] = energies[i]
+    moments = np.empty((1, 6))
+    momentum(force, q, v.reshape((1, v.size)), moments)
+    for i in range(6):
+        out[at + 6 + i] = moments[0, i]
+    lengths = out[at + 12:]  # the rest: one per cable
+    for i in range(lengths.size):  # a loop: slice assignments take seconds to compile
+        lengths[i] = 0.0
+    add_cable_lengths(q, cable[0], cable[1], cable[2], lengths)
 
 
 @njit(cache=True, error_model="numpy")
