@@ -48,19 +48,28 @@ def measure(model: str, stop_time: float, repeats: int, overrides=None, compiled
             "spread_ms": [1e3 * min(times) / steps, 1e3 * max(times) / steps], "repeats": repeats}
 
 
-def measure_both(model: str, stop_time: float, repeats: int) -> dict:
-    """Compiled and reference kernels, one run of each in turn (so a change of the machine's load
-    hits both); the compiled figures with ``reference`` = the numpy path's."""
-    runs = {True: [], False: []}
+def interleaved(runs: dict, repeats: int) -> dict:
+    """``{key: figures}``, the median of ``repeats`` single runs ``runs[key]()`` (:func:`measure` with one
+    repeat), taken in rounds of one run of each key in turn, so that a change of the machine's load
+    hits every key alike."""
+    results = {key: [] for key in runs}
     for _ in range(repeats):
-        for flag in (True, False):
-            runs[flag].append(measure(model, stop_time, 1, compiled=flag))
+        for key, run in runs.items():
+            results[key].append(run())
     out = {}
-    for flag, rs in runs.items():
+    for key, rs in results.items():
         ms = [r["per_step_ms"] for r in rs]
-        out[flag] = dict(rs[0], per_step_ms=statistics.median(ms), spread_ms=[min(ms), max(ms)], repeats=repeats,
-                         iterations=statistics.median(r["iterations"] for r in rs),
-                         rtf=statistics.median(r["rtf"] for r in rs), wall=statistics.median(r["wall"] for r in rs))
+        out[key] = dict(rs[0], per_step_ms=statistics.median(ms), spread_ms=[min(ms), max(ms)], repeats=repeats,
+                        iterations=statistics.median(r["iterations"] for r in rs),
+                        rtf=statistics.median(r["rtf"] for r in rs), wall=statistics.median(r["wall"] for r in rs))
+    return out
+
+
+def measure_both(model: str, stop_time: float, repeats: int) -> dict:
+    """Compiled and reference kernels, interleaved (:func:`interleaved`); the compiled figures with
+    ``reference`` = the numpy path's."""
+    out = interleaved({flag: lambda flag=flag: measure(model, stop_time, 1, compiled=flag) for flag in (True, False)},
+                      repeats)
     out[True]["reference"] = out[False]
     out[True]["speedup"] = out[False]["per_step_ms"] / out[True]["per_step_ms"]
     return out[True]
@@ -118,8 +127,11 @@ def main(argv=None) -> int:
     print("\n# scaling: paper case with k elements per disk interval")
     print(f"{'k':<6}{'elements':>10}{'n_q':>8}{'ms/step':>10}{'Newton it/step':>16}{'ratio':>8}")
     base = None
-    for k in (int(x) for x in args.scaling.split(",")):
-        r = measure("paper_case.toml", args.stop_time / 2, max(1, args.repeats - 1), {"arm.elements_per_interval": k})
+    ks = [int(x) for x in args.scaling.split(",")]
+    scaling = interleaved({k: lambda k=k: measure("paper_case.toml", args.stop_time / 2, 1,
+                                                  {"arm.elements_per_interval": k}) for k in ks},
+                          max(1, args.repeats - 1))
+    for k, r in scaling.items():
         base = base or r["per_step_ms"]
         r.update(k=k, ratio=r["per_step_ms"] / base)
         figures["scaling"].append(r)

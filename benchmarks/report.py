@@ -150,7 +150,8 @@ def render(results: Path) -> str:
     sc = core["scaling"]
     out += ["## 3. Scaling with the element count", "",
             f"Paper case with k elements per disk interval (`benchmarks/bench_core.py`, "
-            f"{core['stop_time_s'] / 2:g} s per run).", "",
+            f"{core['stop_time_s'] / 2:g} s per run, median of {sc[0]['repeats']} runs in rounds of one run of each k "
+            "in turn).", "",
             table(["k", "elements", "n_q", "ms / step", "Newton it / step", "time ratio"],
                   [[r["k"], r["n_el"], r["n_q"], r["per_step_ms"], r["iterations"], r["ratio"]] for r in sc]), "",
             table(["case", "n_q", "elements", "ms / step", "Newton it / step", "real-time factor"],
