@@ -796,8 +796,7 @@ class CMSRSystem:
             cable = (np.zeros((0, 14), dtype=np.int64), np.zeros((0, 3)), np.zeros(0, dtype=np.int64))
         else:
             cable = (self.cables.dofs, real(self.cable_holes, dtype=float), _index(self.cable_of_segment))
-        n_cables = self.n_arms * cfg.cables_per_arm if cfg.arm.count and cfg.cables_per_arm else 0
-        return 3 + 3 * self.n_arrays + 12 + n_cables, base, edge, cable
+        return 3 + 3 * self.n_arrays + 12 + self.n_arms * cfg.cables_per_arm, base, edge, cable  # as cable_lengths
 
     def _static_model(self) -> PackedModel | None:
         """The packed model without inputs, for what does not depend on them (momentum, energies)."""
