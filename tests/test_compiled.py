@@ -309,9 +309,9 @@ def test_the_compile_helper_runs_python_never_the_host_program(monkeypatch):
     assert found is None or Path(found).name == f"python{sys.version_info.major}.{sys.version_info.minor}"
 
 
-def test_no_compile_helper_once_the_tangents_are_cached(tmp_path, monkeypatch):
+def test_no_compile_helper_once_its_share_is_cached(tmp_path, monkeypatch):
     monkeypatch.setitem(compiled._state, "cache_folder", tmp_path)
-    (tmp_path / compiled._TANGENTS_DONE).touch()
+    (tmp_path / compiled._HELPER_DONE).touch()
     assert compiled._start_helper() is None
     monkeypatch.setitem(compiled._state, "cache_folder", None)
     assert compiled._start_helper() is None

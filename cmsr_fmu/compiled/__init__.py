@@ -14,11 +14,12 @@ invalidates the whole cache when any compiled source changes (numba does not tra
 functions a cached function calls).  Only the *drivers* (the functions Python calls) are cached;
 the kernels under them are compiled into each driver.  The first compilation on a machine is
 logged with its duration.  It runs in two processes when the machine has two cores or more: a
-helper process compiles the complex-step tangent drivers (the complex twins of every kernel,
-about 40 % of the work) into the cache while this one compiles the rest, then this one loads
-them (:func:`compile_tangents`).  The two never compile the same cached function, so they never
-write the same cache index.  Without a helper (one core, no Python executable found, the helper
-failed) this process compiles everything itself.
+helper process compiles its share into the cache (:func:`compile_helper_share`: the force items'
+complex-step tangents, the complex twins of every force kernel, and the momentum drivers, about
+half of the work together) while this one compiles the rest; then this one loads the helper's
+share and compiles the outputs' driver, which calls the momentum's.  The two never compile the
+same cached function, so they never write the same cache index.  Without a helper (one core, no
+Python executable found, the helper failed) this process compiles everything itself.
 """
 
 from __future__ import annotations
@@ -119,7 +120,8 @@ def load() -> ModuleType | None:
     helper = _start_helper()
     compiled = _warm_up(module, iteration)
     helped = helper is not None and _helper_finished(helper)
-    compiled = _warm_up_tangents(module) or compiled or helped
+    compiled = _warm_up_helper_share(module, iteration) or compiled or helped
+    compiled = _warm_up_outputs(module, iteration) or compiled
     where = _state.get("cache_folder", "memory only")
     if compiled:
         processes = "in two processes; " if helped else ""
@@ -155,16 +157,16 @@ def _switched_off() -> bool:
 
 
 # ----- the first compilation, in two processes ---------------------------------------------
-_TANGENTS_DONE = "tangents-compiled"  # marker in the cache folder: the tangent drivers are cached
-HELPER_TIMEOUT = 300.0  # s; then this process compiles the tangents itself
+_HELPER_DONE = "helper-share-compiled"  # marker in the cache folder: the helper's share is cached
+HELPER_TIMEOUT = 300.0  # s; then this process compiles the helper's share itself
 
 
-def compile_tangents(folder: str) -> None:
-    """The helper process's work: compile the complex-step tangent drivers into the cache ``folder``."""
+def compile_helper_share(folder: str) -> None:
+    """The helper process's work: compile the force tangent and momentum drivers into the cache ``folder``."""
     _install_locator(Path(folder))
-    from . import kernels
+    from . import iteration, kernels
 
-    _warm_up_tangents(kernels)
+    _warm_up_helper_share(kernels, iteration)
 
 
 def _python_executable() -> str | None:
@@ -177,17 +179,17 @@ def _python_executable() -> str | None:
 
 
 def _start_helper() -> subprocess.Popen | None:
-    """Start the helper process of a first compilation (module docstring), or None: the tangents are
+    """Start the helper process of a first compilation (module docstring), or None: its share is
     cached already, there is no cache folder, one core only, or no Python executable."""
     folder = _state.get("cache_folder")
     from ..host import available_cores
 
     python = _python_executable()
-    if folder is None or (folder / _TANGENTS_DONE).exists() or available_cores() < 2 or python is None:
+    if folder is None or (folder / _HELPER_DONE).exists() or available_cores() < 2 or python is None:
         return None
     package = __name__.split(".")[0]
     env = {**os.environ, "PYTHONPATH": os.pathsep.join(p for p in sys.path if p)}  # finds this very package
-    code = f"import {package}.compiled as c; c.compile_tangents({str(folder)!r})"
+    code = f"import {package}.compiled as c; c.compile_helper_share({str(folder)!r})"
     try:
         return subprocess.Popen([python, "-c", code], env=env, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
                                 stderr=subprocess.PIPE)
@@ -197,17 +199,17 @@ def _start_helper() -> subprocess.Popen | None:
 
 
 def _helper_finished(helper: subprocess.Popen) -> bool:
-    """Wait for the helper; True if it compiled the tangents, else logged (and this process compiles them)."""
+    """Wait for the helper; True if it compiled its share, else logged (and this process compiles it)."""
     try:
         _, err = helper.communicate(timeout=HELPER_TIMEOUT)
     except subprocess.TimeoutExpired:
         helper.kill()
         helper.communicate()
-        LOGGER.info("the compile helper took more than %.0f s: compiling the tangents here", HELPER_TIMEOUT)
+        LOGGER.info("the compile helper took more than %.0f s: compiling its share here", HELPER_TIMEOUT)
         return False
     if helper.returncode != 0:
         last = err.decode(errors="replace").strip().splitlines()[-1:] or [""]
-        LOGGER.info("the compile helper failed (exit %s: %s): compiling the tangents here", helper.returncode, last[0])
+        LOGGER.info("the compile helper failed (exit %s: %s): compiling its share here", helper.returncode, last[0])
         return False
     return True
 
@@ -220,41 +222,70 @@ def _probe():
     return np.linspace(0.1, 1.6, 16), np.arange(16, dtype=np.int64)[None, :], np.ones((1, 4))
 
 
-def _warm_up_tangents(module: ModuleType) -> bool:
-    """Call the complex-step tangent drivers once (compiled, or loaded from the cache); True if
-    anything compiled.  Marks the cache folder when they are cached."""
+def _any_compiled(drivers) -> bool:
+    return any(sum(d.stats.cache_misses.values()) for d in drivers)
+
+
+def _warm_up_helper_share(module: ModuleType, iteration: ModuleType) -> bool:
+    """Call the helper's drivers once (compiled, or loaded from the cache): the force items'
+    complex-step tangents and the momentum projection's; True if anything compiled.  Marks the cache folder
+    when they are cached."""
     import numpy as np
 
     q, dofs, params = _probe()
     which = np.zeros(1, dtype=np.int64)
     module.group_jacobians(module.CABLES, q, q, q, dofs[:, :14], params, which, np.zeros((1, 1, 14, 14)))
-    phi = np.zeros((1, 1))
-    module.group_constraint_derivatives(module.UNIT_NORM, q, dofs[:, :4], params, phi, True, np.zeros((1, 4, 4)))
-    module.group_constraint_derivatives(module.UNIT_NORM, q, dofs[:, :4], params, np.zeros((1, 4)), False,
-                                        np.zeros((1, 1, 4)))
+    module.add_group_momentum(module.NODE_BODIES, q, np.ones((2, 16)), dofs[:, :7], params, np.zeros((2, 6)))
+    force = _probe_force(module)
+    iteration.momentum(force, q, np.ones((2, 16)), np.zeros((2, 6)))
+    iteration.rigid_velocity_basis(dofs[:, :3], dofs[:, 3:7], q, np.zeros((16, 6)))
+    iteration.momentum_step(force, dofs[:, :3], dofs[:, 3:7], q, q, np.ones((3, 6)), np.ones(6), 0.4, 0.5, 0.6, 0.005,
+                            np.empty((3, 6)))  # (no momentum: NaN)
     folder = _state.get("cache_folder")
     if folder is not None and folder.is_dir():
-        (folder / _TANGENTS_DONE).touch()
-    drivers = (module.group_jacobians, module.group_constraint_derivatives)
-    return any(sum(d.stats.cache_misses.values()) for d in drivers)
+        (folder / _HELPER_DONE).touch()
+    return _any_compiled((module.group_jacobians, module.add_group_momentum,
+                          iteration.momentum, iteration.rigid_velocity_basis, iteration.momentum_step))
+
+
+def _warm_up_outputs(module: ModuleType, iteration: ModuleType) -> bool:
+    """The outputs' driver, after the helper's share (it calls the momentum's driver); True if it compiled."""
+    import numpy as np
+
+    q, dofs, params = _probe()
+    base = (8, np.eye(7), 1.0, np.ones(3), np.ones(1))  # base + one mode, as system._diagnostic_arguments
+    cable = (dofs[:, :14].copy(), params[:, :3].copy(), np.zeros(1, dtype=np.int64))
+    iteration.diagnostics(_probe_force(module), q, q, base, (7, 0, np.zeros((3, 0))), cable, np.zeros(16))
+    return _any_compiled((iteration.diagnostics,))
+
+
+def _probe_force(module: ModuleType) -> tuple:
+    """A packed force model of one cable item (system.PackedModel), for the warm-up calls."""
+    import numpy as np
+
+    _, dofs, _ = _probe()
+    index = np.ones(1, dtype=np.int64)
+    return index * module.CABLES, index * 14, index * 4, index, dofs[0, :14].copy(), np.ones(4)
 
 
 def _warm_up(module: ModuleType, iteration: ModuleType) -> bool:
-    """Call every driver but the tangents' (:func:`_warm_up_tangents`) once with the argument types
-    the system uses, so that compilation (or loading from the cache) happens here and not in the
-    first step; True if anything compiled."""
+    """Call every driver but the helper's (:func:`_warm_up_helper_share`) and the outputs'
+    (:func:`_warm_up_outputs`) once with the argument types the system uses, so that compilation
+    (or loading from the cache) happens here and not in the first step; True if anything compiled."""
     import numpy as np
 
     q, dofs, params = _probe()
     module.add_group_residual(module.CABLES, q, q, q, dofs[:, :14], params, np.zeros(16))
     phi, jac = np.zeros((1, 1)), np.zeros((1, 1, 4))
     module.group_constraints(module.UNIT_NORM, q, dofs[:, :4], params, phi, jac)
+    module.group_constraint_derivatives(module.UNIT_NORM, q, dofs[:, :4], params, phi, True, np.zeros((1, 4, 4)))
+    module.group_constraint_derivatives(module.UNIT_NORM, q, dofs[:, :4], params, np.zeros((1, 4)), False,
+                                        np.zeros((1, 1, 4)))
     module.add_block_product(dofs[:, :1], dofs[:, :4], jac, np.zeros((16, 2)), True, np.zeros((16, 2)))
-    module.add_group_momentum(module.NODE_BODIES, q, np.ones((2, 16)), dofs[:, :7], params, np.zeros((2, 6)))
     module.add_cable_lengths(q, dofs[:, :14], params[:, :3], np.zeros(1, dtype=np.int64), np.zeros(1))
     module.floating_body_energies(q, q, np.eye(15), 1.0, np.ones(3), np.ones(9))  # base + 9 modes
     index = np.ones(1, dtype=np.int64)  # one group of each, as system.PackedModel packs them
-    force = (index * module.CABLES, index * 14, index * 4, index, dofs[0, :14].copy(), np.ones(4))
+    force = _probe_force(module)
     cons = (index * module.UNIT_NORM, index * 4, index, index * 0, index, dofs[0, :4].copy(), np.zeros(0))
     phi, jac, r1, rhs = np.zeros(1), np.zeros(4), np.zeros(16), np.zeros(34)  # n_q 16, n_c 1
     csr = (np.zeros(0), np.zeros(0, dtype=np.int32), np.zeros(q.size + 1, dtype=np.int32))
@@ -267,25 +298,14 @@ def _warm_up(module: ModuleType, iteration: ModuleType) -> bool:
                                 np.zeros(q.size, dtype=np.int64), 1, 1e-10, r1, rhs, 1, 2, np.inf, (1e-10, 0.5, False))
     iteration.predictor(q, q, q, q, 0.4, 0.5, 0.6, 0.3, 0.005, *np.empty((6, 16)), cons, phi, jac)
     iteration.accelerations(0.4, 0.5, 0.6, 0.005, q, q, q, q, np.empty(16), np.empty(16))
-    iteration.momentum(force, q, np.ones((2, 16)), np.zeros((2, 6)))
     iteration.arm_energies(force, q, q)
-    base = (8, np.eye(7), 1.0, np.ones(3), np.ones(1))  # base + one mode, as system._diagnostic_arguments
-    cable = (dofs[:, :14].copy(), params[:, :3].copy(), np.zeros(1, dtype=np.int64))
-    iteration.diagnostics(force, q, q, base, (7, 0, np.zeros((3, 0))), cable, np.zeros(16))
     one, first, column = np.ones(1), np.zeros(1, dtype=np.int32), np.array([0, 1], dtype=np.int32)  # 1x1 L, U
     iteration.lu_solve(one, first, column, one, first, column, first, first, one, np.zeros(1))
     patterns = iteration.lu_symbolic(column, first, 1)
     iteration.lu_numeric(column, first, np.zeros(1, dtype=np.int64), one, *patterns, 0.1, np.zeros(1), np.zeros(1),
                          np.zeros(1))
-    iteration.rigid_velocity_basis(dofs[:, :3], dofs[:, 3:7], q, np.zeros((16, 6)))
-    iteration.momentum_step(force, dofs[:, :3], dofs[:, 3:7], q, q, np.ones((3, 6)), np.ones(6), 0.4, 0.5, 0.6, 0.005,
-                            np.empty((3, 6)))  # (no momentum: NaN)
-    drivers = (module.add_group_momentum, module.add_cable_lengths, module.floating_body_energies,
-               module.add_block_product, module.add_group_residual, module.group_constraints,
-               iteration.constraint_terms, iteration.newton_iterations, iteration.predictor,
-               iteration.accelerations,
-               iteration.momentum,
-               iteration.rigid_velocity_basis, iteration.momentum_step, iteration.lu_solve,
-               iteration.lu_symbolic, iteration.lu_numeric,
-               iteration.arm_energies, iteration.diagnostics)
-    return any(sum(d.stats.cache_misses.values()) for d in drivers)
+    return _any_compiled((module.add_cable_lengths, module.floating_body_energies, module.add_block_product,
+                          module.add_group_residual, module.group_constraints, module.group_constraint_derivatives,
+                          iteration.constraint_terms,
+                          iteration.newton_iterations, iteration.predictor, iteration.accelerations,
+                          iteration.lu_solve, iteration.lu_symbolic, iteration.lu_numeric, iteration.arm_energies))
