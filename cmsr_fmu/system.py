@@ -592,10 +592,8 @@ class CMSRSystem:
                 items = g.items(u)  # inactive items (slack cable segments) have zero tangents: not evaluated
                 dofs, params = g.dofs[items], g.packed(u)[items]
                 tangents = np.empty((len(which), dofs.shape[0], n_loc, n_loc))
-                try:
-                    kern.group_jacobians(g.compiled_kind, q, v, dv, dofs, params, np.array(which), tangents)
-                except ZeroDivisionError:  # a degenerate iterate (a zero length): non-finite, as numpy gives
-                    tangents[:] = np.nan
+                # (a degenerate iterate, a zero length, gives NaN tangents, as numpy does: compiled/backbone_kernels.py)
+                kern.group_jacobians(g.compiled_kind, q, v, dv, dofs, params, np.array(which), tangents)
                 if g.active is None:
                     jacobians = tangents
                 else:  # every item keeps its block: the Newton matrix's sparsity pattern is kept

@@ -317,20 +317,36 @@ def test_no_compile_helper_once_its_share_is_cached(tmp_path, monkeypatch):
     assert compiled._start_helper() is None
 
 
-def test_degenerate_state_gives_non_finite_tangents_not_an_exception():
-    """Two disks on top of each other (a cable segment of zero length, only at a diverging
-    iterate): both paths return non-finite matrices, which the integrator reports as a Newton
-    failure and retries with a smaller step; numba's complex division would raise instead."""
+@pytest.mark.parametrize("degenerate", ["two disks at one point", "a node's strain at -1"])
+def test_degenerate_state_gives_non_finite_tangents_and_leaks_nothing(degenerate):
+    """At a diverging iterate two disks can meet (a cable segment of zero length) or a node's
+    strain reach -1 (a zero tangent): both paths return non-finite matrices, which the integrator
+    reports as a Newton failure and retries with a smaller step.  The compiled path must get there
+    without an exception: numba's complex division raises ZeroDivisionError at a zero divisor, and
+    an exception out of compiled code leaks the arrays its functions allocated (numba issue 1549;
+    it showed as 0.65 MB of memory per failed step in the 500 s soak).  Counted by numba's own
+    allocation statistics: every allocation of the compiled calls is freed."""
+    from numba.core.runtime import _nrt_python, rtsys
+
     model, overrides = CASES["free base, one array, cables"]
     s = CMSRSystem(config.load(MODELS / model, overrides))
     q, v, dv, lam, u = random_state(s, 6)
-    i, j = s.cable_segment_nodes[0]
-    q[s.node_dofs[j, :7]] = q[s.node_dofs[i, :7]]
+    if degenerate == "two disks at one point":
+        i, j = s.cable_segment_nodes[0]
+        q[s.node_dofs[j, :7]] = q[s.node_dofs[i, :7]]
+    else:
+        q[s.node_dofs[1, 7]] = -1.0
+    _nrt_python.memsys_enable_stats()
+    before = rtsys.get_allocation_stats()
     for kernels in (s.kernels, None):
         s.kernels = kernels
         with np.errstate(all="ignore"):
             _, _, K = s.iteration_matrices(q, v, dv, lam, u)
         assert not np.all(np.isfinite(K.data))
+    after = rtsys.get_allocation_stats()
+    assert after.alloc - before.alloc > 0  # the compiled tangents ran (and were counted)
+    assert after.alloc - before.alloc == after.free - before.free
+    assert after.mi_alloc - before.mi_alloc == after.mi_free - before.mi_free
 
 
 def test_newton_iteration_matches_reference(system):

@@ -16,7 +16,11 @@ Protocol (force item, as in cmsr_fmu/compiled/kernels.py): ``f(q, v, dv, p, out)
   = Bᵀ M_e (B q̈ + γ)``.
 
 Complex-safe: only +, -, *, /, sqrt and arctan on the differentiated path (no abs, no
-conjugation, no branch on a value), scalars and tuples only (no array allocated).
+conjugation, no branch on a value), scalars and tuples only (no array allocated).  Every division
+whose divisor depends on the state is :func:`quotient`: numba's complex division raises
+ZeroDivisionError at a zero divisor, and an exception out of compiled code leaks the arrays of
+every function it passes through (numba issue 1549), so a degenerate iterate (a zero tangent or
+strain -1, only while Newton diverges) gives NaN tangents instead, as the numpy reference does.
 """
 
 from __future__ import annotations
@@ -26,7 +30,7 @@ from numba import njit
 
 from ..components.backbone import GAUSS_POINTS, GAUSS_WEIGHTS, hermite_shape
 
-__all__ = ["backbone_elastic", "backbone_inertia", "backbone_inertia_velocity", "backbone_strain_energy"]
+__all__ = ["backbone_elastic", "backbone_inertia", "backbone_inertia_velocity", "backbone_strain_energy", "quotient"]
 
 # 4-point Gauss-Legendre on ξ ∈ [0, 1] and the Hermite derivatives there, (4 Gauss, 4 blocks);
 # frozen into the compiled code as constants
@@ -39,6 +43,15 @@ del _N0
 
 
 # ----- small complex-safe helpers on tuples (3-vectors, quaternions) ---------------------------
+@njit(error_model="numpy", inline="always")
+def quotient(a, b):
+    """``a / b``, NaN where ``b`` is exactly zero (module docstring: numba's complex division
+    raises there whatever the error model; a real one gives inf or NaN anyway)."""
+    if b == 0.0:
+        return a * np.nan
+    return a / b
+
+
 @njit(error_model="numpy", inline="always")
 def _dot(x, y):
     """Non-conjugating ``x · y`` of 3-vectors."""
@@ -152,7 +165,7 @@ def _element_frame(q, l):
     onej = 1.0 + q[15]
     ti = _scale(onei, fi)
     ti_n = np.sqrt(_dot(ti, ti))
-    u = (ti[0] / ti_n, ti[1] / ti_n, ti[2] / ti_n)
+    u = (quotient(ti[0], ti_n), quotient(ti[1], ti_n), quotient(ti[2], ti_n))
     return ai, aj, d, fi, fj, onei, onej, _scale(l, ti), _scale(l, _scale(onej, fj)), u, ti_n
 
 
@@ -168,7 +181,7 @@ def _gauss_point(g, lti, d, ltj, u):
     n = np.sqrt(n2)
     m = _dot(u, px)
     den = n * (n + m)
-    return px, pxx, c, n2, _dot(c, c), n, m, den, _dot(u, c) / den
+    return px, pxx, c, n2, _dot(c, c), n, m, den, quotient(_dot(u, c), den)
 
 
 @njit(error_model="numpy", inline="always")
@@ -191,9 +204,9 @@ def backbone_strain_energy(q, p):
         px, pxx, c, n2, c2, n, m, den, psi = _gauss_point(g, lti, d, ltj, u)
         hol += _W[g] * psi
         strain = n / l - 1.0
-        energy += _W[g] * 0.5 * l * (ea * strain * strain + ei * c2 / (l * l * n2 * n2))
+        energy += _W[g] * 0.5 * l * (ea * strain * strain + quotient(ei * c2, l * l * n2 * n2))
     pai, paj, q0, q1 = _relative_rotation(ai, aj)
-    theta = 2.0 * np.arctan(q1 / q0) - hol
+    theta = 2.0 * np.arctan(quotient(q1, q0)) - hol
     return energy + 0.5 * gj * theta * theta / l
 
 
@@ -223,17 +236,17 @@ def backbone_elastic(q, v, dv, p, out):
         # axial w_a = l/2 EA (n/l - 1)²: ∂/∂p = EA (1/l - 1/n) p
         # bending w_b = EI |p x p_ξ|² / (2 l n⁴), k_b = EI / (l n⁴):
         #   ∂/∂p = k_b [(|p_ξ|² - 2 |c|²/n²) p - (p·p_ξ) p_ξ],  ∂/∂p_ξ = k_b [n² p_ξ - (p·p_ξ) p]
-        kb = (ei / l) / (n2 * n2)
-        s_p = ea * (1.0 / l - 1.0 / n) + kb * (pp2 - 2.0 * c2 / n2)
+        kb = quotient(ei / l, n2 * n2)
+        s_p = ea * (1.0 / l - quotient(1.0, n)) + kb * (pp2 - quotient(2.0 * c2, n2))
         gp = _lin2(s_p, px, -(kb * pdp), pxx)
         gpp = _lin2(kb * n2, pxx, -(kb * pdp), px)
         # torsion per unit τ, -∂ψ/∂.: -∂ψ/∂p = (u x p_ξ)/D + ψ (2 + (u·p)/n) p/D + ψ n u/D,
         # -∂ψ/∂p_ξ = -(u x p)/D, -∂ψ/∂u = (ψ n p - c)/D
-        tpd = 1.0 / den
+        tpd = quotient(1.0, den)
         tpsi = tpd * psi
         uxp = _cross(u, px)
         uxpp = _cross(u, pxx)
-        hp = _acc2(_scale(tpsi * (2.0 + m / n), px), tpd, uxpp, tpsi * n, u)
+        hp = _acc2(_scale(tpsi * (2.0 + quotient(m, n)), px), tpd, uxpp, tpsi * n, u)
         hpp = _scale(-tpd, uxp)
         gu = _acc2(gu, w * tpsi * n, px, -(w * tpd), c)
         # to the blocks: ∂/∂es_b += w_g (H_b'(ξ_g) ∂/∂p + H_b''(ξ_g) ∂/∂p_ξ), b = l t_i, r_j, l t_j
@@ -249,7 +262,7 @@ def backbone_elastic(q, v, dv, p, out):
     # relative twist θ = κ_t l = 2 arctan(q1/q0) - h, q = a_i* ⊗ a_j: q0 = a_i·a_j, q1 = a_i·(P a_j);
     # torsion energy GJ θ²/(2 l), torque τ = ∂U/∂θ = GJ θ / l
     pai, paj, q0, q1 = _relative_rotation(ai, aj)
-    theta = 2.0 * np.arctan(q1 / q0) - hol
+    theta = 2.0 * np.arctan(quotient(q1, q0)) - hol
     tau = gj * theta / l
     # ∂U/∂[r_i, t_i, r_j, t_j] (∂/∂t = l ∂/∂(l t))
     gti = _scale(l, _lin2(1.0, g1, tau, h1))
@@ -259,14 +272,14 @@ def backbone_elastic(q, v, dv, p, out):
     gu = _scale(tau, gu)
     ugu = _dot(u, gu)
     gti = (
-        gti[0] + (gu[0] - u[0] * ugu) / ti_n,
-        gti[1] + (gu[1] - u[1] * ugu) / ti_n,
-        gti[2] + (gu[2] - u[2] * ugu) / ti_n,
+        gti[0] + quotient(gu[0] - u[0] * ugu, ti_n),
+        gti[1] + quotient(gu[1] - u[1] * ugu, ti_n),
+        gti[2] + quotient(gu[2] - u[2] * ugu, ti_n),
     )
     # through t = (1 + eps) f(a) (Bᵀ): ∂U/∂a = (1 + eps) F(a)ᵀ ∂U/∂t, ∂U/∂eps = f(a)·∂U/∂t;
     # plus the twist angle: τ ∂φ/∂a, ∂φ/∂a = 2 (q0 ∂q1/∂a - q1 ∂q0/∂a)/(q0² + q1²) with
     # ∂q0/∂a_i = a_j, ∂q1/∂a_i = P a_j, ∂q0/∂a_j = a_i, ∂q1/∂a_j = -P a_i
-    k = 2.0 * tau / (q0 * q0 + q1 * q1)
+    k = quotient(2.0 * tau, q0 * q0 + q1 * q1)
     kq0 = k * q0
     kq1 = k * q1
     gai = _FT_times(ai, gti)

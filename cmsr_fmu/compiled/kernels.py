@@ -30,6 +30,7 @@ from .backbone_kernels import (
     backbone_elastic,
     backbone_inertia,
     backbone_inertia_velocity,
+    quotient,
 )
 
 _INT0 = np.ascontiguousarray(GAUSS_WEIGHTS @ hermite_shape(GAUSS_POINTS, 0))  # ∫ H_a dξ
@@ -142,7 +143,7 @@ def cables(q, v, dv, p, out):
         return
     h0, h1, h2 = p[1], p[2], p[3]
     d0, d1, d2 = _segment_vector(q, h0, h1, h2)
-    inv = 1.0 / np.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
+    inv = quotient(1.0, np.sqrt(d0 * d0 + d1 * d1 + d2 * d2))  # (a zero length: NaN, not an exception)
     e0, e1, e2 = d0 * inv, d1 * inv, d2 * inv  # unit vector from hole k to hole k+1
     out[0], out[1], out[2] = -t * e0, -t * e1, -t * e2
     out[7], out[8], out[9] = t * e0, t * e1, t * e2
