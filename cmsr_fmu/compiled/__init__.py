@@ -236,7 +236,7 @@ def _warm_up_helper_share(module: ModuleType, iteration: ModuleType) -> bool:
     which = np.zeros(1, dtype=np.int64)
     module.group_jacobians(module.CABLES, q, q, q, dofs[:, :14], params, which, np.zeros((1, 1, 14, 14)))
     module.add_group_momentum(module.NODE_BODIES, q, np.ones((2, 16)), dofs[:, :7], params, np.zeros((2, 6)))
-    force = _probe_force(module)
+    force = _probe_force(module, dofs)
     iteration.momentum(force, q, np.ones((2, 16)), np.zeros((2, 6)))
     iteration.rigid_velocity_basis(dofs[:, :3], dofs[:, 3:7], q, np.zeros((16, 6)))
     iteration.momentum_step(force, dofs[:, :3], dofs[:, 3:7], q, q, np.ones((3, 6)), np.ones(6), 0.4, 0.5, 0.6, 0.005,
@@ -255,15 +255,15 @@ def _warm_up_outputs(module: ModuleType, iteration: ModuleType) -> bool:
     q, dofs, params = _probe()
     base = (8, np.eye(7), 1.0, np.ones(3), np.ones(1))  # base + one mode, as system._diagnostic_arguments
     cable = (dofs[:, :14].copy(), params[:, :3].copy(), np.zeros(1, dtype=np.int64))
-    iteration.diagnostics(_probe_force(module), q, q, base, (7, 0, np.zeros((3, 0))), cable, np.zeros(16))
+    iteration.diagnostics(_probe_force(module, dofs), q, q, base, (7, 0, np.zeros((3, 0))), cable, np.zeros(16))
     return _any_compiled((iteration.diagnostics,))
 
 
-def _probe_force(module: ModuleType) -> tuple:
-    """A packed force model of one cable item (system.PackedModel), for the warm-up calls."""
+def _probe_force(module: ModuleType, dofs) -> tuple:
+    """A packed force model of one cable item (system.PackedModel) over the probe's ``dofs``, for
+    the warm-up calls."""
     import numpy as np
 
-    _, dofs, _ = _probe()
     index = np.ones(1, dtype=np.int64)
     return index * module.CABLES, index * 14, index * 4, index, dofs[0, :14].copy(), np.ones(4)
 
@@ -285,7 +285,7 @@ def _warm_up(module: ModuleType, iteration: ModuleType) -> bool:
     module.add_cable_lengths(q, dofs[:, :14], params[:, :3], np.zeros(1, dtype=np.int64), np.zeros(1))
     module.floating_body_energies(q, q, np.eye(15), 1.0, np.ones(3), np.ones(9))  # base + 9 modes
     index = np.ones(1, dtype=np.int64)  # one group of each, as system.PackedModel packs them
-    force = _probe_force(module)
+    force = _probe_force(module, dofs)
     cons = (index * module.UNIT_NORM, index * 4, index, index * 0, index, dofs[0, :4].copy(), np.zeros(0))
     phi, jac, r1, rhs = np.zeros(1), np.zeros(4), np.zeros(16), np.zeros(34)  # n_q 16, n_c 1
     csr = (np.zeros(0), np.zeros(0, dtype=np.int32), np.zeros(q.size + 1, dtype=np.int32))
