@@ -50,21 +50,26 @@ def held_base_system(system: CMSRSystem) -> CMSRSystem:
 
 @single_threaded
 def solve_equilibrium(system: CMSRSystem, u: Inputs, *, q0: np.ndarray | None = None, load_steps: int = 1,
-                      tolerance: float = 1e-11, max_iterations: int = 30, max_bisections: int = 8) -> Equilibrium:
+                      tolerance: float = 1e-11, max_iterations: int = 30, max_bisections: int = 8,
+                      lam0: np.ndarray | None = None, u0: Inputs | None = None) -> Equilibrium:
     """Static equilibrium of ``system`` under inputs ``u`` (and its dead loads), base held.
 
-    The load factor goes from 0 to 1 in ``load_steps`` equal increments; an increment whose
-    Newton iteration fails is halved (restarting from the last converged state), at most
-    ``max_bisections`` times in a row, so large bends converge without the caller tuning
-    ``load_steps``."""
+    The load goes from ``u0`` (default: no load) to ``u`` in ``load_steps`` equal increments; an
+    increment whose Newton iteration fails is halved (restarting from the last converged state),
+    at most ``max_bisections`` times in a row, so large bends converge without the caller tuning
+    ``load_steps``.  A continuation from a known equilibrium passes its ``q0``, ``lam0`` and
+    ``u0``."""
     held = held_base_system(system)
     q = held.initial_positions() if q0 is None else np.array(q0, dtype=float)
-    lam = np.zeros(held.n_c)
+    lam = np.zeros(held.n_c) if lam0 is None else np.array(lam0, dtype=float)
+    start = Inputs(np.zeros_like(u.tensions), np.zeros(3), np.zeros(3), 0.0) if u0 is None else u0
     total = 0
     done, increment, halvings = 0.0, 1.0 / load_steps, 0
     while done < 1.0:
         s = min(1.0, done + increment)
-        us = Inputs(u.tensions * s, u.base_force * s, u.base_torque * s, u.load_scale * s)
+        us = Inputs(*(a + s * (b - a) for a, b in ((start.tensions, u.tensions), (start.base_force, u.base_force),
+                                                   (start.base_torque, u.base_torque),
+                                                   (start.load_scale, u.load_scale))))
         converged, q_new, lam_new, iterations, last = _newton(held, q, lam, us, tolerance, max_iterations)
         total += iterations
         if converged:
