@@ -116,8 +116,12 @@ def test_model_description_matches_the_fmi2_fmus():
     assert units["Pa"] == {"MPa": 1e-6} and units["m"] == {"mm": 1000.0}
     outputs = [v.valueReference for v in md2.modelVariables if v.causality == "output"]
     assert [u.variable.valueReference for u in md3.outputs] == outputs
-    assert all(u.dependencies == [] for u in md3.outputs)  # no direct feedthrough
+    assert all(u.dependencies == [] for u in md3.outputs)  # no direct feedthrough ("": [], absent: None)
     assert [u.variable.valueReference for u in md3.initialUnknowns] == outputs
+    parameters = [v.valueReference for v in md2.modelVariables if v.causality == "parameter"]
+    assert all([d.valueReference for d in u.dependencies] == parameters for u in md3.initialUnknowns)
+    assert [[d.valueReference for d in u.dependencies] for u in md3.initialUnknowns] == \
+        [[d.valueReference for d in u.dependencies] for u in md2.initialUnknowns]  # the same as FMI 2.0's
     assert md3.description.endswith("(generalized-alpha, FMI 3.0 co-simulation)")
 
 

@@ -113,11 +113,46 @@ def test_model_description_has_units_exact_starts_and_initial_unknowns(model, cf
     structure = root.find("ModelStructure")
     outputs = [str(i + 1) for i, v in enumerate(rows) if v.causality == "output"]
     assert [u.get("index") for u in structure.find("Outputs")] == outputs
-    assert all(u.get("dependencies") == "" for u in structure.find("Outputs"))
+    assert all(u.get("dependencies") == "" for u in structure.find("Outputs"))  # no direct feedthrough
     assert [u.get("index") for u in structure.find("InitialUnknowns")] == outputs
+    # at initialization: the parameters (and, starting from the equilibrium, the tensions), no other input
+    knowns = [str(i + 1) for i, v in enumerate(rows) if v.causality == "parameter"
+              or (cfg.simulation.initial_equilibrium and v.source == "tensions")]
+    assert knowns and all(u.get("dependencies").split() == knowns for u in structure.find("InitialUnknowns"))
     tags = [child.tag for child in root]
     assert tags == sorted(tags, key=model_description._ORDER.index)
     assert b"CoSimulation" in tostring(root)
+
+
+def test_initial_unknowns_depend_on_the_tensions_only_from_an_equilibrium(cfg):
+    """``simulation.initial_equilibrium`` starts from the equilibrium under the tension inputs: then,
+    and only then, the initial outputs depend on them (never on the base force and torque)."""
+    rows = variables.table(cfg)
+    parameters = [vr for vr, v in enumerate(rows) if v.causality == "parameter"]
+    tensions = [vr for vr, v in enumerate(rows) if v.source == "tensions"]
+    assert model_description.initial_dependencies(rows) == parameters
+    assert model_description.initial_dependencies(rows, equilibrium=True) == sorted(tensions + parameters)
+    for structure, first, tags in ((model_description.model_structure(rows, True), 1, ("Unknown",)),
+                                   (model_description.model_structure_fmi3(rows, True), 0, ("InitialUnknown",))):
+        initial = [u for u in structure.iter() if u.tag in tags and u.get("dependencies")]
+        expected = [str(vr + first) for vr in sorted(tensions + parameters)]
+        assert initial and all(u.get("dependencies").split() == expected for u in initial)
+
+
+def test_the_built_fmu_declares_the_structure_fmpy_reads(model):
+    """FMPy's reading of a built FMU: every output without direct feedthrough (``dependencies=""``,
+    FMPy's ``[]``; absent would be ``None``: every input), every initial unknown on the parameters
+    alone (the model files start from their configuration, not an equilibrium)."""
+    from fmpy import read_model_description
+
+    from .test_fmu_support import built_fmu
+
+    md = read_model_description(str(built_fmu(model)))
+    outputs = [v for v in md.modelVariables if v.causality == "output"]
+    parameters = [v for v in md.modelVariables if v.causality == "parameter"]
+    assert [u.variable for u in md.outputs] == outputs and all(u.dependencies == [] for u in md.outputs)
+    assert [u.variable for u in md.initialUnknowns] == outputs
+    assert all(u.dependencies == parameters for u in md.initialUnknowns)
 
 
 def test_counts_are_integers_and_engineers_units_are_display_units(model):

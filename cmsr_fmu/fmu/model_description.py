@@ -9,8 +9,12 @@ calculated outputs).  :func:`decorate` fixes the element tree its ``to_xml`` ret
 - start values written with ``repr`` (round-trips every double exactly), ``min``/``max`` where
   the table gives them (the ranges of the model file's validity rules);
 - ``ModelStructure``: ``Outputs`` with ``dependencies=""`` (no direct feedthrough: an input acts
-  only through the next ``fmi2DoStep``, so masters see no algebraic loop) and
-  ``InitialUnknowns`` listing every output (depending on all knowns).
+  only through the next ``fmi2DoStep``) and ``InitialUnknowns`` listing every output with the
+  knowns it depends on in initialization mode (:func:`initial_dependencies`): the parameters,
+  not the inputs (the tension inputs too where the model file starts from the equilibrium under
+  them).  Masters build their dependency graphs from both: OMSimulator, with CMSR.fmu and a
+  controller wired in a loop, reports an algebraic loop from ``InitialUnknowns`` without
+  ``dependencies`` (= every known, the inputs included) as it does from ``Outputs``.
 
 :func:`decorate_fmi3` does the same for pythonfmu3's FMI 3.0 tree (typed elements ``Float64`` /
 ``Int32`` directly under ``ModelVariables``; ``ModelStructure`` of ``Output`` and
@@ -44,28 +48,42 @@ def unit_definitions(table: Sequence[Variable]) -> Element:
     return node
 
 
-def model_structure(table: Sequence[Variable]) -> Element:
-    """FMI 2.0: outputs (without direct feedthrough) and initial unknowns by 1-based index."""
+def initial_dependencies(table: Sequence[Variable], equilibrium: bool = False) -> list[int]:
+    """Table positions of the knowns the outputs depend on in initialization mode: every parameter
+    (the model is built from them on leaving initialization mode; a superset, as the solver
+    settings do not move the initial outputs), and, with ``equilibrium`` (the model file's
+    ``simulation.initial_equilibrium``: the start is the static equilibrium under the tensions),
+    the tension inputs.  Otherwise no input: the start is the model file's configuration, and
+    an input acts only through the next step."""
+    return [vr for vr, v in enumerate(table)
+            if v.causality == "parameter" or (equilibrium and v.causality == "input" and v.source == "tensions")]
+
+
+def model_structure(table: Sequence[Variable], equilibrium: bool = False) -> Element:
+    """FMI 2.0: outputs (without direct feedthrough) and initial unknowns (depending on
+    :func:`initial_dependencies`) by 1-based index."""
     node = Element("ModelStructure")
     outputs = [str(vr + 1) for vr, v in enumerate(table) if v.causality == "output"]
+    known = " ".join(str(vr + 1) for vr in initial_dependencies(table, equilibrium))
     if outputs:
         out_node = SubElement(node, "Outputs")
         for index in outputs:
             SubElement(out_node, "Unknown", {"index": index, "dependencies": ""})
         init_node = SubElement(node, "InitialUnknowns")
         for index in outputs:
-            SubElement(init_node, "Unknown", {"index": index})
+            SubElement(init_node, "Unknown", {"index": index, "dependencies": known})
     return node
 
 
-def model_structure_fmi3(table: Sequence[Variable]) -> Element:
+def model_structure_fmi3(table: Sequence[Variable], equilibrium: bool = False) -> Element:
     """FMI 3.0: the same structure by value reference (= table position)."""
     node = Element("ModelStructure")
     outputs = [str(vr) for vr, v in enumerate(table) if v.causality == "output"]
+    known = " ".join(str(vr) for vr in initial_dependencies(table, equilibrium))
     for vr in outputs:
         SubElement(node, "Output", {"valueReference": vr, "dependencies": ""})
     for vr in outputs:
-        SubElement(node, "InitialUnknown", {"valueReference": vr})
+        SubElement(node, "InitialUnknown", {"valueReference": vr, "dependencies": known})
     return node
 
 
@@ -90,9 +108,10 @@ def _check_order(names: Sequence[str], table: Sequence[Variable]) -> None:
             raise ValueError(f"variable order differs: {name!r} vs {var.name!r}")
 
 
-def decorate(root: Element, table: Sequence[Variable]) -> Element:
+def decorate(root: Element, table: Sequence[Variable], equilibrium: bool = False) -> Element:
     """Add units, exact start values and a complete ModelStructure to pythonfmu's FMI 2.0 tree
-    (``ModelVariables`` in table order, value reference = table position)."""
+    (``ModelVariables`` in table order, value reference = table position); ``equilibrium``: the
+    model starts from the equilibrium under the tension inputs (:func:`initial_dependencies`)."""
     scalars = root.find("ModelVariables").findall("ScalarVariable")
     _check_order([node.get("name") for node in scalars], table)
     for node, var in zip(scalars, table, strict=True):
@@ -100,11 +119,11 @@ def decorate(root: Element, table: Sequence[Variable]) -> Element:
         if typed is None:
             raise ValueError(f"{var.name}: registered as another type than {var.type}")
         _annotate(typed, var)
-    _replace(root, [unit_definitions(table), model_structure(table)], _ORDER)
+    _replace(root, [unit_definitions(table), model_structure(table, equilibrium)], _ORDER)
     return root
 
 
-def decorate_fmi3(root: Element, table: Sequence[Variable]) -> Element:
+def decorate_fmi3(root: Element, table: Sequence[Variable], equilibrium: bool = False) -> Element:
     """The same for pythonfmu3's FMI 3.0 tree; ``table`` lists every registered variable, the
     independent variable ``time`` included."""
     elements = list(root.find("ModelVariables"))
@@ -113,7 +132,7 @@ def decorate_fmi3(root: Element, table: Sequence[Variable]) -> Element:
         if typed.tag != FMI3_TYPES[var.type]:
             raise ValueError(f"{var.name}: registered as {typed.tag}, not {FMI3_TYPES[var.type]}")
         _annotate(typed, var)
-    _replace(root, [unit_definitions(table), model_structure_fmi3(table)], _ORDER_FMI3)
+    _replace(root, [unit_definitions(table), model_structure_fmi3(table, equilibrium)], _ORDER_FMI3)
     return root
 
 

@@ -49,7 +49,8 @@ class CMSRSlave(CMSRSlaveCore, Fmi2Slave):
             initial=None if var.initial is None else getattr(Fmi2Initial, var.initial), getter=getter, setter=setter)
 
     def to_xml(self, model_options: dict[str, str] | None = None):
-        return model_description.decorate(super().to_xml(model_options or {}), self._table)
+        return model_description.decorate(super().to_xml(model_options or {}), self._table,
+                                          self._model_cfg.simulation.initial_equilibrium)
 
     def do_step(self, current_time: float, step_size: float) -> bool:
         return self._step(current_time, step_size) is Status.ok

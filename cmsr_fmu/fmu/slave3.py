@@ -65,7 +65,8 @@ class CMSRSlave3(CMSRSlaveCore, Fmi3Slave):
             initial=None if var.initial is None else getattr(Fmi3Initial, var.initial), getter=getter, setter=setter)
 
     def to_xml(self, model_options: dict[str, str] | None = None):
-        return model_description.decorate_fmi3(super().to_xml(model_options or {}), [*self._table, TIME])
+        return model_description.decorate_fmi3(super().to_xml(model_options or {}), [*self._table, TIME],
+                                               self._model_cfg.simulation.initial_equilibrium)
 
     # ----- values ----------------------------------------------------------------------------------
     def _time(self) -> float:
