@@ -7,7 +7,11 @@ attitude as a rotation vector ``command.x|y|z`` [rad] (axis times angle, inertia
 
     torque = -Kp * 2 sign(e0) (e1, e2, e3) - Kd * omega,   e = conj(q_command) * q
 
-The torque is computed in ``do_step`` from the inputs at the start of the step and held over it.
+The torque is computed in ``do_step`` from the inputs at the start of the step and held over it
+(zero before the first step), so no output depends directly on an input: the model description
+says so (``to_xml``: ``Outputs`` and ``InitialUnknowns`` with ``dependencies=""``; pythonfmu 0.7
+itself writes outputs that depend on every input and no ``InitialUnknowns``), and a master sees
+no algebraic loop when the controller and CMSR.fmu are wired in a loop.
 Build: ``python -m pythonfmu build -f examples/attitude_controller.py`` (or
 :func:`examples.libcosim_attitude_loop.build_controller`).  Pure Python, no numpy.
 """
@@ -15,6 +19,7 @@ Build: ``python -m pythonfmu build -f examples/attitude_controller.py`` (or
 from __future__ import annotations
 
 import math
+from xml.etree.ElementTree import SubElement
 
 from pythonfmu import Fmi2Causality, Fmi2Slave, Fmi2Variability, Real
 
@@ -77,6 +82,17 @@ class AttitudeController(Fmi2Slave):
         self.register_variable(Real(name, causality=causality, variability=variability, description=description,
                                     start=start, getter=lambda: self.values[name],
                                     setter=lambda v: self.values.__setitem__(name, float(v))), nested=False)
+
+    def to_xml(self, model_options=None):
+        """pythonfmu's model description with the structure do_step has: every output (the torque)
+        depends on no input directly, and starts at zero whatever the inputs and parameters."""
+        root = super().to_xml(model_options or {})
+        structure = root.find("ModelStructure")
+        initial = SubElement(structure, "InitialUnknowns")
+        for unknown in structure.find("Outputs"):
+            unknown.set("dependencies", "")
+            SubElement(initial, "Unknown", {"index": unknown.get("index"), "dependencies": ""})
+        return root
 
     def do_step(self, current_time, step_size):
         v = self.values

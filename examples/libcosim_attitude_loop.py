@@ -29,8 +29,12 @@ NS = 1_000_000_000  # libcosim's time unit
 
 def build_controller(out_dir: Path) -> Path:
     """Build ``AttitudeController.fmu`` from examples/attitude_controller.py, with pythonfmu's
-    command line in a fresh process: once an FMU is loaded in this process, ``import pythonfmu``
-    finds the FMU's bundled copy, which builds FMUs without binaries."""
+    command line in a fresh process (once an FMU is loaded in this process, ``import pythonfmu``
+    finds the FMU's bundled copy, which builds FMUs without binaries), and attach the native-host
+    loader (:func:`cmsr_fmu.fmu.build.attach_native_loader`) so that hosts without Python
+    (OMSimulator) run it too."""
+    from cmsr_fmu.fmu.build import attach_native_loader
+
     out_dir.mkdir(parents=True, exist_ok=True)
     subprocess.run([sys.executable, "-P", "-m", "pythonfmu", "build", "-f", str(HERE / "attitude_controller.py"),
                     "-d", str(out_dir)], check=True, capture_output=True, text=True)
@@ -38,6 +42,7 @@ def build_controller(out_dir: Path) -> Path:
     with zipfile.ZipFile(fmu) as z:
         if not any(name.startswith("binaries/") for name in z.namelist()):
             raise RuntimeError(f"{fmu} has no binaries/")
+    attach_native_loader(fmu, "AttitudeController")
     return fmu
 
 

@@ -89,7 +89,8 @@ def test_build_script_writes_an_fmi3_fmu_under_its_own_build_id(tmp_path):
     assert bundled == {str(p.relative_to(build.PACKAGE_DIR)) for p in build.runtime_sources(3)}
     assert {"fmu/slave3.py", "fmu/slave_core.py", "fmu/state_format.py"} <= bundled and "fmu/slave.py" not in bundled
     assert "binaries/x86_64-linux/CMSR.so" in names and not any(n.startswith("binaries/linux64/") for n in names)
-    assert "resources/python.txt" not in names  # no native-host loader for FMI 3.0
+    # the native-host loader (pythonfmu3's wrapper renamed behind it), as for FMI 2.0
+    assert {"binaries/x86_64-linux/CMSR.pythonfmu.so", "resources/python.txt"} <= names
     assert not any(n.startswith("resources/pythonfmu/") for n in names)  # pythonfmu3's Python part only
     assert {"terminalsAndIcons/icon.png", "documentation/index.html",
             "documentation/licenses/pythonfmu3.txt"} <= names

@@ -7,9 +7,10 @@ one module name and one cache of compiled kernels), the model file as ``model.to
 ``cmsr_<build id>.py`` (class ``CMSR``) and pythonfmu's own Python files; ``documentation/``
 has ``index.html`` (summary and variable table), ``variables.md`` and ``licenses/``;
 ``model.png`` (FMI 3.0: ``terminalsAndIcons/icon.png``) is the robot in its initial
-configuration; for FMI 2.0 ``binaries/linux64/CMSR.so`` is the native-host loader
-(:func:`native_loader`).  The build id is a digest of the package sources, the model file, the
-FMI version and the installed pythonfmu (or pythonfmu3) version, so FMUs built from different
+configuration; ``binaries/linux64/CMSR.so`` (FMI 3.0: ``binaries/x86_64-linux/CMSR.so``) is the
+native-host loader (:func:`attach_native_loader`, which also serves the examples' controller
+FMUs).  The build id is a digest of the package sources, the model file, the FMI version and
+the installed pythonfmu (or pythonfmu3) version, so FMUs built from different
 model files, code or FMI versions get different entry-script names: pythonfmu imports the slave
 module by name and reuses ``sys.modules`` entries, so two different FMUs in one process would
 otherwise share the first one's class.  Two FMUs of one code do share the bundled package: it is
@@ -54,7 +55,6 @@ DEFAULT_MODEL = REPO_DIR / "models" / "paper_case.toml"
 DEFAULT_OUTPUT = REPO_DIR / "models" / "CMSR.fmu"
 MODEL_IDENTIFIER = "CMSR"
 FMI_VERSIONS = (2, 3)
-WRAPPER = f"binaries/linux64/{MODEL_IDENTIFIER}.pythonfmu.so"  # pythonfmu's binary behind the native loader
 LOGGER = logging.getLogger("cmsr_fmu.fmu")
 _IMPORT = re.compile(r"^(\s*)(from|import)(\s+)cmsr_fmu\b", re.MULTILINE)
 EXPORTER = {2: "pythonfmu", 3: "pythonfmu3"}  # the distribution (and module) that builds each FMI version
@@ -263,9 +263,9 @@ def _build_in_this_process(config: str | Path, output: str | Path, fmi_version: 
         fmu = Path(builder.build_FMU(script, dest=stage / "built", documentation_folder=docs,
                                      project_files=[stage / package, stage / "model.toml"],
                                      **_CAPABILITIES[fmi_version]))
-        renamed, added, loader_note = native_loader(stage) if fmi_version == 2 else ({}, {}, None)
-        added[_ICON[fmi_version]], icon_note = model_icon(cfg, stage)
-        _rewrite(fmu, renamed, {name: path for name, path in added.items() if path is not None})
+        loader_note = attach_native_loader(fmu, MODEL_IDENTIFIER)
+        icon, icon_note = model_icon(cfg, stage)
+        _rewrite(fmu, {}, {} if icon is None else {_ICON[fmi_version]: icon})
         shutil.move(fmu, output)
         for note in (loader_note, icon_note):
             if note:
@@ -307,16 +307,16 @@ def model_icon(cfg: config_mod.ModelConfig, work: Path) -> tuple[Path | None, st
     return icon, "icon: drawn (the initial configuration)"
 
 
-def _rewrite(fmu: Path, renamed: dict[str, str], added: dict[str, Path | str]) -> None:
-    """Rewrite the FMU zip with members renamed, files (paths) or texts added, and the bytecode of
-    its Python files (:func:`_bytecode`)."""
+def _rewrite(fmu: Path, renamed: dict[str, str], added: dict[str, Path | str], bytecode: bool = True) -> None:
+    """Rewrite the FMU zip with members renamed, files (paths) or texts added, and (``bytecode``)
+    the bytecode of its Python files (:func:`_bytecode`)."""
     rewritten = fmu.with_suffix(".rewriting")
     with zipfile.ZipFile(fmu) as zin, zipfile.ZipFile(rewritten, "w", zipfile.ZIP_DEFLATED) as zout:
         sources = {}
         for item in zin.infolist():
             name = renamed.get(item.filename, item.filename)
             zout.writestr(name, data := zin.read(item.filename))
-            if name.startswith("resources/") and name.endswith(".py"):
+            if bytecode and name.startswith("resources/") and name.endswith(".py"):
                 sources[name] = data
         for name, content in added.items():
             if isinstance(content, Path):
@@ -359,12 +359,19 @@ def python_record() -> str:
             f"path={os.pathsep.join(paths)}\n")
 
 
-def native_loader(work: Path) -> tuple[dict[str, str], dict[str, Path | str], str]:
-    """Make the FMU loadable by hosts without Python (Linux): pythonfmu's wrapper becomes
-    ``binaries/linux64/CMSR.pythonfmu.so``, the loader of ``native_loader.c``, compiled here,
-    ``CMSR.so``, and ``resources/python.txt`` records this Python.  Without a C compiler or a
-    shared libpython the FMU keeps pythonfmu's binary (Python hosts only).  Returns the renamed
-    and added members and what was done."""
+# where pythonfmu (FMI 2.0) and pythonfmu3 (FMI 3.0) put the Linux binary
+LINUX_BINARIES = {2: "binaries/linux64", 3: "binaries/x86_64-linux"}
+NATIVE_LOADER_SOURCE = Path(__file__).with_name("native_loader.c")
+
+
+def native_loader(work: Path, model_identifier: str = MODEL_IDENTIFIER,
+                  fmi_version: int = 2) -> tuple[dict[str, str], dict[str, Path | str], str]:
+    """The members that make a pythonfmu FMU loadable by hosts without Python (Linux): pythonfmu's
+    wrapper ``<binaries>/<id>.so`` renamed ``<id>.pythonfmu.so``, the loader of ``native_loader.c``
+    (the FMI version's function set), compiled into ``work``, as ``<id>.so``, and
+    ``resources/python.txt`` recording this Python.  Without a C compiler or a shared libpython
+    nothing (the FMU keeps pythonfmu's binary: Python hosts only).  Returns the renamed and added
+    members and what was done (:func:`attach_native_loader` applies them)."""
     if not sys.platform.startswith("linux"):
         return {}, {}, "native-host loader: not built (Linux only); the FMU runs in Python hosts"
     compiler = os.environ.get("CC") or shutil.which("cc") or shutil.which("gcc")
@@ -373,16 +380,59 @@ def native_loader(work: Path) -> tuple[dict[str, str], dict[str, Path | str], st
         return {}, {}, "native-host loader: not built (no C compiler); the FMU runs in Python hosts only"
     if "libpython=\n" in record:
         return {}, {}, "native-host loader: not built (this Python has no shared libpython); Python hosts only"
-    loader = work / "loader.so"
-    proc = subprocess.run([compiler, "-shared", "-fPIC", "-O2", "-fvisibility=hidden", "-o", str(loader),
-                           str(Path(__file__).with_name("native_loader.c")), "-ldl", "-lpthread"],
+    loader = work / f"loader{fmi_version}.so"
+    proc = subprocess.run([compiler, "-shared", "-fPIC", "-O2", "-fvisibility=hidden", f"-DFMI_VERSION={fmi_version}",
+                           "-o", str(loader), str(NATIVE_LOADER_SOURCE), "-ldl", "-lpthread"],
                           capture_output=True, text=True, check=False)
     if proc.returncode != 0:
         return {}, {}, (f"native-host loader: not built ({compiler} failed: {proc.stderr.strip()[-500:]}); "
                         "Python hosts only")
-    binary = f"binaries/linux64/{MODEL_IDENTIFIER}.so"
-    return ({binary: WRAPPER}, {binary: loader, "resources/python.txt": record},
+    binary = f"{LINUX_BINARIES[fmi_version]}/{model_identifier}.so"
+    return ({binary: wrapper_path(model_identifier, fmi_version)}, {binary: loader, "resources/python.txt": record},
             "native-host loader: built (the FMU also runs in hosts without Python)")
+
+
+def wrapper_path(model_identifier: str = MODEL_IDENTIFIER, fmi_version: int = 2) -> str:
+    """Where pythonfmu's binary is inside an FMU with the native-host loader."""
+    return f"{LINUX_BINARIES[fmi_version]}/{model_identifier}.pythonfmu.so"
+
+
+def attach_native_loader(fmu: str | Path, model_identifier: str) -> str:
+    """Make a pythonfmu (FMI 2.0) or pythonfmu3 (FMI 3.0) co-simulation FMU loadable by hosts
+    without Python (OMSimulator, C programs) on Linux, rewriting the file in place: pythonfmu's
+    binary ``<binaries>/<model_identifier>.so`` becomes ``<model_identifier>.pythonfmu.so``, the
+    loader compiled from ``native_loader.c`` takes its name, and ``resources/python.txt`` records
+    this Python (its libpython, home and site-packages: docs/fmu.md, "Hosts").  The FMI version
+    comes from the FMU's modelDescription.xml.  Used for CMSR.fmu and for the examples' controller
+    FMUs; stable API for any pythonfmu FMU the project builds.
+
+    Returns the one-line note of what was done (``"native-host loader: built (...)"``, ``"...: not
+    built (reason)"`` when this machine cannot build it, in which case the FMU is left as it was,
+    or ``"...: already attached"``).  Raises ValueError if ``model_identifier`` is not the FMU's or
+    the FMU has no pythonfmu binary for Linux."""
+    from xml.etree import ElementTree
+
+    fmu = Path(fmu)
+    with zipfile.ZipFile(fmu) as z:
+        names = set(z.namelist())
+        root = ElementTree.fromstring(z.read("modelDescription.xml"))
+    fmi_version = int(root.get("fmiVersion", "0").split(".")[0])
+    if fmi_version not in LINUX_BINARIES:
+        raise ValueError(f"{fmu}: fmiVersion {root.get('fmiVersion')!r}, not 2.0 or 3.0")
+    declared = {node.get("modelIdentifier") for node in root if node.get("modelIdentifier")}
+    if model_identifier not in declared:
+        raise ValueError(f"{fmu}: its model identifier is {', '.join(sorted(declared)) or 'missing'}, "
+                         f"not {model_identifier!r}")
+    if wrapper_path(model_identifier, fmi_version) in names:
+        return "native-host loader: already attached"
+    binary = f"{LINUX_BINARIES[fmi_version]}/{model_identifier}.so"
+    if sys.platform.startswith("linux") and binary not in names:
+        raise ValueError(f"{fmu}: no {binary} (not a pythonfmu FMU built on Linux?)")
+    with tempfile.TemporaryDirectory(prefix="cmsr_fmu_loader_") as tmp:
+        renamed, added, note = native_loader(Path(tmp), model_identifier, fmi_version)
+        if renamed:
+            _rewrite(fmu, renamed, added, bytecode=False)
+    return note
 
 
 def build_fmu(config: str | Path = DEFAULT_MODEL, output: str | Path = DEFAULT_OUTPUT, fmi_version: int = 2) -> Path:

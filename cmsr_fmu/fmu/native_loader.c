@@ -1,37 +1,57 @@
 /*
- * CMSR.fmu's binary for hosts without Python (OMSimulator, Simulink, Dymola, C programs).
+ * The binary of a pythonfmu FMU (CMSR.fmu, the example controllers) for hosts without Python
+ * (OMSimulator, Simulink, Dymola, C programs): FMI 2.0, or FMI 3.0 when compiled with
+ * -DFMI_VERSION=3.
  *
- * pythonfmu's wrapper (shipped next to this library as CMSR.pythonfmu.so) takes the Python C API
- * from the process that loads it; numpy's and scipy's extension modules also expect those
- * symbols in the global scope.  This loader therefore, on the first FMI call:
+ * pythonfmu's wrapper (shipped next to this library as <id>.pythonfmu.so, where <id>.so is this
+ * library's own file name, the FMU's model identifier) takes the Python C API from the process
+ * that loads it; numpy's and scipy's extension modules also expect those symbols in the global
+ * scope.  This loader therefore, on the first FMI call:
  *   1. if no Python is in the process yet, loads libpython with RTLD_GLOBAL: the path from the
  *      environment variable CMSR_FMU_LIBPYTHON, else the one recorded when the FMU was built
  *      (resources/python.txt), and sets PYTHONHOME and PYTHONPATH (unless the host set them) to
  *      the build's Python installation and site-packages, so that the interpreter finds numpy,
  *      scipy and the rest;
- *   2. loads the pythonfmu wrapper from its own folder and forwards every fmi2 function to it.
+ *   2. loads the pythonfmu wrapper from its own folder and forwards every function of the FMI
+ *      version to it.
  * In a Python host (FMPy, libcosimpy...) step 1 is skipped: the host's interpreter is used.
- * If anything is missing, fmi2Instantiate returns NULL after logging the reason.
- * Compiled by cmsr_fmu/fmu/build.py when the FMU is built (cc -shared -fPIC -O2 ... -ldl).
+ * If anything is missing, the instantiate functions return NULL after logging the reason.
+ * Compiled by cmsr_fmu/fmu/build.py (attach_native_loader: cc -shared -fPIC -O2 ... -ldl).
  */
-#define _GNU_SOURCE
+#ifndef _GNU_SOURCE
+#define _GNU_SOURCE /* dladdr */
+#endif
 #include <dlfcn.h>
 #include <limits.h>
 #include <pthread.h>
+#include <stdbool.h>
 #include <stddef.h>
+#include <stdint.h>
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
 
-typedef void *fmi2Component;
+#ifndef FMI_VERSION
+#define FMI_VERSION 2
+#endif
+#define EXPORT __attribute__((visibility("default")))
+
+/* ----- the function table of each FMI version ------------------------------------------------
+ * FUNCTIONS(X) lists X(return type, name, (parameters), (arguments), value returned before the
+ * wrapper is loaded) for every function forwarded as is; INSTANTIATE(X) lists the instantiate
+ * functions as X(name, (parameters), (arguments), statement logging `problem` to the host);
+ * FREE_INSTANCE names the function that frees an instance. */
+#if FMI_VERSION == 2
+typedef void *Instance;
+#ifndef fmi2FunctionTypes_h /* the standard's types, unless its header was included first (a test does, to
+                               check every signature against the standard's declarations) */
 typedef void *fmi2ComponentEnvironment;
 typedef void *fmi2FMUstate;
 typedef unsigned int fmi2ValueReference;
 typedef double fmi2Real;
 typedef int fmi2Integer;
 typedef int fmi2Boolean;
-typedef char fmi2Char;
-typedef const fmi2Char *fmi2String;
+typedef const char *fmi2String;
 typedef char fmi2Byte;
 typedef int fmi2Status;
 typedef int fmi2Type;
@@ -44,85 +64,241 @@ typedef struct {
     void *stepFinished;
     fmi2ComponentEnvironment componentEnvironment;
 } fmi2CallbackFunctions;
+enum { fmi2Error = 3 };
+#endif
 
-enum { fmi2OK = 0, fmi2Error = 3 };
+#define STATE_FREE(X, name) X(fmi2Status, name, (Instance c), (c), fmi2Error)
+#define ACCESS(X, T)                                                                                         \
+    X(fmi2Status, fmi2Get##T, (Instance c, const fmi2ValueReference vr[], size_t n, fmi2##T v[]), (c, vr, n, v), \
+      fmi2Error)                                                                                             \
+    X(fmi2Status, fmi2Set##T, (Instance c, const fmi2ValueReference vr[], size_t n, const fmi2##T v[]),       \
+      (c, vr, n, v), fmi2Error)
+#define STATUS(X, name, T) X(fmi2Status, name, (Instance c, const fmi2StatusKind k, T * v), (c, k, v), fmi2Error)
+#define FUNCTIONS(X)                                                                                         \
+    X(const char *, fmi2GetTypesPlatform, (void), (), "default")                                             \
+    X(const char *, fmi2GetVersion, (void), (), "2.0")                                                       \
+    X(fmi2Status, fmi2SetDebugLogging, (Instance c, fmi2Boolean on, size_t n, const fmi2String cats[]),       \
+      (c, on, n, cats), fmi2Error)                                                                           \
+    X(fmi2Status, fmi2SetupExperiment,                                                                       \
+      (Instance c, fmi2Boolean tol_on, fmi2Real tol, fmi2Real t0, fmi2Boolean stop_on, fmi2Real stop),        \
+      (c, tol_on, tol, t0, stop_on, stop), fmi2Error)                                                        \
+    STATE_FREE(X, fmi2EnterInitializationMode) STATE_FREE(X, fmi2ExitInitializationMode)                     \
+    STATE_FREE(X, fmi2Terminate) STATE_FREE(X, fmi2Reset) STATE_FREE(X, fmi2CancelStep)                      \
+    ACCESS(X, Real) ACCESS(X, Integer) ACCESS(X, Boolean) ACCESS(X, String)                                  \
+    X(fmi2Status, fmi2GetFMUstate, (Instance c, fmi2FMUstate *s), (c, s), fmi2Error)                         \
+    X(fmi2Status, fmi2SetFMUstate, (Instance c, fmi2FMUstate s), (c, s), fmi2Error)                          \
+    X(fmi2Status, fmi2FreeFMUstate, (Instance c, fmi2FMUstate *s), (c, s), fmi2Error)                        \
+    X(fmi2Status, fmi2SerializedFMUstateSize, (Instance c, fmi2FMUstate s, size_t *n), (c, s, n), fmi2Error) \
+    X(fmi2Status, fmi2SerializeFMUstate, (Instance c, fmi2FMUstate s, fmi2Byte b[], size_t n), (c, s, b, n), \
+      fmi2Error)                                                                                             \
+    X(fmi2Status, fmi2DeSerializeFMUstate, (Instance c, const fmi2Byte b[], size_t n, fmi2FMUstate *s),      \
+      (c, b, n, s), fmi2Error)                                                                               \
+    X(fmi2Status, fmi2GetDirectionalDerivative,                                                              \
+      (Instance c, const fmi2ValueReference u[], size_t nu, const fmi2ValueReference z[], size_t nz,          \
+       const fmi2Real dv[], fmi2Real dz[]),                                                                   \
+      (c, u, nu, z, nz, dv, dz), fmi2Error)                                                                  \
+    X(fmi2Status, fmi2SetRealInputDerivatives,                                                               \
+      (Instance c, const fmi2ValueReference vr[], size_t n, const fmi2Integer o[], const fmi2Real v[]),       \
+      (c, vr, n, o, v), fmi2Error)                                                                           \
+    X(fmi2Status, fmi2GetRealOutputDerivatives,                                                              \
+      (Instance c, const fmi2ValueReference vr[], size_t n, const fmi2Integer o[], fmi2Real v[]),             \
+      (c, vr, n, o, v), fmi2Error)                                                                           \
+    X(fmi2Status, fmi2DoStep, (Instance c, fmi2Real t, fmi2Real h, fmi2Boolean no_prior), (c, t, h, no_prior), \
+      fmi2Error)                                                                                             \
+    STATUS(X, fmi2GetStatus, fmi2Status) STATUS(X, fmi2GetRealStatus, fmi2Real)                              \
+    STATUS(X, fmi2GetIntegerStatus, fmi2Integer) STATUS(X, fmi2GetBooleanStatus, fmi2Boolean)                \
+    STATUS(X, fmi2GetStringStatus, fmi2String)
+#define LOG_TO_HOST(cb, name)                                                                                \
+    if (cb && cb->logger) cb->logger(cb->componentEnvironment, name, fmi2Error, "logError", "%s", problem);   \
+    else fprintf(stderr, "%s\n", problem)
+#define INSTANTIATE(X)                                                                                       \
+    X(fmi2Instantiate,                                                                                       \
+      (fmi2String name, fmi2Type type, fmi2String guid, fmi2String resources, const fmi2CallbackFunctions *cb, \
+       fmi2Boolean visible, fmi2Boolean logging),                                                             \
+      (name, type, guid, resources, cb, visible, logging), LOG_TO_HOST(cb, name))
+#define FREE_INSTANCE fmi2FreeInstance
 
-#define FMI2_FUNCTIONS(X)                                                                                      \
-    X(const char *, fmi2GetTypesPlatform, (void), ())                                                          \
-    X(const char *, fmi2GetVersion, (void), ())                                                                \
-    X(fmi2Status, fmi2SetDebugLogging, (fmi2Component c, fmi2Boolean on, size_t n, const fmi2String cats[]),    \
-      (c, on, n, cats))                                                                                        \
-    X(fmi2Status, fmi2SetupExperiment,                                                                         \
-      (fmi2Component c, fmi2Boolean tol_on, fmi2Real tol, fmi2Real t0, fmi2Boolean stop_on, fmi2Real stop),     \
-      (c, tol_on, tol, t0, stop_on, stop))                                                                     \
-    X(fmi2Status, fmi2EnterInitializationMode, (fmi2Component c), (c))                                          \
-    X(fmi2Status, fmi2ExitInitializationMode, (fmi2Component c), (c))                                           \
-    X(fmi2Status, fmi2Terminate, (fmi2Component c), (c))                                                        \
-    X(fmi2Status, fmi2Reset, (fmi2Component c), (c))                                                            \
-    X(fmi2Status, fmi2GetReal, (fmi2Component c, const fmi2ValueReference vr[], size_t n, fmi2Real v[]),       \
-      (c, vr, n, v))                                                                                           \
-    X(fmi2Status, fmi2GetInteger, (fmi2Component c, const fmi2ValueReference vr[], size_t n, fmi2Integer v[]), \
-      (c, vr, n, v))                                                                                           \
-    X(fmi2Status, fmi2GetBoolean, (fmi2Component c, const fmi2ValueReference vr[], size_t n, fmi2Boolean v[]), \
-      (c, vr, n, v))                                                                                           \
-    X(fmi2Status, fmi2GetString, (fmi2Component c, const fmi2ValueReference vr[], size_t n, fmi2String v[]),  \
-      (c, vr, n, v))                                                                                           \
-    X(fmi2Status, fmi2SetReal, (fmi2Component c, const fmi2ValueReference vr[], size_t n, const fmi2Real v[]), \
-      (c, vr, n, v))                                                                                           \
-    X(fmi2Status, fmi2SetInteger,                                                                              \
-      (fmi2Component c, const fmi2ValueReference vr[], size_t n, const fmi2Integer v[]), (c, vr, n, v))        \
-    X(fmi2Status, fmi2SetBoolean,                                                                              \
-      (fmi2Component c, const fmi2ValueReference vr[], size_t n, const fmi2Boolean v[]), (c, vr, n, v))        \
-    X(fmi2Status, fmi2SetString,                                                                               \
-      (fmi2Component c, const fmi2ValueReference vr[], size_t n, const fmi2String v[]), (c, vr, n, v))         \
-    X(fmi2Status, fmi2GetFMUstate, (fmi2Component c, fmi2FMUstate *s), (c, s))                                  \
-    X(fmi2Status, fmi2SetFMUstate, (fmi2Component c, fmi2FMUstate s), (c, s))                                   \
-    X(fmi2Status, fmi2FreeFMUstate, (fmi2Component c, fmi2FMUstate *s), (c, s))                                 \
-    X(fmi2Status, fmi2SerializedFMUstateSize, (fmi2Component c, fmi2FMUstate s, size_t *n), (c, s, n))          \
-    X(fmi2Status, fmi2SerializeFMUstate, (fmi2Component c, fmi2FMUstate s, fmi2Byte b[], size_t n),             \
-      (c, s, b, n))                                                                                            \
-    X(fmi2Status, fmi2DeSerializeFMUstate, (fmi2Component c, const fmi2Byte b[], size_t n, fmi2FMUstate *s),    \
-      (c, b, n, s))                                                                                            \
-    X(fmi2Status, fmi2GetDirectionalDerivative,                                                                \
-      (fmi2Component c, const fmi2ValueReference u[], size_t nu, const fmi2ValueReference z[], size_t nz,       \
-       const fmi2Real dv[], fmi2Real dz[]),                                                                     \
-      (c, u, nu, z, nz, dv, dz))                                                                               \
-    X(fmi2Status, fmi2SetRealInputDerivatives,                                                                 \
-      (fmi2Component c, const fmi2ValueReference vr[], size_t n, const fmi2Integer o[], const fmi2Real v[]),   \
-      (c, vr, n, o, v))                                                                                        \
-    X(fmi2Status, fmi2GetRealOutputDerivatives,                                                                \
-      (fmi2Component c, const fmi2ValueReference vr[], size_t n, const fmi2Integer o[], fmi2Real v[]),         \
-      (c, vr, n, o, v))                                                                                        \
-    X(fmi2Status, fmi2DoStep, (fmi2Component c, fmi2Real t, fmi2Real h, fmi2Boolean no_prior),                 \
-      (c, t, h, no_prior))                                                                                     \
-    X(fmi2Status, fmi2CancelStep, (fmi2Component c), (c))                                                       \
-    X(fmi2Status, fmi2GetStatus, (fmi2Component c, const fmi2StatusKind k, fmi2Status *v), (c, k, v))          \
-    X(fmi2Status, fmi2GetRealStatus, (fmi2Component c, const fmi2StatusKind k, fmi2Real *v), (c, k, v))        \
-    X(fmi2Status, fmi2GetIntegerStatus, (fmi2Component c, const fmi2StatusKind k, fmi2Integer *v), (c, k, v))  \
-    X(fmi2Status, fmi2GetBooleanStatus, (fmi2Component c, const fmi2StatusKind k, fmi2Boolean *v), (c, k, v))  \
-    X(fmi2Status, fmi2GetStringStatus, (fmi2Component c, const fmi2StatusKind k, fmi2String *v), (c, k, v))
+#elif FMI_VERSION == 3
+typedef void *Instance;
+#ifndef fmi3FunctionTypes_h /* as for FMI 2.0 */
+typedef void *fmi3InstanceEnvironment;
+typedef void *fmi3FMUState;
+typedef uint32_t fmi3ValueReference;
+typedef float fmi3Float32;
+typedef double fmi3Float64;
+typedef int8_t fmi3Int8;
+typedef uint8_t fmi3UInt8;
+typedef int16_t fmi3Int16;
+typedef uint16_t fmi3UInt16;
+typedef int32_t fmi3Int32;
+typedef uint32_t fmi3UInt32;
+typedef int64_t fmi3Int64;
+typedef uint64_t fmi3UInt64;
+typedef bool fmi3Boolean;
+typedef const char *fmi3String;
+typedef uint8_t fmi3Byte;
+typedef const fmi3Byte *fmi3Binary;
+typedef bool fmi3Clock;
+typedef int fmi3Status;
+typedef int fmi3DependencyKind;
+typedef int fmi3IntervalQualifier;
+typedef void (*fmi3LogMessageCallback)(fmi3InstanceEnvironment, fmi3Status, fmi3String, fmi3String);
+typedef void (*fmi3IntermediateUpdateCallback)(fmi3InstanceEnvironment, fmi3Float64, fmi3Boolean, fmi3Boolean,
+                                               fmi3Boolean, fmi3Boolean, fmi3Boolean *, fmi3Float64 *);
+typedef void (*fmi3ClockUpdateCallback)(fmi3InstanceEnvironment);
+typedef void (*fmi3LockPreemptionCallback)(void);
+typedef void (*fmi3UnlockPreemptionCallback)(void);
+enum { fmi3Error = 3 };
+#endif
 
-#define DECLARE(ret, name, params, args) static ret(*real_##name) params;
-FMI2_FUNCTIONS(DECLARE)
-static fmi2Component (*real_fmi2Instantiate)(fmi2String, fmi2Type, fmi2String, fmi2String,
-                                             const fmi2CallbackFunctions *, fmi2Boolean, fmi2Boolean);
-static void (*real_fmi2FreeInstance)(fmi2Component);
+#define STATE_FREE(X, name) X(fmi3Status, name, (Instance c), (c), fmi3Error)
+#define ACCESS(X, T)                                                                                          \
+    X(fmi3Status, fmi3Get##T, (Instance c, const fmi3ValueReference vr[], size_t n, fmi3##T v[], size_t nv),   \
+      (c, vr, n, v, nv), fmi3Error)                                                                           \
+    X(fmi3Status, fmi3Set##T,                                                                                 \
+      (Instance c, const fmi3ValueReference vr[], size_t n, const fmi3##T v[], size_t nv), (c, vr, n, v, nv),  \
+      fmi3Error)
+#define DERIVATIVE(X, name)                                                                                   \
+    X(fmi3Status, name,                                                                                       \
+      (Instance c, const fmi3ValueReference u[], size_t nu, const fmi3ValueReference k[], size_t nk,           \
+       const fmi3Float64 seed[], size_t ns, fmi3Float64 out[], size_t no),                                     \
+      (c, u, nu, k, nk, seed, ns, out, no), fmi3Error)
+#define VALUES(X, name, T) /* clock intervals and shifts: arrays without a count of values */               \
+    X(fmi3Status, name, (Instance c, const fmi3ValueReference vr[], size_t n, T v[]), (c, vr, n, v), fmi3Error)
+#define FRACTIONS(X, name, T)                                                                                 \
+    X(fmi3Status, name, (Instance c, const fmi3ValueReference vr[], size_t n, T counters[], T resolutions[]), \
+      (c, vr, n, counters, resolutions), fmi3Error)
+#define FUNCTIONS(X)                                                                                          \
+    X(const char *, fmi3GetVersion, (void), (), "3.0")                                                        \
+    X(fmi3Status, fmi3SetDebugLogging, (Instance c, fmi3Boolean on, size_t n, const fmi3String cats[]),        \
+      (c, on, n, cats), fmi3Error)                                                                            \
+    X(fmi3Status, fmi3EnterInitializationMode,                                                                \
+      (Instance c, fmi3Boolean tol_on, fmi3Float64 tol, fmi3Float64 t0, fmi3Boolean stop_on, fmi3Float64 stop), \
+      (c, tol_on, tol, t0, stop_on, stop), fmi3Error)                                                         \
+    STATE_FREE(X, fmi3ExitInitializationMode) STATE_FREE(X, fmi3EnterEventMode) STATE_FREE(X, fmi3Terminate)   \
+    STATE_FREE(X, fmi3Reset) STATE_FREE(X, fmi3EnterConfigurationMode) STATE_FREE(X, fmi3ExitConfigurationMode) \
+    STATE_FREE(X, fmi3EvaluateDiscreteStates) STATE_FREE(X, fmi3EnterContinuousTimeMode)                      \
+    STATE_FREE(X, fmi3EnterStepMode)                                                                          \
+    ACCESS(X, Float32) ACCESS(X, Float64) ACCESS(X, Int8) ACCESS(X, UInt8) ACCESS(X, Int16) ACCESS(X, UInt16)  \
+    ACCESS(X, Int32) ACCESS(X, UInt32) ACCESS(X, Int64) ACCESS(X, UInt64) ACCESS(X, Boolean) ACCESS(X, String) \
+    X(fmi3Status, fmi3GetBinary,                                                                              \
+      (Instance c, const fmi3ValueReference vr[], size_t n, size_t sizes[], fmi3Binary v[], size_t nv),        \
+      (c, vr, n, sizes, v, nv), fmi3Error)                                                                    \
+    X(fmi3Status, fmi3SetBinary,                                                                              \
+      (Instance c, const fmi3ValueReference vr[], size_t n, const size_t sizes[], const fmi3Binary v[],        \
+       size_t nv),                                                                                             \
+      (c, vr, n, sizes, v, nv), fmi3Error)                                                                    \
+    VALUES(X, fmi3GetClock, fmi3Clock) VALUES(X, fmi3SetClock, const fmi3Clock)                               \
+    X(fmi3Status, fmi3GetNumberOfVariableDependencies, (Instance c, fmi3ValueReference vr, size_t *n),         \
+      (c, vr, n), fmi3Error)                                                                                  \
+    X(fmi3Status, fmi3GetVariableDependencies,                                                                \
+      (Instance c, fmi3ValueReference dependent, size_t at_dependent[], fmi3ValueReference independents[],     \
+       size_t at_independents[], fmi3DependencyKind kinds[], size_t n),                                        \
+      (c, dependent, at_dependent, independents, at_independents, kinds, n), fmi3Error)                       \
+    X(fmi3Status, fmi3GetFMUState, (Instance c, fmi3FMUState *s), (c, s), fmi3Error)                          \
+    X(fmi3Status, fmi3SetFMUState, (Instance c, fmi3FMUState s), (c, s), fmi3Error)                           \
+    X(fmi3Status, fmi3FreeFMUState, (Instance c, fmi3FMUState *s), (c, s), fmi3Error)                         \
+    X(fmi3Status, fmi3SerializedFMUStateSize, (Instance c, fmi3FMUState s, size_t *n), (c, s, n), fmi3Error)  \
+    X(fmi3Status, fmi3SerializeFMUState, (Instance c, fmi3FMUState s, fmi3Byte b[], size_t n), (c, s, b, n),  \
+      fmi3Error)                                                                                              \
+    X(fmi3Status, fmi3DeserializeFMUState, (Instance c, const fmi3Byte b[], size_t n, fmi3FMUState *s),       \
+      (c, b, n, s), fmi3Error)                                                                                \
+    DERIVATIVE(X, fmi3GetDirectionalDerivative) DERIVATIVE(X, fmi3GetAdjointDerivative)                       \
+    X(fmi3Status, fmi3GetIntervalDecimal,                                                                     \
+      (Instance c, const fmi3ValueReference vr[], size_t n, fmi3Float64 intervals[], fmi3IntervalQualifier q[]), \
+      (c, vr, n, intervals, q), fmi3Error)                                                                    \
+    X(fmi3Status, fmi3GetIntervalFraction,                                                                    \
+      (Instance c, const fmi3ValueReference vr[], size_t n, fmi3UInt64 counters[], fmi3UInt64 resolutions[],   \
+       fmi3IntervalQualifier q[]),                                                                             \
+      (c, vr, n, counters, resolutions, q), fmi3Error)                                                        \
+    VALUES(X, fmi3GetShiftDecimal, fmi3Float64) FRACTIONS(X, fmi3GetShiftFraction, fmi3UInt64)               \
+    VALUES(X, fmi3SetIntervalDecimal, const fmi3Float64) FRACTIONS(X, fmi3SetIntervalFraction, const fmi3UInt64) \
+    VALUES(X, fmi3SetShiftDecimal, const fmi3Float64) FRACTIONS(X, fmi3SetShiftFraction, const fmi3UInt64)    \
+    X(fmi3Status, fmi3UpdateDiscreteStates,                                                                   \
+      (Instance c, fmi3Boolean *update, fmi3Boolean *terminate, fmi3Boolean *nominals, fmi3Boolean *values,    \
+       fmi3Boolean *next_defined, fmi3Float64 *next),                                                          \
+      (c, update, terminate, nominals, values, next_defined, next), fmi3Error)                                \
+    X(fmi3Status, fmi3CompletedIntegratorStep,                                                                \
+      (Instance c, fmi3Boolean no_prior, fmi3Boolean *enter_event, fmi3Boolean *terminate),                    \
+      (c, no_prior, enter_event, terminate), fmi3Error)                                                       \
+    X(fmi3Status, fmi3SetTime, (Instance c, fmi3Float64 t), (c, t), fmi3Error)                                \
+    X(fmi3Status, fmi3SetContinuousStates, (Instance c, const fmi3Float64 x[], size_t n), (c, x, n), fmi3Error) \
+    X(fmi3Status, fmi3GetContinuousStateDerivatives, (Instance c, fmi3Float64 dx[], size_t n), (c, dx, n),    \
+      fmi3Error)                                                                                              \
+    X(fmi3Status, fmi3GetEventIndicators, (Instance c, fmi3Float64 z[], size_t n), (c, z, n), fmi3Error)      \
+    X(fmi3Status, fmi3GetContinuousStates, (Instance c, fmi3Float64 x[], size_t n), (c, x, n), fmi3Error)     \
+    X(fmi3Status, fmi3GetNominalsOfContinuousStates, (Instance c, fmi3Float64 x[], size_t n), (c, x, n),      \
+      fmi3Error)                                                                                              \
+    X(fmi3Status, fmi3GetNumberOfEventIndicators, (Instance c, size_t *n), (c, n), fmi3Error)                 \
+    X(fmi3Status, fmi3GetNumberOfContinuousStates, (Instance c, size_t *n), (c, n), fmi3Error)                \
+    X(fmi3Status, fmi3GetOutputDerivatives,                                                                   \
+      (Instance c, const fmi3ValueReference vr[], size_t n, const fmi3Int32 orders[], fmi3Float64 v[],         \
+       size_t nv),                                                                                             \
+      (c, vr, n, orders, v, nv), fmi3Error)                                                                   \
+    X(fmi3Status, fmi3DoStep,                                                                                 \
+      (Instance c, fmi3Float64 t, fmi3Float64 h, fmi3Boolean no_prior, fmi3Boolean *event_needed,              \
+       fmi3Boolean *terminate, fmi3Boolean *early, fmi3Float64 *last_time),                                    \
+      (c, t, h, no_prior, event_needed, terminate, early, last_time), fmi3Error)                              \
+    X(fmi3Status, fmi3ActivateModelPartition, (Instance c, fmi3ValueReference clock, fmi3Float64 t),           \
+      (c, clock, t), fmi3Error)
+#define LOG_TO_HOST(log, env)                                                                                 \
+    if (log) log(env, fmi3Error, "logStatusError", problem);                                                  \
+    else fprintf(stderr, "%s\n", problem)
+#define INSTANTIATE(X)                                                                                        \
+    X(fmi3InstantiateModelExchange,                                                                           \
+      (fmi3String name, fmi3String token, fmi3String resources, fmi3Boolean visible, fmi3Boolean logging,      \
+       fmi3InstanceEnvironment env, fmi3LogMessageCallback log),                                               \
+      (name, token, resources, visible, logging, env, log), LOG_TO_HOST(log, env))                            \
+    X(fmi3InstantiateCoSimulation,                                                                            \
+      (fmi3String name, fmi3String token, fmi3String resources, fmi3Boolean visible, fmi3Boolean logging,      \
+       fmi3Boolean event_mode, fmi3Boolean early_return, const fmi3ValueReference required[], size_t n_required, \
+       fmi3InstanceEnvironment env, fmi3LogMessageCallback log, fmi3IntermediateUpdateCallback update),        \
+      (name, token, resources, visible, logging, event_mode, early_return, required, n_required, env, log,     \
+       update),                                                                                                \
+      LOG_TO_HOST(log, env))                                                                                  \
+    X(fmi3InstantiateScheduledExecution,                                                                      \
+      (fmi3String name, fmi3String token, fmi3String resources, fmi3Boolean visible, fmi3Boolean logging,      \
+       fmi3InstanceEnvironment env, fmi3LogMessageCallback log, fmi3ClockUpdateCallback clock,                 \
+       fmi3LockPreemptionCallback lock, fmi3UnlockPreemptionCallback unlock),                                  \
+      (name, token, resources, visible, logging, env, log, clock, lock, unlock), LOG_TO_HOST(log, env))
+#define FREE_INSTANCE fmi3FreeInstance
+#else
+#error "FMI_VERSION must be 2 or 3"
+#endif
+
+/* ----- the loader, the same for every FMI version --------------------------------------------- */
+#define NAME(x) #x
+#define STRING(x) NAME(x)
+#define DECLARE(ret, name, params, args, fallback) static ret(*real_##name) params;
+#define DECLARE_INSTANTIATE(name, params, args, log) static Instance(*real_##name) params;
+FUNCTIONS(DECLARE)
+INSTANTIATE(DECLARE_INSTANTIATE)
+static void (*real_free_instance)(Instance);
+static void (*finalize_wrapper)(void);  /* the wrapper's finalizePythonInterpreter, if it has one */
 
 static pthread_once_t once = PTHREAD_ONCE_INIT;
 static char problem[2 * PATH_MAX + 256];  /* empty when the wrapper is loaded */
+static char fmu_name[256] = "the FMU";    /* "<id>.fmu", from this library's file name */
 
 static void fail(const char *what, const char *detail) {
-    snprintf(problem, sizeof problem, "CMSR.fmu native loader: %s%s%s", what, detail ? ": " : "", detail ? detail : "");
+    snprintf(problem, sizeof problem, "%s native loader: %s%s%s", fmu_name, what, detail ? ": " : "",
+             detail ? detail : "");
 }
 
-/* The FMU's binaries/<platform> folder: where this library lives. */
-static int own_folder(char *out, size_t size) {
+/* This library's path, and that path split into the FMU's binaries/<platform> folder and the model
+ * identifier (the file name without ".so"). */
+static int own_location(char *file, char *folder, size_t size, char *identifier, size_t n_identifier) {
     Dl_info info;
-    if (!dladdr((void *)own_folder, &info) || !info.dli_fname) return 0;
-    snprintf(out, size, "%s", info.dli_fname);
-    char *slash = strrchr(out, '/');
+    if (!dladdr((void *)own_location, &info) || !info.dli_fname) return 0;
+    snprintf(file, size, "%s", info.dli_fname);
+    snprintf(folder, size, "%s", info.dli_fname);
+    char *slash = strrchr(folder, '/');
     if (!slash) return 0;
     *slash = '\0';
+    snprintf(identifier, n_identifier, "%s", slash + 1);
+    char *suffix = strrchr(identifier, '.');
+    if (!suffix || strcmp(suffix, ".so") != 0) return 0;
+    *suffix = '\0';
     return 1;
 }
 
@@ -144,10 +320,27 @@ static void read_record(const char *binaries, char *lib, size_t n_lib, char *hom
     fclose(f);
 }
 
+/* pythonfmu's wrapper resets its interpreter state (a static std::shared_ptr, whose destruction
+ * finalizes the Python it started) once more from a destructor function that runs after its C++
+ * static destructors: a use-after-free at process exit (slave_core.guard_pythonfmu_teardown).  In a
+ * host without Python, with two pythonfmu FMUs, the Python-level guard of one runs inside the other's
+ * Py_Finalize, after its own static is gone: "free(): corrupted unsorted chunks" (OMSimulator, the
+ * attitude loop).  So this library resets the wrapper's state from its own exit handler, registered
+ * after the wrapper was loaded, hence run before the wrapper's static destructors; every later reset
+ * is of an empty pointer.  The library is pinned (RTLD_NODELETE), so that process exit, not a host's
+ * dlclose, runs the handler (finalizing Python while another FMU still runs would be worse). */
+static void finalize_at_exit(void) {
+    if (finalize_wrapper) finalize_wrapper();
+}
+
 static void load(void) {
-    char binaries[PATH_MAX], wrapper[PATH_MAX + 64];
+    char self[PATH_MAX], binaries[PATH_MAX], identifier[200], wrapper[PATH_MAX + 256];
     problem[0] = '\0';
-    if (!own_folder(binaries, sizeof binaries)) { fail("cannot locate its own folder", NULL); return; }
+    if (!own_location(self, binaries, sizeof binaries, identifier, sizeof identifier)) {
+        fail("cannot locate its own file (<model identifier>.so)", NULL);
+        return;
+    }
+    snprintf(fmu_name, sizeof fmu_name, "%s.fmu", identifier);
     if (!dlsym(RTLD_DEFAULT, "Py_IsInitialized")) {  /* no Python in this process: bring one */
         static char lib[PATH_MAX], home[PATH_MAX], path[4 * PATH_MAX];
         read_record(binaries, lib, sizeof lib, home, sizeof home, path, sizeof path);
@@ -162,16 +355,19 @@ static void load(void) {
         if (*home && !getenv("PYTHONHOME")) setenv("PYTHONHOME", home, 0);
         if (*path && !getenv("PYTHONPATH")) setenv("PYTHONPATH", path, 0);
     }
-    snprintf(wrapper, sizeof wrapper, "%s/CMSR.pythonfmu.so", binaries);
+    snprintf(wrapper, sizeof wrapper, "%s/%s.pythonfmu.so", binaries, identifier);
     void *handle = dlopen(wrapper, RTLD_NOW | RTLD_LOCAL);
     if (!handle) { fail("cannot load pythonfmu's wrapper", dlerror()); return; }
-#define RESOLVE(ret, name, params, args)                                        \
-    real_##name = (ret(*) params)dlsym(handle, #name);                        \
+#define RESOLVE(ret, name, params, args, fallback)                              \
+    real_##name = (ret(*) params)dlsym(handle, #name);                          \
     if (!real_##name) { fail("the wrapper lacks " #name, NULL); return; }
-    FMI2_FUNCTIONS(RESOLVE)
-    real_fmi2Instantiate = dlsym(handle, "fmi2Instantiate");
-    real_fmi2FreeInstance = dlsym(handle, "fmi2FreeInstance");
-    if (!real_fmi2Instantiate || !real_fmi2FreeInstance) fail("the wrapper lacks fmi2Instantiate/FreeInstance", NULL);
+#define RESOLVE_INSTANTIATE(name, params, args, log) RESOLVE(Instance, name, params, args, NULL)
+    FUNCTIONS(RESOLVE)
+    INSTANTIATE(RESOLVE_INSTANTIATE)
+    real_free_instance = (void (*)(Instance))dlsym(handle, STRING(FREE_INSTANCE));
+    if (!real_free_instance) { fail("the wrapper lacks " STRING(FREE_INSTANCE), NULL); return; }
+    finalize_wrapper = (void (*)(void))dlsym(handle, "finalizePythonInterpreter");
+    if (finalize_wrapper && dlopen(self, RTLD_NOW | RTLD_NOLOAD | RTLD_NODELETE)) atexit(finalize_at_exit);
 }
 
 static int ready(void) {
@@ -179,57 +375,25 @@ static int ready(void) {
     return problem[0] == '\0';
 }
 
-__attribute__((visibility("default"))) fmi2Component fmi2Instantiate(
-    fmi2String name, fmi2Type type, fmi2String guid, fmi2String resources, const fmi2CallbackFunctions *cb,
-    fmi2Boolean visible, fmi2Boolean logging) {
-    if (!ready()) {
-        if (cb && cb->logger) cb->logger(cb->componentEnvironment, name, fmi2Error, "logError", "%s", problem);
-        else fprintf(stderr, "%s\n", problem);
-        return NULL;
+/* the instantiate functions: NULL, with the reason logged, if the wrapper could not be loaded */
+#define DEFINE_INSTANTIATE(name, params, args, log) \
+    EXPORT Instance name params {                   \
+        if (!ready()) {                             \
+            log;                                    \
+            return NULL;                            \
+        }                                           \
+        return real_##name args;                    \
     }
-    return real_fmi2Instantiate(name, type, guid, resources, cb, visible, logging);
+INSTANTIATE(DEFINE_INSTANTIATE)
+
+EXPORT void FREE_INSTANCE(Instance c) {
+    if (ready()) real_free_instance(c);
 }
 
-__attribute__((visibility("default"))) void fmi2FreeInstance(fmi2Component c) {
-    if (ready()) real_fmi2FreeInstance(c);
-}
-
-/* every other function: forward (a failed load has already made fmi2Instantiate return NULL) */
-#define FORWARD(ret, name, params, args)                                                     \
-    __attribute__((visibility("default"))) ret name params {                                \
-        if (!ready()) return FALLBACK_##name;                                               \
-        return real_##name args;                                                            \
+/* every other function: forward (a failed load has already made the instantiate functions return NULL) */
+#define FORWARD(ret, name, params, args, fallback) \
+    EXPORT ret name params {                       \
+        if (!ready()) return fallback;             \
+        return real_##name args;                   \
     }
-#define FALLBACK_fmi2GetTypesPlatform "default"
-#define FALLBACK_fmi2GetVersion "2.0"
-#define FALLBACK_fmi2SetDebugLogging fmi2Error
-#define FALLBACK_fmi2SetupExperiment fmi2Error
-#define FALLBACK_fmi2EnterInitializationMode fmi2Error
-#define FALLBACK_fmi2ExitInitializationMode fmi2Error
-#define FALLBACK_fmi2Terminate fmi2Error
-#define FALLBACK_fmi2Reset fmi2Error
-#define FALLBACK_fmi2GetReal fmi2Error
-#define FALLBACK_fmi2GetInteger fmi2Error
-#define FALLBACK_fmi2GetBoolean fmi2Error
-#define FALLBACK_fmi2GetString fmi2Error
-#define FALLBACK_fmi2SetReal fmi2Error
-#define FALLBACK_fmi2SetInteger fmi2Error
-#define FALLBACK_fmi2SetBoolean fmi2Error
-#define FALLBACK_fmi2SetString fmi2Error
-#define FALLBACK_fmi2GetFMUstate fmi2Error
-#define FALLBACK_fmi2SetFMUstate fmi2Error
-#define FALLBACK_fmi2FreeFMUstate fmi2Error
-#define FALLBACK_fmi2SerializedFMUstateSize fmi2Error
-#define FALLBACK_fmi2SerializeFMUstate fmi2Error
-#define FALLBACK_fmi2DeSerializeFMUstate fmi2Error
-#define FALLBACK_fmi2GetDirectionalDerivative fmi2Error
-#define FALLBACK_fmi2SetRealInputDerivatives fmi2Error
-#define FALLBACK_fmi2GetRealOutputDerivatives fmi2Error
-#define FALLBACK_fmi2DoStep fmi2Error
-#define FALLBACK_fmi2CancelStep fmi2Error
-#define FALLBACK_fmi2GetStatus fmi2Error
-#define FALLBACK_fmi2GetRealStatus fmi2Error
-#define FALLBACK_fmi2GetIntegerStatus fmi2Error
-#define FALLBACK_fmi2GetBooleanStatus fmi2Error
-#define FALLBACK_fmi2GetStringStatus fmi2Error
-FMI2_FUNCTIONS(FORWARD)
+FUNCTIONS(FORWARD)

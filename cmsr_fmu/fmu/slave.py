@@ -38,7 +38,7 @@ class CMSRSlave(CMSRSlaveCore, Fmi2Slave):
     fmi_version = "2.0"
     fmi_prefix = "fmi2"
     fmi_type_names = {"Real": "Real", "Integer": "Integer"}
-    # behind the native-host loader (build.native_loader) pythonfmu's wrapper is CMSR.pythonfmu.so
+    # behind the native-host loader (build.attach_native_loader) pythonfmu's wrapper is CMSR.pythonfmu.so
     wrapper_binaries = ("linux64/CMSR.pythonfmu.so", "linux64/CMSR.so")
     fmi_experiment = DefaultExperiment
 

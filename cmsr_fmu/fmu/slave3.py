@@ -48,7 +48,8 @@ class CMSRSlave3(CMSRSlaveCore, Fmi3Slave):
     fmi_prefix = "fmi3"
     fmi_renamed = {"GetFMUstate": "GetFMUState", "SetFMUstate": "SetFMUState"}
     fmi_type_names = model_description.FMI3_TYPES
-    wrapper_binaries = ("x86_64-linux/CMSR.so",)
+    # behind the native-host loader (build.attach_native_loader) pythonfmu3's wrapper is CMSR.pythonfmu.so
+    wrapper_binaries = ("x86_64-linux/CMSR.pythonfmu.so", "x86_64-linux/CMSR.so")
     fmi_experiment = DefaultExperiment
 
     def __init__(self, **kwargs):
