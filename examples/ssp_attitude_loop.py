@@ -1,13 +1,15 @@
 """The system-level example as an SSP package: CMSR.fmu + the PD attitude controller FMU in
-``AttitudeLoop.ssp``, run by a master that reads SSP (OSP libcosim).
+``AttitudeLoop.ssp``, run by a master that reads SSP (OSP libcosim here; OMSimulator's command
+line runs the same package: benchmarks/omsimulator_check.py).
 
 The package holds the same system as :mod:`libcosim_attitude_loop` wires by script (its
 functions give the connections, start values and step, so both stay one system):
 
     SystemStructure.ssd            components ``cmsr`` and ``controller``, their connectors (the
                                    connected variables and the parameters set, kinds from the
-                                   FMUs' modelDescription.xml), the connections, the default
-                                   experiment with the step size
+                                   FMUs' modelDescription.xml), the connections, the system's
+                                   OpenModelica annotation, the default experiment with the
+                                   step size
     resources/CMSR.fmu
     resources/AttitudeController.fmu
     resources/cmsr.ssv             CMSR's start values (arm.initial_tip_velocity.z)
@@ -17,7 +19,11 @@ Written with pyssp-standard (0.9.1), except for what it has no classes for: the 
 OSP's annotation of the default experiment (``<osp:Algorithm><osp:FixedStepAlgorithm
 baseStepSize=...>``, libcosim's way to carry it; SSP 1.0 itself has no step size), built here as
 lxml elements (pyssp-standard's XML library: its ``Annotation`` takes lxml elements, not the
-standard library's) inside pyssp-standard's ``Annotation``.  Three pyssp-standard 0.9.1 quirks
+standard library's) inside pyssp-standard's ``Annotation``; and OpenModelica's annotation of the
+system, ``<ssc:Annotation type="org.openmodelica"><oms:Annotations><oms:SimulationInformation>
+<oms:FixedStepMaster description="oms-ma" stepSize=...>``, the form OMSimulator's ``oms_export``
+writes for a weakly coupled (co-simulation) system: OMSimulator's command line takes the system's
+type from it and refuses a system without it ("[NewSystem] internal error").  Three pyssp-standard 0.9.1 quirks
 are worked around: ``SSV.add_parameter`` writes a Real only with a unit (``unit=None`` fails in
 lxml), so every parameter carries one; ``SSV.name = ...`` does not set the name (its property
 setter binds the wrong field), so the name is set on ``SSV.ssv_elem``; and it writes an SSD's
@@ -58,6 +64,7 @@ from libcosim_attitude_loop import (  # noqa: E402
 )
 
 OSP_NAMESPACE = "http://opensimulationplatform.com/SSP/OSPAnnotations"
+OMS_NAMESPACE = "https://raw.githubusercontent.com/OpenModelica/OMSimulator/master/schema/oms.xsd"
 # Units of the controller's parameters (its FMU declares none; attitude_controller.py documents
 # them), with their SI base units; CMSR's parameters take the unit its modelDescription.xml declares.
 CONTROLLER_UNITS = {"Kp": ("N.m/rad", {"kg": 1, "m": 2, "s": -2, "rad": -1}),
@@ -128,12 +135,23 @@ def write_ssp(cmsr_fmu: Path, controller_fmu: Path, output: Path, *, yaw: float 
             for source, out, target, in_ in connections():
                 ssd.add_connection(Connection(start_element=source, start_connector=out,
                                               end_element=target, end_connector=in_))
+            ssc = ssd.namespaces["ssc"]
+            # OpenModelica's system annotation (not in pyssp-standard): OMSimulator's SSD reader
+            # takes the system's type from it (a weakly coupled, co-simulation system with its
+            # fixed-step master) and refuses a system without it; the form OMSimulator's own
+            # oms_export writes, matched by the literal prefix "oms"
+            oms = etree.Element(etree.QName(ssc, "Annotation"), nsmap={"ssc": ssc, "oms": OMS_NAMESPACE},
+                                type="org.openmodelica")
+            information = etree.SubElement(etree.SubElement(oms, etree.QName(OMS_NAMESPACE, "Annotations")),
+                                           etree.QName(OMS_NAMESPACE, "SimulationInformation"))
+            etree.SubElement(information, etree.QName(OMS_NAMESPACE, "FixedStepMaster"), description="oms-ma",
+                             stepSize=repr(step))
+            ssd.system.annotations.add_annotation(Annotation(oms))
             experiment = DefaultExperiment()
             experiment.start_time, experiment.stop_time = 0.0, stop_time
             # OSP's step-size annotation (not in pyssp-standard): the osp prefix must be literally
             # "osp" and declared on ssc:Annotation, not on osp:Algorithm, whose every child libcosim
             # reads as an algorithm (an xmlns attribute there would be "Unknown algorithm")
-            ssc = ssd.namespaces["ssc"]
             annotation = etree.Element(etree.QName(ssc, "Annotation"), nsmap={"ssc": ssc, "osp": OSP_NAMESPACE},
                                        type="com.opensimulationplatform")
             algorithm = etree.SubElement(annotation, etree.QName(OSP_NAMESPACE, "Algorithm"))

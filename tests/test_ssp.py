@@ -62,6 +62,11 @@ def test_ssp_passes_pyssp_checks_and_holds_the_script_system(example, package):
             wired = [(c.start_element, c.start_connector, c.end_element, c.end_connector) for c in ssd.connections()]
             algorithm = ssd.default_experiment.annotations.root.find(
                 f".//{{{example.OSP_NAMESPACE}}}FixedStepAlgorithm")
+            # OMSimulator's: the system is a co-simulation one with a fixed-step master
+            (system_annotation,) = ssd.system.annotations.root
+            master = system_annotation.find(f"./{{{example.OMS_NAMESPACE}}}Annotations/"
+                                            f"{{{example.OMS_NAMESPACE}}}SimulationInformation/"
+                                            f"{{{example.OMS_NAMESPACE}}}FixedStepMaster")
         values = {}
         for ssv in ssp.ssv:
             with ssv:
@@ -70,6 +75,8 @@ def test_ssp_passes_pyssp_checks_and_holds_the_script_system(example, package):
     assert wired == script.connections()
     assert values == script.parameters(yaw=YAW)  # the exact floats (written as repr)
     assert float(algorithm.get("baseStepSize")) == STEP
+    assert system_annotation.get("type") == "org.openmodelica" and system_annotation.prefix == "ssc"
+    assert master.prefix == "oms" and float(master.get("stepSize")) == STEP  # its reader matches "oms:" literally
 
 
 def test_ssp_run_gives_the_script_run(libcosim, example, fmus, package):
