@@ -53,6 +53,7 @@ class TipController:
         self.estimate = np.zeros(d.A.shape[0])
         self.integral = np.zeros(d.Kz.shape[1])
         self.command = np.clip(d.tensions.ravel().copy(), 0.0, d.max_tension)
+        self.pull = np.zeros(d.G.shape[1])  # the command in module bending pulls, applied part
         self.saturated = np.zeros(self.command.size, dtype=bool)
         self.previous = np.zeros(self.command.size)  # the command before the current one, less the bias
         self.samples = 0
@@ -134,13 +135,16 @@ class TipController:
         self.estimate = d.A @ self.estimate + d.B @ applied + d.L @ innovation
         self.previous = applied
         tip = measured[self._positions]
-        hold = self.saturated.reshape(d.n_arms, -1).any(axis=1).repeat(3)
-        self.integral = np.where(hold, self.integral, self.integral + d.step * (target - tip))
+        hold = self.saturated.reshape(d.n_arms, -1).any(axis=1).repeat(d.E.shape[1] // d.n_arms)
+        self.integral = np.where(hold, self.integral, self.integral + d.step * (d.E.T @ (target - tip)))
         offset = target - d.targets.ravel()
-        last = applied - d.Nu @ offset
-        wanted = self.command - (d.K @ (self.estimate - d.Nx @ offset) + d.Kz @ self.integral + d.Ku @ last)
+        pull = self.pull - (d.K @ (self.estimate - d.Nx @ offset) + d.Kz @ self.integral
+                            + d.Ku @ (self.pull - d.Nu @ offset))
+        wanted = d.tensions.ravel() + d.G @ pull
         self.command = np.clip(wanted, 0.0, d.max_tension)
         self.saturated = self.command != wanted
+        # the pulls the clipped tensions apply (least squares; the same where nothing clipped)
+        self.pull = np.linalg.lstsq(d.G, self.command - d.tensions.ravel(), rcond=None)[0]
         self.samples += 1
         return self.tensions
 

@@ -61,10 +61,12 @@ class DesignSettings:
     max_frequency: float = 5.0  # Hz: elastic modes kept in the design model
     min_tension: float = 5.0  # N: pretension floor of the operating point (every cable can pull less)
     max_tension: float = 100.0  # N: the largest tension a cable and its motor take
-    tip_scale: float = 0.005  # m: tip position error of unit cost
+    tip_scale: float = 0.005  # m: tip position error across the arm of unit cost
+    axial_scale: float = 0.05  # m: tip position error along the arm of unit cost
     velocity_scale: float = 0.05  # m/s: tip velocity of unit cost
     edge_scale: float = 0.002  # m: array edge deflection of unit cost
-    integral_time: float = 2.0  # s: integral of the tip error of unit cost is tip_scale * integral_time
+    axial_integral: bool = True  # integrate the tip error along the arms too (else only across)
+    integral_time: float = 2.0  # s: the integral of the tip error of unit cost is its scale times this
     tension_scale: float = 20.0  # N: tension deviation of unit cost
     tension_rate_scale: float = 200.0  # N/s: tension slew of unit cost (the loop's roll-off)
     tension_noise: float = 2.0  # N: process noise on every tension (model error)
@@ -77,6 +79,8 @@ class DesignSettings:
     def __post_init__(self):
         for f in fields(self):
             value = getattr(self, f.name)
+            if f.type in ("bool", bool):
+                continue
             if not (np.isfinite(value) and value > 0) and f.name != "min_tension":
                 raise DesignError(f"{f.name} = {value!r}: must be a finite number > 0")
         if not (np.isfinite(self.min_tension) and 0 <= self.min_tension < self.max_tension):
@@ -95,9 +99,11 @@ class ControllerDesign:
     B: np.ndarray
     C: np.ndarray
     D: np.ndarray
+    G: np.ndarray  # (n_cables, 2 modules n_arms): tensions of a unit bending pull of each module
     K: np.ndarray
     Kz: np.ndarray
     Ku: np.ndarray
+    E: np.ndarray  # (3 n_arms, 2 n_arms): the directions across the arms that the integrators act in
     L: np.ndarray
     Nx: np.ndarray
     Nu: np.ndarray
@@ -116,7 +122,7 @@ class ControllerDesign:
     frequencies: np.ndarray = field(default_factory=lambda: np.zeros(0))  # Hz, the kept elastic modes
     settings: dict = field(default_factory=dict)
 
-    _ARRAYS = ("A", "B", "C", "D", "K", "Kz", "Ku", "L", "Nx", "Nu", "tensions", "targets", "m0", "frequencies")
+    _ARRAYS = ("A", "B", "C", "D", "G", "K", "Kz", "Ku", "E", "L", "Nx", "Nu", "tensions", "targets", "m0", "frequencies")
 
     def __post_init__(self):
         for name in self._ARRAYS:
@@ -145,7 +151,7 @@ class ControllerDesign:
     def closed_loop_poles(self) -> np.ndarray:
         """Discrete poles of the design loop (separation: regulator and predictor), by modulus,
         slowest first."""
-        Aa, Ba = _augmented(self.A, self.B, self.C, self.step, self.layout)
+        Aa, Ba = _augmented(self.A, self.B @ self.G, self.C, self.step, self.layout, self.E)
         poles = np.concatenate([np.linalg.eigvals(Aa - Ba @ np.hstack([self.K, self.Kz, self.Ku])),
                                 np.linalg.eigvals(self.A - self.L @ self.C)])
         return poles[np.argsort(-np.abs(poles))]
@@ -220,12 +226,12 @@ def model_digest(cfg: config_mod.ModelConfig) -> str:
 
 
 # ------------------------------------------------------------------------------------------------
-def _augmented(A, B, C, h, layout: Layout):
-    """The regulator's plant: state ``[x; z; u]`` (the sampled plant, the tip-position integrators
-    ``z⁺ = z - h C_p x`` and the command of the last sample), input the change of the command
-    ``δ``: ``u⁺ = u + δ``, ``x⁺ = A x + B (u + δ)``."""
-    n, nz, nu = A.shape[0], 3 * layout.n_arms, B.shape[1]
-    Cp = C[layout.slices()["position"]]
+def _augmented(A, B, C, h, layout: Layout, across: np.ndarray):
+    """The regulator's plant: state ``[x; z; u]`` (the sampled plant, the integrators of the tip
+    position across the arms ``z⁺ = z - h Eᵀ C_p x`` and the command of the last sample), input the
+    change of the command ``δ``: ``u⁺ = u + δ``, ``x⁺ = A x + B (u + δ)``."""
+    n, nz, nu = A.shape[0], across.shape[1], B.shape[1]
+    Cp = across.T @ C[layout.slices()["position"]]
     Aa = np.block([[A, np.zeros((n, nz)), B], [-h * Cp, np.eye(nz), np.zeros((nz, nu))],
                    [np.zeros((nu, n + nz)), np.eye(nu)]])
     Ba = np.vstack([B, np.zeros((nz, nu)), np.eye(nu)])
@@ -258,6 +264,40 @@ def _elastic_plant(ss: StateSpace, layout: Layout, n_kept: int) -> tuple[np.ndar
     return ss.A[np.ix_(keep, keep)], B[keep], Cm[:, keep], D, measurements(y0, layout)
 
 
+def bending_map(layout: Layout) -> np.ndarray:
+    """``G (n_arms cables_per_arm, 2 n_arms modules)``: the tensions of a unit bending pull of
+    each module toward its y and z axes, ``ΔT_c = (2/n) (v_y cos φ_c + v_z sin φ_c)`` on its ``n``
+    cables (hole angles ``φ_c`` of model.md §9): a moment ``ρ v`` on the module with no change of
+    the cables' total (no axial load).  The regulator acts through these; the axial and the
+    higher (saddle) tension patterns stay at the operating point's."""
+    n = layout.cables_per_module
+    phi = 0.5 * np.pi + 2.0 * np.pi * np.arange(n) / n
+    module = (2.0 / n) * np.column_stack([np.cos(phi), np.sin(phi)])
+    return sla.block_diag(*[module] * (layout.n_arms * layout.modules))
+
+
+def _arm_axes(system: CMSRSystem, tips: np.ndarray) -> list[np.ndarray]:
+    """Unit vectors from each arm's root to its tip at the operating point (base frame)."""
+    return [(tip - root) / np.linalg.norm(tip - root) for root, tip in zip(system.mounts, tips, strict=True)]
+
+
+def _across(system: CMSRSystem, tips: np.ndarray) -> np.ndarray:
+    """``E (3 n_arms, 2 n_arms)``: per arm an orthonormal basis of the plane across its axis."""
+    return sla.block_diag(*[sla.null_space(a[None, :]) for a in _arm_axes(system, tips)])
+
+
+def _tip_weights(system: CMSRSystem, tips: np.ndarray, transverse: float, axial: float) -> np.ndarray:
+    """Block-diagonal weight ``(3 n_arms)²`` of the base-frame tip positions: ``1/transverse²``
+    across each arm and ``1/axial²`` along it (from its root to its tip at the operating point):
+    along the arm the cables have little authority (the backbone's axial stiffness), and a large
+    bend moves the tip along the axis by geometry alone (the chord shortens), which a linear
+    design must not chase."""
+    blocks = []
+    for a in _arm_axes(system, tips):
+        blocks.append((np.eye(3) - np.outer(a, a)) / transverse**2 + np.outer(a, a) / axial**2)
+    return sla.block_diag(*blocks)
+
+
 def _sampled(A, B, h):
     """Zero-order hold: ``expm([[A, B], [0, 0]] h)``."""
     n, m = B.shape
@@ -286,21 +326,24 @@ def design_controller(cfg: config_mod.ModelConfig, targets: dict[int, object], s
     Ac, Bc, C, D, m0 = _elastic_plant(ss, layout, n_kept)
     h = settings.step
     A, B = _sampled(Ac, Bc, h)
-    n, n_u, n_m = A.shape[0], B.shape[1], C.shape[0]
+    G = bending_map(layout)
+    Bv = B @ G  # the plant seen by the regulator: module bending pulls instead of single tensions
+    n, n_u, n_m = A.shape[0], G.shape[1], C.shape[0]
 
     # LQR on [x; z; u]: the tension change per sample is the regulator's input
     rows = layout.slices()
     pos, vel, edges = rows["position"], rows["velocity"], rows["edge"]
-    Q = (C[pos].T @ C[pos] / settings.tip_scale**2 + C[vel].T @ C[vel] / settings.velocity_scale**2
+    along = _tip_weights(system, statics.tips, settings.tip_scale, settings.axial_scale)
+    Q = (C[pos].T @ along @ C[pos] + C[vel].T @ C[vel] / settings.velocity_scale**2
          + C[edges].T @ C[edges] / settings.edge_scale**2)
-    nz = 3 * layout.n_arms
-    Aa, Ba = _augmented(A, B, C, h, layout)
-    Qa = sla.block_diag(Q, np.eye(nz) / (settings.tip_scale * settings.integral_time) ** 2,
-                        np.eye(n_u) / settings.tension_scale**2)
+    E = np.eye(3 * layout.n_arms) if settings.axial_integral else _across(system, statics.tips)
+    Aa, Ba = _augmented(A, Bv, C, h, layout, E)
+    Qa = sla.block_diag(Q, E.T @ along @ E / settings.integral_time**2, np.eye(n_u) / settings.tension_scale**2)
     Qa += 1e-12 * np.trace(Qa) / Qa.shape[0] * np.eye(Qa.shape[0])  # every mode weighted a little
     R = np.eye(n_u) / (settings.tension_rate_scale * h) ** 2
     P = _riccati(Aa, Ba, Qa, R, "regulator")
     gain = np.linalg.solve(R + Ba.T @ P @ Ba, Ba.T @ P @ Aa)
+    nz = E.shape[1]
     K, Kz, Ku = gain[:, :n], gain[:, n:n + nz], gain[:, n + nz:]
 
     # Kalman predictor: x̂⁺ = A x̂ + B u + L (m - C x̂)
@@ -310,17 +353,18 @@ def design_controller(cfg: config_mod.ModelConfig, targets: dict[int, object], s
     for kind in ("position", "velocity", "bend", "edge"):
         noise[rows[kind]] = getattr(settings, f"{kind}_noise") ** 2
     V = np.diag(noise)
+    V[np.ix_(pos, pos)] = np.linalg.inv(_tip_weights(system, statics.tips, settings.position_noise,
+                                                     settings.position_noise * settings.axial_scale / settings.tip_scale))
     S = _riccati(A.T, C.T, W, V, "predictor")
     L = A @ S @ C.T @ np.linalg.inv(C @ S @ C.T + V)
 
     # feedforward: x_ss = A x_ss + B u_ss, C_p x_ss = δp, u_ss of least norm
-    to_state = np.linalg.solve(np.eye(n) - A, B)
-    G = C[pos] @ to_state
-    Nu = np.linalg.pinv(G)
+    to_state = np.linalg.solve(np.eye(n) - A, Bv)
+    Nu = np.linalg.pinv(C[pos] @ to_state)
     Nx = to_state @ Nu
 
     tips = statics.tips.copy()
-    return ControllerDesign(A=A, B=B, C=C, D=D, K=K, Kz=Kz, Ku=Ku, L=L, Nx=Nx, Nu=Nu, tensions=statics.tensions, targets=tips,
+    return ControllerDesign(A=A, B=B, C=C, D=D, G=G, K=K, Kz=Kz, Ku=Ku, E=E, L=L, Nx=Nx, Nu=Nu, tensions=statics.tensions, targets=tips,
                             m0=m0, step=h, min_tension=settings.min_tension, max_tension=settings.max_tension,
                             n_arms=layout.n_arms, modules=layout.modules, cables_per_module=layout.cables_per_module,
                             n_arrays=layout.n_arrays, model=cfg.name, digest=model_digest(cfg),
