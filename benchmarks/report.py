@@ -261,6 +261,22 @@ def render_overhead(results: Path) -> str:
                      "outputs differ by"], rows) + "\n")
 
 
+def render_omsimulator(results: Path) -> str:
+    """docs/fmu.md, "Hosts": the FMUs in OMSimulator against FMPy and libcosim
+    (benchmarks/omsimulator_check.py, run by hand: it needs an OMSimulator installation)."""
+    o = json.loads((results / "omsimulator.json").read_text())
+    values = ", ".join(f"`{name}` = {value:g}" for name, value in o["values"].items())
+
+    def difference(r: dict) -> str:
+        return "bit for bit" if r["bitwise_equal"] else f"{r['max_rel']:.1e} ({r['worst_variable']})"
+
+    rows = [[r["check"], r["host"], r["reference"], r["points"], f"{r['stop_time_s']:g}", f"{r['max_abs']:.1e}",
+             difference(r)] for r in o["checks"]]
+    return (f"Measured {o['date']} ({o['omsimulator']}; {o['host']}; `{o['model']}` with {values}, fixed step "
+            f"{o['step_s']:g} s; `python benchmarks/omsimulator_check.py --omsimulator DIR`):\n\n"
+            + table(["check", "host", "reference", "points", "to [s]", "max abs", "max rel (where)"], rows) + "\n")
+
+
 def _soak_column(f: dict) -> list[str]:
     fail = f.get("newton_divergence")
     return [
@@ -334,6 +350,7 @@ def render_sweep_timings(results: Path) -> str:
 BLOCKS = {  # (page, block name) -> renderer; a block sits between BEGIN/END markers on the page
     ("docs/cli/sweep.md", "sweep-timings"): render_sweep_timings,
     ("docs/fmu.md", "fmu-overhead"): render_overhead,
+    ("docs/fmu.md", "omsimulator"): render_omsimulator,
     ("docs/reliability.md", "soak"): render_soak,
 }
 
