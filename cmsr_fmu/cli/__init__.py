@@ -12,7 +12,7 @@ import sys
 from .. import config as config_mod
 from ..analysis.equilibrium import EquilibriumError
 from ..simulation import InputError, NewtonDivergence
-from . import analysis, run, studies
+from . import analysis, control, run, studies
 from .options import EXIT_FAILED, EXIT_USAGE, Parser, UsageError
 
 __all__ = ["build_parser", "main"]
@@ -22,7 +22,7 @@ def build_parser() -> Parser:
     parser = Parser(prog="cmsr", description="Continuum-manipulator space robot dynamics (cmsr-fmu).")
     parser.add_argument("--version", action="version", version=f"cmsr-fmu {_version()}")
     sub = parser.add_subparsers(dest="command", required=True, parser_class=Parser)
-    for group in (run, analysis, studies):
+    for group in (run, analysis, control, studies):
         group.register(sub)
     return parser
 

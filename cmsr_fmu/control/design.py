@@ -122,7 +122,8 @@ class ControllerDesign:
     frequencies: np.ndarray = field(default_factory=lambda: np.zeros(0))  # Hz, the kept elastic modes
     settings: dict = field(default_factory=dict)
 
-    _ARRAYS = ("A", "B", "C", "D", "G", "K", "Kz", "Ku", "E", "L", "Nx", "Nu", "tensions", "targets", "m0", "frequencies")
+    _ARRAYS = ("A", "B", "C", "D", "G", "K", "Kz", "Ku", "E", "L", "Nx", "Nu", "tensions", "targets", "m0",
+               "frequencies")
 
     def __post_init__(self):
         for name in self._ARRAYS:
@@ -353,8 +354,8 @@ def design_controller(cfg: config_mod.ModelConfig, targets: dict[int, object], s
     for kind in ("position", "velocity", "bend", "edge"):
         noise[rows[kind]] = getattr(settings, f"{kind}_noise") ** 2
     V = np.diag(noise)
-    V[np.ix_(pos, pos)] = np.linalg.inv(_tip_weights(system, statics.tips, settings.position_noise,
-                                                     settings.position_noise * settings.axial_scale / settings.tip_scale))
+    axial_noise = settings.position_noise * settings.axial_scale / settings.tip_scale
+    V[np.ix_(pos, pos)] = np.linalg.inv(_tip_weights(system, statics.tips, settings.position_noise, axial_noise))
     S = _riccati(A.T, C.T, W, V, "predictor")
     L = A @ S @ C.T @ np.linalg.inv(C @ S @ C.T + V)
 
@@ -364,7 +365,8 @@ def design_controller(cfg: config_mod.ModelConfig, targets: dict[int, object], s
     Nx = to_state @ Nu
 
     tips = statics.tips.copy()
-    return ControllerDesign(A=A, B=B, C=C, D=D, G=G, K=K, Kz=Kz, Ku=Ku, E=E, L=L, Nx=Nx, Nu=Nu, tensions=statics.tensions, targets=tips,
+    return ControllerDesign(A=A, B=B, C=C, D=D, G=G, K=K, Kz=Kz, Ku=Ku, E=E, L=L, Nx=Nx, Nu=Nu,
+                            tensions=statics.tensions, targets=tips,
                             m0=m0, step=h, min_tension=settings.min_tension, max_tension=settings.max_tension,
                             n_arms=layout.n_arms, modules=layout.modules, cables_per_module=layout.cables_per_module,
                             n_arrays=layout.n_arrays, model=cfg.name, digest=model_digest(cfg),
