@@ -135,8 +135,8 @@ class TipController:
         self.estimate = d.A @ self.estimate + d.B @ applied + d.L @ innovation
         self.previous = applied
         tip = measured[self._positions]
-        hold = self.saturated.reshape(d.n_arms, -1).any(axis=1).repeat(d.E.shape[1] // d.n_arms)
-        self.integral = np.where(hold, self.integral, self.integral + d.step * (d.E.T @ (target - tip)))
+        hold = self.saturated.reshape(d.n_arms, -1).any(axis=1).repeat(3)
+        self.integral = np.where(hold, self.integral, self.integral + d.step * (target - tip))
         offset = target - d.targets.ravel()
         pull = self.pull - (d.K @ (self.estimate - d.Nx @ offset) + d.Kz @ self.integral
                             + d.Ku @ (self.pull - d.Nu @ offset))

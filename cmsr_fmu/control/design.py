@@ -58,17 +58,16 @@ class DesignSettings:
     """The designer's choices; every one has a unit and a reason (docs/control.md)."""
 
     step: float = 0.01  # s: sample time = the master's communication step
-    max_frequency: float = 5.0  # Hz: elastic modes kept in the design model
+    max_frequency: float = 10.0  # Hz: elastic modes kept in the design model (the rest: residual flexibility)
     min_tension: float = 5.0  # N: pretension floor of the operating point (every cable can pull less)
     max_tension: float = 100.0  # N: the largest tension a cable and its motor take
     tip_scale: float = 0.005  # m: tip position error across the arm of unit cost
     axial_scale: float = 0.05  # m: tip position error along the arm of unit cost
     velocity_scale: float = 0.05  # m/s: tip velocity of unit cost
     edge_scale: float = 0.002  # m: array edge deflection of unit cost
-    axial_integral: bool = True  # integrate the tip error along the arms too (else only across)
     integral_time: float = 2.0  # s: the integral of the tip error of unit cost is its scale times this
-    tension_scale: float = 20.0  # N: tension deviation of unit cost
-    tension_rate_scale: float = 200.0  # N/s: tension slew of unit cost (the loop's roll-off)
+    tension_scale: float = 50.0  # N: bending pull of unit cost
+    tension_rate_scale: float = 200.0  # N/s: slew of the bending pull of unit cost (the loop's roll-off)
     tension_noise: float = 2.0  # N: process noise on every tension (model error)
     mode_noise: float = 1e-3  # modal acceleration noise, relative to the tension noise's
     position_noise: float = 1e-4  # m
@@ -79,8 +78,6 @@ class DesignSettings:
     def __post_init__(self):
         for f in fields(self):
             value = getattr(self, f.name)
-            if f.type in ("bool", bool):
-                continue
             if not (np.isfinite(value) and value > 0) and f.name != "min_tension":
                 raise DesignError(f"{f.name} = {value!r}: must be a finite number > 0")
         if not (np.isfinite(self.min_tension) and 0 <= self.min_tension < self.max_tension):
@@ -103,7 +100,6 @@ class ControllerDesign:
     K: np.ndarray
     Kz: np.ndarray
     Ku: np.ndarray
-    E: np.ndarray  # (3 n_arms, 2 n_arms): the directions across the arms that the integrators act in
     L: np.ndarray
     Nx: np.ndarray
     Nu: np.ndarray
@@ -122,7 +118,7 @@ class ControllerDesign:
     frequencies: np.ndarray = field(default_factory=lambda: np.zeros(0))  # Hz, the kept elastic modes
     settings: dict = field(default_factory=dict)
 
-    _ARRAYS = ("A", "B", "C", "D", "G", "K", "Kz", "Ku", "E", "L", "Nx", "Nu", "tensions", "targets", "m0",
+    _ARRAYS = ("A", "B", "C", "D", "G", "K", "Kz", "Ku", "L", "Nx", "Nu", "tensions", "targets", "m0",
                "frequencies")
 
     def __post_init__(self):
@@ -149,23 +145,57 @@ class ControllerDesign:
         """The controller's outputs: the CMSR.fmu inputs it drives."""
         return tension_names(self.n_arms, self.cables_per_arm)
 
+    def loop_matrices(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The design loop (the design model as the plant, no saturation) as ``X⁺ = Φ X + Γ δp``,
+        tips ``= H X``: state ``X = [x, x̂, z, v]`` (plant, estimate, integrals, bending pulls
+        applied), ``δp`` the targets' offset from the operating point; the runtime law of
+        :class:`~cmsr_fmu.control.controller.TipController` written as matrices."""
+        n, nz, nv = self.A.shape[0], self.Kz.shape[1], self.G.shape[1]
+        Cp = self.C[self.layout.slices()["position"]]
+        BG = self.B @ self.G
+        # x⁺ = A x + BG v;  x̂⁺ = A x̂ + BG v + L C (x - x̂);  z⁺ = z + h (δp - Cp x)
+        # v⁺ = v - K (x̂⁺ - Nx δp) - Kz z⁺ - Ku (v - Nu δp)
+        upper = np.block([[self.A, np.zeros((n, n + nz)), BG],
+                          [self.L @ self.C, self.A - self.L @ self.C, np.zeros((n, nz)), BG],
+                          [-self.step * Cp, np.zeros((nz, n)), np.eye(nz), np.zeros((nz, nv))]])
+        upper_in = np.vstack([np.zeros((2 * n, nz)), self.step * np.eye(nz)])
+        pick = np.hstack([np.zeros((nv, n)), self.K, self.Kz, np.zeros((nv, nv))])  # K x̂⁺ + Kz z⁺
+        last = np.hstack([np.zeros((nv, 2 * n + nz)), np.eye(nv) - self.Ku])
+        Phi = np.vstack([upper, last - pick @ np.vstack([upper, np.zeros((nv, upper.shape[1]))])])
+        Gamma = np.vstack([upper_in, self.K @ self.Nx + self.Ku @ self.Nu
+                           - pick @ np.vstack([upper_in, np.zeros((nv, nz))])])
+        H = np.hstack([Cp, np.zeros((Cp.shape[0], n + nz + nv))])
+        return Phi, Gamma, H
+
     def closed_loop_poles(self) -> np.ndarray:
-        """Discrete poles of the design loop (separation: regulator and predictor), by modulus,
-        slowest first."""
-        Aa, Ba = _augmented(self.A, self.B @ self.G, self.C, self.step, self.layout, self.E)
-        poles = np.concatenate([np.linalg.eigvals(Aa - Ba @ np.hstack([self.K, self.Kz, self.Ku])),
-                                np.linalg.eigvals(self.A - self.L @ self.C)])
+        """Discrete poles of the design loop, by modulus, slowest first."""
+        poles = np.linalg.eigvals(self.loop_matrices()[0])
         return poles[np.argsort(-np.abs(poles))]
 
-    def dominant_poles(self, count: int = 4) -> list[dict]:
-        """The ``count`` least-damped oscillatory closed-loop poles (one of each conjugate pair)
-        as continuous frequency (Hz) and damping ratio."""
-        s = np.log(self.closed_loop_poles().astype(complex)) / self.step
-        s = s[s.imag > 1e-9]
-        zeta = -s.real / np.abs(s)
-        order = np.argsort(-s.real)  # slowest decay first
-        return [{"frequency_hz": float(np.abs(s[k]) / (2 * np.pi)), "damping": float(zeta[k]),
-                 "decay_rate": float(-s[k].real)} for k in order[:count]]
+    def step_response(self, offset: np.ndarray, samples: int) -> np.ndarray:
+        """Tip positions ``(samples, 3 n_arms)`` (deviations) of the design loop after a step
+        ``offset`` ``(n_arms, 3)`` of the targets at sample 0."""
+        Phi, Gamma, H = self.loop_matrices()
+        u = Gamma @ np.asarray(offset, dtype=float).ravel()
+        X = np.zeros(Phi.shape[0])
+        tips = np.empty((samples, H.shape[0]))
+        for k in range(samples):
+            tips[k] = H @ X
+            X = Phi @ X + u
+        return tips
+
+    def dominant_poles(self, offset: np.ndarray, count: int = 4) -> list[dict]:
+        """The ``count`` poles with the largest share in the tip response to a step ``offset`` of
+        the targets (modal decomposition of the design loop; one of each conjugate pair): continuous
+        frequency (Hz), damping ratio and amplitude (m)."""
+        Phi, Gamma, H = self.loop_matrices()
+        final = np.linalg.solve(np.eye(Phi.shape[0]) - Phi, Gamma @ np.asarray(offset, dtype=float).ravel())
+        lam, W = np.linalg.eig(Phi)
+        share = np.linalg.norm(H @ W, axis=0) * np.abs(np.linalg.solve(W, -final))
+        s = np.log(lam.astype(complex)) / self.step
+        keep = s.imag >= 0
+        order = np.argsort(-share[keep])[:count]
+        return [_pole(z, a) for z, a in zip(s[keep][order], share[keep][order], strict=True)]
 
     # ----- files -------------------------------------------------------------------------------
     def to_dict(self) -> dict:
@@ -211,6 +241,11 @@ class ControllerDesign:
         return problems
 
 
+def _pole(s: complex, amplitude: float) -> dict:
+    return {"frequency_hz": float(abs(s) / (2 * np.pi)), "damping": float(-s.real / abs(s)),
+            "amplitude_m": float(amplitude)}
+
+
 def target_names(n_arms: int) -> list[str]:
     return [f"arm[{i}].tip.target.{c}" for i in range(1, n_arms + 1) for c in "xyz"]
 
@@ -227,12 +262,12 @@ def model_digest(cfg: config_mod.ModelConfig) -> str:
 
 
 # ------------------------------------------------------------------------------------------------
-def _augmented(A, B, C, h, layout: Layout, across: np.ndarray):
-    """The regulator's plant: state ``[x; z; u]`` (the sampled plant, the integrators of the tip
-    position across the arms ``z⁺ = z - h Eᵀ C_p x`` and the command of the last sample), input the
-    change of the command ``δ``: ``u⁺ = u + δ``, ``x⁺ = A x + B (u + δ)``."""
-    n, nz, nu = A.shape[0], across.shape[1], B.shape[1]
-    Cp = across.T @ C[layout.slices()["position"]]
+def _augmented(A, B, C, h, layout: Layout):
+    """The regulator's plant: state ``[x; z; u]`` (the sampled plant, the integrators of the
+    base-frame tip positions ``z⁺ = z - h C_p x`` and the bending pulls of the last sample), input
+    the change of the pulls ``δ``: ``u⁺ = u + δ``, ``x⁺ = A x + B (u + δ)``."""
+    n, nz, nu = A.shape[0], 3 * layout.n_arms, B.shape[1]
+    Cp = C[layout.slices()["position"]]
     Aa = np.block([[A, np.zeros((n, nz)), B], [-h * Cp, np.eye(nz), np.zeros((nz, nu))],
                    [np.zeros((nu, n + nz)), np.eye(nu)]])
     Ba = np.vstack([B, np.zeros((nz, nu)), np.eye(nu)])
@@ -280,11 +315,6 @@ def bending_map(layout: Layout) -> np.ndarray:
 def _arm_axes(system: CMSRSystem, tips: np.ndarray) -> list[np.ndarray]:
     """Unit vectors from each arm's root to its tip at the operating point (base frame)."""
     return [(tip - root) / np.linalg.norm(tip - root) for root, tip in zip(system.mounts, tips, strict=True)]
-
-
-def _across(system: CMSRSystem, tips: np.ndarray) -> np.ndarray:
-    """``E (3 n_arms, 2 n_arms)``: per arm an orthonormal basis of the plane across its axis."""
-    return sla.block_diag(*[sla.null_space(a[None, :]) for a in _arm_axes(system, tips)])
 
 
 def _tip_weights(system: CMSRSystem, tips: np.ndarray, transverse: float, axial: float) -> np.ndarray:
@@ -337,14 +367,13 @@ def design_controller(cfg: config_mod.ModelConfig, targets: dict[int, object], s
     along = _tip_weights(system, statics.tips, settings.tip_scale, settings.axial_scale)
     Q = (C[pos].T @ along @ C[pos] + C[vel].T @ C[vel] / settings.velocity_scale**2
          + C[edges].T @ C[edges] / settings.edge_scale**2)
-    E = np.eye(3 * layout.n_arms) if settings.axial_integral else _across(system, statics.tips)
-    Aa, Ba = _augmented(A, Bv, C, h, layout, E)
-    Qa = sla.block_diag(Q, E.T @ along @ E / settings.integral_time**2, np.eye(n_u) / settings.tension_scale**2)
+    Aa, Ba = _augmented(A, Bv, C, h, layout)
+    Qa = sla.block_diag(Q, along / settings.integral_time**2, np.eye(n_u) / settings.tension_scale**2)
     Qa += 1e-12 * np.trace(Qa) / Qa.shape[0] * np.eye(Qa.shape[0])  # every mode weighted a little
     R = np.eye(n_u) / (settings.tension_rate_scale * h) ** 2
     P = _riccati(Aa, Ba, Qa, R, "regulator")
     gain = np.linalg.solve(R + Ba.T @ P @ Ba, Ba.T @ P @ Aa)
-    nz = E.shape[1]
+    nz = 3 * layout.n_arms
     K, Kz, Ku = gain[:, :n], gain[:, n:n + nz], gain[:, n + nz:]
 
     # Kalman predictor: x̂⁺ = A x̂ + B u + L (m - C x̂)
@@ -365,7 +394,7 @@ def design_controller(cfg: config_mod.ModelConfig, targets: dict[int, object], s
     Nx = to_state @ Nu
 
     tips = statics.tips.copy()
-    return ControllerDesign(A=A, B=B, C=C, D=D, G=G, K=K, Kz=Kz, Ku=Ku, E=E, L=L, Nx=Nx, Nu=Nu,
+    return ControllerDesign(A=A, B=B, C=C, D=D, G=G, K=K, Kz=Kz, Ku=Ku, L=L, Nx=Nx, Nu=Nu,
                             tensions=statics.tensions, targets=tips,
                             m0=m0, step=h, min_tension=settings.min_tension, max_tension=settings.max_tension,
                             n_arms=layout.n_arms, modules=layout.modules, cables_per_module=layout.cables_per_module,

@@ -1,0 +1,101 @@
+"""The closed loop on the plain-Python model API (model.md §12.5): CMSR and the arm controller (and
+optionally a PD attitude controller on the base torque) exchanging values every communication
+step as a co-simulation master does, with the one-step delay of a Jacobi master: the command of
+step ``k`` is what the controller computed from the outputs of step ``k - 1``.
+
+Also the open loop with tensions held, for comparison, and the identification of dominant poles
+from a response (:func:`identify_poles`, the eigensystem realization algorithm of Juang & Pappa
+1985 on the free response).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..config import ModelConfig
+from ..simulation import Simulation, SimulationResult
+from .controller import TipController
+
+__all__ = ["AttitudePD", "closed_loop", "identify_poles", "open_loop"]
+
+
+@dataclass(frozen=True)
+class AttitudePD:
+    """The PD attitude law of ``examples/attitude_controller.py`` (body-frame torque toward the
+    identity attitude): ``τ = -Kp 2 sign(a0) (a1, a2, a3) - Kd ω``."""
+
+    kp: float
+    kd: float
+
+    def torque(self, quaternion: np.ndarray, omega: np.ndarray) -> np.ndarray:
+        sign = 1.0 if quaternion[0] >= 0.0 else -1.0
+        return -self.kp * 2.0 * sign * np.asarray(quaternion[1:]) - self.kd * np.asarray(omega)
+
+
+def closed_loop(cfg: ModelConfig, controller: TipController, stop_time: float, *,
+                attitude: AttitudePD | None = None, targets: Callable[[float], np.ndarray] | None = None,
+                simulation: Simulation | None = None) -> tuple[SimulationResult, np.ndarray]:
+    """Run CMSR with ``controller`` (reset first) from the model's initial state to ``stop_time``
+    at the controller's step; returns the outputs at every step and the tension command
+    ``(n_steps + 1, n_cables)`` that was applied from each output time on.  ``targets(t)``: the
+    commanded tip targets at ``t`` (``(n_arms, 3)``, base frame; default the design's)."""
+    h = controller.design.step
+    n = round(stop_time / h)
+    if not np.isclose(n * h, stop_time, rtol=1e-9, atol=0.0):
+        raise ValueError(f"stop_time {stop_time} is not a multiple of the controller's step {h}")
+    sim = Simulation(cfg) if simulation is None else simulation
+    controller.reset()
+    names = sim.output_names
+    read = [names.index(name) for name in controller.inputs]
+    quaternion = [names.index(f"base.quaternion.a{k}") for k in range(4)]
+    omega = [names.index(f"base.angular_velocity.{c}") for c in "xyz"]
+    times, values, commands = np.arange(n + 1) * h, [], []
+    for k in range(n + 1):
+        y = sim.output_vector()
+        values.append(y)
+        command = controller.tensions
+        commands.append(command.ravel().copy())
+        if k == n:
+            break
+        torque = attitude.torque(y[quaternion], y[omega]) if attitude is not None else None
+        sim.set_inputs(tensions=command, base_torque=torque)
+        controller.update(y[read], None if targets is None else targets(times[k]))
+        sim.advance(times[k + 1])
+    return SimulationResult(list(names), times, np.array(values)), np.array(commands)
+
+
+def open_loop(cfg: ModelConfig, tensions: np.ndarray, stop_time: float, step: float) -> SimulationResult:
+    """CMSR from its initial state with the cable tensions held at ``tensions``."""
+    sim = Simulation(cfg)
+    sim.set_inputs(tensions=np.asarray(tensions, dtype=float).reshape(cfg.arm.count, cfg.cables_per_arm))
+    return sim.run(stop_time, step)
+
+
+def identify_poles(signals: np.ndarray, step: float, order: int, *, rows: int | None = None
+                   ) -> tuple[np.ndarray, np.ndarray]:
+    """Continuous poles (rad/s, ``order`` of them) of the free response ``signals (n_samples,
+    n_channels)`` sampled at ``step``, and each pole's amplitude in the response (the norm of its
+    share at the first sample): block Hankel matrices of the samples, their singular value
+    decomposition truncated at ``order``, the shifted realization's eigenvalues ``λ`` mapped by
+    ``ln(λ) / step`` (the eigensystem realization algorithm, Juang & Pappa 1985)."""
+    y = np.asarray(signals, dtype=float)
+    y = y[:, None] if y.ndim == 1 else y
+    n, channels = y.shape
+    rows = rows or n // 3
+    cols = n - rows - 1
+    if cols < order or rows * channels < order:
+        raise ValueError(f"{n} samples are too few for {order} poles")
+    H0 = np.vstack([y[i:i + cols].T for i in range(rows)])
+    H1 = np.vstack([y[i + 1:i + 1 + cols].T for i in range(rows)])
+    U, s, Vt = np.linalg.svd(H0, full_matrices=False)
+    U, s, Vt = U[:, :order], s[:order], Vt[:order]
+    root = np.sqrt(s)
+    A = (U.T @ H1 @ Vt.T) / np.outer(root, root)
+    output = U[:channels] * root  # y_k = output A^k start
+    start = root * Vt[:, 0]
+    lam, W = np.linalg.eig(A)
+    amplitude = np.linalg.norm(output @ W, axis=0) * np.abs(np.linalg.solve(W, start))
+    return np.log(lam.astype(complex)) / step, amplitude
