@@ -23,7 +23,7 @@ from collections.abc import Mapping
 
 import numpy as np
 
-from .design import ControllerDesign, target_names
+from .law import ControllerDesign, target_names
 from .measurements import measurements
 
 __all__ = ["ControllerInputError", "TipController", "OPERATING_RADIUS"]
@@ -46,13 +46,14 @@ class TipController:
         self.target_inputs = target_names(design.n_arms)
         self._warn = warn or LOGGER.warning
         self._warned: set[str] = set()
+        self.max_tension = float(design.max_tension)  # the saturation (a master may lower it)
         self.reset()
 
     def reset(self) -> None:
         d = self.design
         self.estimate = np.zeros(d.A.shape[0])
         self.integral = np.zeros(d.Kz.shape[1])
-        self.command = np.clip(d.tensions.ravel().copy(), 0.0, d.max_tension)
+        self.command = np.clip(d.tensions.ravel().copy(), 0.0, self.max_tension)
         self.pull = np.zeros(d.G.shape[1])  # the command in module bending pulls, applied part
         self.saturated = np.zeros(self.command.size, dtype=bool)
         self.previous = np.zeros(self.command.size)  # the command before the current one, less the bias
@@ -141,7 +142,7 @@ class TipController:
         pull = self.pull - (d.K @ (self.estimate - d.Nx @ offset) + d.Kz @ self.integral
                             + d.Ku @ (self.pull - d.Nu @ offset))
         wanted = d.tensions.ravel() + d.G @ pull
-        self.command = np.clip(wanted, 0.0, d.max_tension)
+        self.command = np.clip(wanted, 0.0, self.max_tension)
         self.saturated = self.command != wanted
         # the pulls the clipped tensions apply (least squares; the same where nothing clipped)
         self.pull = np.linalg.lstsq(d.G, self.command - d.tensions.ravel(), rcond=None)[0]

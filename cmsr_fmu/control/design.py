@@ -29,29 +29,21 @@ The runtime law, saturation and anti-windup are in :mod:`cmsr_fmu.control.contro
 
 from __future__ import annotations
 
-import hashlib
-import json
-from dataclasses import dataclass, field, fields
-from pathlib import Path
+from dataclasses import dataclass, fields
 
 import numpy as np
 import scipy.linalg as sla
 
 from .. import config as config_mod
 from ..analysis.statespace import StateSpace, linearize
-from ..analysis.statics import StaticsResult, inverse_statics, tension_names
+from ..analysis.statics import StaticsResult, inverse_statics
 from ..system import CMSRSystem
+from .law import ControllerDesign, DesignError, _augmented, model_digest
 from .measurements import Layout, measurement_jacobian, measurements
 
-__all__ = ["ControllerDesign", "DesignSettings", "DesignError", "design_controller", "model_digest"]
+__all__ = ["DesignSettings", "design_controller"]
 
-FORMAT = "cmsr-fmu arm controller design 1"
-RIGID_TOLERANCE = 1e-9  # relative size of a rigid mode's B row / C column that counts as zero
-
-
-class DesignError(ValueError):
-    """The controller cannot be designed (names what and why)."""
-
+RIGID_TOLERANCE = 1e-9  # relative size of a rigid mode's B row that counts as zero
 
 @dataclass(frozen=True)
 class DesignSettings:
@@ -85,197 +77,8 @@ class DesignSettings:
                               f"= {self.max_tension!r} N")
 
 
-@dataclass(frozen=True, eq=False)
-class ControllerDesign:
-    """Everything the runtime controller needs, as plain arrays (saved as JSON): the sampled
-    design model ``(A, B, C)``, gains ``K`` (state), ``Kz`` (integral), the predictor gain ``L``,
-    the feedforward ``Nx``, ``Nu``, the operating point (``tensions``, ``targets`` base frame
-    ``(n_arms, 3)``, measurement ``m0``) and the model it was designed for."""
-
-    A: np.ndarray
-    B: np.ndarray
-    C: np.ndarray
-    D: np.ndarray
-    G: np.ndarray  # (n_cables, 2 modules n_arms): tensions of a unit bending pull of each module
-    K: np.ndarray
-    Kz: np.ndarray
-    Ku: np.ndarray
-    L: np.ndarray
-    Nx: np.ndarray
-    Nu: np.ndarray
-    tensions: np.ndarray  # (n_arms, cables_per_arm) N
-    targets: np.ndarray  # (n_arms, 3) m, base frame
-    m0: np.ndarray
-    step: float
-    min_tension: float
-    max_tension: float
-    n_arms: int
-    modules: int
-    cables_per_module: int
-    n_arrays: int
-    model: str
-    digest: str  # model_digest of the configuration designed for
-    frequencies: np.ndarray = field(default_factory=lambda: np.zeros(0))  # Hz, the kept elastic modes
-    settings: dict = field(default_factory=dict)
-
-    _ARRAYS = ("A", "B", "C", "D", "G", "K", "Kz", "Ku", "L", "Nx", "Nu", "tensions", "targets", "m0",
-               "frequencies")
-
-    def __post_init__(self):
-        for name in self._ARRAYS:
-            arr = np.array(getattr(self, name), dtype=float)
-            arr.setflags(write=False)
-            object.__setattr__(self, name, arr)
-
-    @property
-    def layout(self) -> Layout:
-        return Layout(self.n_arms, self.modules, self.cables_per_module, self.n_arrays)
-
-    @property
-    def cables_per_arm(self) -> int:
-        return self.tensions.shape[1]
-
-    @property
-    def input_names(self) -> list[str]:
-        """The controller's inputs: the CMSR.fmu outputs it reads, then the tip targets."""
-        return self.layout.outputs() + target_names(self.n_arms)
-
-    @property
-    def output_names(self) -> list[str]:
-        """The controller's outputs: the CMSR.fmu inputs it drives."""
-        return tension_names(self.n_arms, self.cables_per_arm)
-
-    def loop_matrices(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """The design loop (the design model as the plant, no saturation) as ``X⁺ = Φ X + Γ δp``,
-        tips ``= H X``: state ``X = [x, x̂, z, v]`` (plant, estimate, integrals, bending pulls
-        applied), ``δp`` the targets' offset from the operating point; the runtime law of
-        :class:`~cmsr_fmu.control.controller.TipController` written as matrices."""
-        n, nz, nv = self.A.shape[0], self.Kz.shape[1], self.G.shape[1]
-        Cp = self.C[self.layout.slices()["position"]]
-        BG = self.B @ self.G
-        # x⁺ = A x + BG v;  x̂⁺ = A x̂ + BG v + L C (x - x̂);  z⁺ = z + h (δp - Cp x)
-        # v⁺ = v - K (x̂⁺ - Nx δp) - Kz z⁺ - Ku (v - Nu δp)
-        upper = np.block([[self.A, np.zeros((n, n + nz)), BG],
-                          [self.L @ self.C, self.A - self.L @ self.C, np.zeros((n, nz)), BG],
-                          [-self.step * Cp, np.zeros((nz, n)), np.eye(nz), np.zeros((nz, nv))]])
-        upper_in = np.vstack([np.zeros((2 * n, nz)), self.step * np.eye(nz)])
-        pick = np.hstack([np.zeros((nv, n)), self.K, self.Kz, np.zeros((nv, nv))])  # K x̂⁺ + Kz z⁺
-        last = np.hstack([np.zeros((nv, 2 * n + nz)), np.eye(nv) - self.Ku])
-        Phi = np.vstack([upper, last - pick @ np.vstack([upper, np.zeros((nv, upper.shape[1]))])])
-        Gamma = np.vstack([upper_in, self.K @ self.Nx + self.Ku @ self.Nu
-                           - pick @ np.vstack([upper_in, np.zeros((nv, nz))])])
-        H = np.hstack([Cp, np.zeros((Cp.shape[0], n + nz + nv))])
-        return Phi, Gamma, H
-
-    def closed_loop_poles(self) -> np.ndarray:
-        """Discrete poles of the design loop, by modulus, slowest first."""
-        poles = np.linalg.eigvals(self.loop_matrices()[0])
-        return poles[np.argsort(-np.abs(poles))]
-
-    def step_response(self, offset: np.ndarray, samples: int) -> np.ndarray:
-        """Tip positions ``(samples, 3 n_arms)`` (deviations) of the design loop after a step
-        ``offset`` ``(n_arms, 3)`` of the targets at sample 0."""
-        Phi, Gamma, H = self.loop_matrices()
-        u = Gamma @ np.asarray(offset, dtype=float).ravel()
-        X = np.zeros(Phi.shape[0])
-        tips = np.empty((samples, H.shape[0]))
-        for k in range(samples):
-            tips[k] = H @ X
-            X = Phi @ X + u
-        return tips
-
-    def dominant_poles(self, offset: np.ndarray, count: int = 4) -> list[dict]:
-        """The ``count`` poles with the largest share in the tip response to a step ``offset`` of
-        the targets (modal decomposition of the design loop; one of each conjugate pair): continuous
-        frequency (Hz), damping ratio and amplitude (m)."""
-        Phi, Gamma, H = self.loop_matrices()
-        final = np.linalg.solve(np.eye(Phi.shape[0]) - Phi, Gamma @ np.asarray(offset, dtype=float).ravel())
-        lam, W = np.linalg.eig(Phi)
-        share = np.linalg.norm(H @ W, axis=0) * np.abs(np.linalg.solve(W, -final))
-        s = np.log(lam.astype(complex)) / self.step
-        keep = s.imag >= 0
-        order = np.argsort(-share[keep])[:count]
-        return [_pole(z, a) for z, a in zip(s[keep][order], share[keep][order], strict=True)]
-
-    # ----- files -------------------------------------------------------------------------------
-    def to_dict(self) -> dict:
-        data = {"format": FORMAT}
-        for f in fields(self):
-            value = getattr(self, f.name)
-            data[f.name] = value.tolist() if isinstance(value, np.ndarray) else value
-        return data
-
-    def save(self, path: str | Path) -> Path:
-        path = Path(path)
-        path.write_text(json.dumps(self.to_dict(), indent=1))
-        return path
-
-    @classmethod
-    def from_dict(cls, data: dict) -> ControllerDesign:
-        if data.get("format") != FORMAT:
-            raise DesignError(f"not a controller design of this version (format {data.get('format')!r}, "
-                              f"expected {FORMAT!r})")
-        names = {f.name for f in fields(cls)}
-        missing = names - set(data) - {"frequencies", "settings"}
-        if missing:
-            raise DesignError(f"controller design lacks {', '.join(sorted(missing))}")
-        return cls(**{k: v for k, v in data.items() if k in names})
-
-    @classmethod
-    def load(cls, path: str | Path) -> ControllerDesign:
-        return cls.from_dict(json.loads(Path(path).read_text()))
-
-    def check_model(self, cfg: config_mod.ModelConfig) -> list[str]:
-        """How ``cfg`` differs from the model this design is for (empty: the same): structure
-        first (arms, cables, arrays), then the parameter values."""
-        problems = []
-        if Layout.of(cfg) != self.layout:
-            mine, theirs = self.layout, Layout.of(cfg)
-            problems.append(f"structure: the design is for {mine.n_arms} arm(s) of {mine.modules} module(s) x "
-                            f"{mine.cables_per_module} cables and {mine.n_arrays} array(s), the model has "
-                            f"{theirs.n_arms} of {theirs.modules} x {theirs.cables_per_module} and {theirs.n_arrays}")
-        elif model_digest(cfg) != self.digest:
-            problems.append(f"parameters: the design is for another parameter set of {self.model!r} "
-                            f"(model digest {self.digest}, this model {model_digest(cfg)}): its gains belong to "
-                            "another operating point")
-        return problems
-
-
-def _pole(s: complex, amplitude: float) -> dict:
-    return {"frequency_hz": float(abs(s) / (2 * np.pi)), "damping": float(-s.real / abs(s)),
-            "amplitude_m": float(amplitude)}
-
-
-def target_names(n_arms: int) -> list[str]:
-    return [f"arm[{i}].tip.target.{c}" for i in range(1, n_arms + 1) for c in "xyz"]
-
-
-def model_digest(cfg: config_mod.ModelConfig) -> str:
-    """Digest of every parameter value that shapes the plant (the initial state, solver and
-    simulation settings excluded: they do not change the linear plant)."""
-    data = config_mod.to_dict(cfg)
-    for key in ("solver", "simulation", "inputs", "name", "description"):
-        data.pop(key, None)
-    data.get("arm", {}).pop("initial_tip_velocity", None)
-    data.get("arm", {}).pop("initial_velocity_pattern", None)
-    return hashlib.sha256(json.dumps(data, sort_keys=True, default=str).encode()).hexdigest()[:12]
-
-
-# ------------------------------------------------------------------------------------------------
-def _augmented(A, B, C, h, layout: Layout):
-    """The regulator's plant: state ``[x; z; u]`` (the sampled plant, the integrators of the
-    base-frame tip positions ``z⁺ = z - h C_p x`` and the bending pulls of the last sample), input
-    the change of the pulls ``δ``: ``u⁺ = u + δ``, ``x⁺ = A x + B (u + δ)``."""
-    n, nz, nu = A.shape[0], 3 * layout.n_arms, B.shape[1]
-    Cp = C[layout.slices()["position"]]
-    Aa = np.block([[A, np.zeros((n, nz)), B], [-h * Cp, np.eye(nz), np.zeros((nz, nu))],
-                   [np.zeros((nu, n + nz)), np.eye(nu)]])
-    Ba = np.vstack([B, np.zeros((nz, nu)), np.eye(nu)])
-    return Aa, Ba
-
-
 def _elastic_plant(ss: StateSpace, layout: Layout, n_kept: int) -> tuple[np.ndarray, ...]:
-    """Continuous ``(A, B, C, D, m0)`` of the lowest ``n_kept`` elastic modes of the modal model
+    """Continuous ``(A, B, C, D, y0)`` of the lowest ``n_kept`` elastic modes of the modal model
     ``ss`` (all modes) with the base-frame measurements and the tension inputs.  ``D`` is the
     residual flexibility of the modes left out (their quasi-static response ``C_d K_dd⁻¹ B_d``):
     the cable lengths see the stiff axial and local modes as an instantaneous compliance, which a
@@ -297,7 +100,7 @@ def _elastic_plant(ss: StateSpace, layout: Layout, n_kept: int) -> tuple[np.ndar
     keep = np.r_[kept, n + kept]
     Kdd = ss.stiffness[np.ix_(dropped, dropped)]
     D = Cm[:, dropped] @ np.linalg.solve(Kdd, B[n + dropped]) if dropped.size else np.zeros((len(rows), B.shape[1]))
-    return ss.A[np.ix_(keep, keep)], B[keep], Cm[:, keep], D, measurements(y0, layout)
+    return ss.A[np.ix_(keep, keep)], B[keep], Cm[:, keep], D, y0
 
 
 def bending_map(layout: Layout) -> np.ndarray:
@@ -354,7 +157,7 @@ def design_controller(cfg: config_mod.ModelConfig, targets: dict[int, object], s
     n_kept = int(np.sum(np.abs(ss.frequencies) < settings.max_frequency)) - ss.n_rigid
     if n_kept <= 0:
         raise DesignError(f"no elastic mode below max_frequency = {settings.max_frequency} Hz")
-    Ac, Bc, C, D, m0 = _elastic_plant(ss, layout, n_kept)
+    Ac, Bc, C, D, y0 = _elastic_plant(ss, layout, n_kept)
     h = settings.step
     A, B = _sampled(Ac, Bc, h)
     G = bending_map(layout)
@@ -396,7 +199,8 @@ def design_controller(cfg: config_mod.ModelConfig, targets: dict[int, object], s
     tips = statics.tips.copy()
     return ControllerDesign(A=A, B=B, C=C, D=D, G=G, K=K, Kz=Kz, Ku=Ku, L=L, Nx=Nx, Nu=Nu,
                             tensions=statics.tensions, targets=tips,
-                            m0=m0, step=h, min_tension=settings.min_tension, max_tension=settings.max_tension,
+                            y0=y0, m0=measurements(y0, layout), step=h, min_tension=settings.min_tension,
+                            max_tension=settings.max_tension,
                             n_arms=layout.n_arms, modules=layout.modules, cables_per_module=layout.cables_per_module,
                             n_arrays=layout.n_arrays, model=cfg.name, digest=model_digest(cfg),
                             frequencies=ss.frequencies[ss.n_rigid:], settings=_settings_dict(settings))

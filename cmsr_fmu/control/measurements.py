@@ -59,6 +59,11 @@ class Layout:
             names += [f"array[{k}].edge.{p}" for p in EDGE_POINTS]
         return names
 
+    def tension_inputs(self) -> list[str]:
+        """The CMSR.fmu inputs the controller drives: every cable tension, arm by arm."""
+        return [f"arm[{i}].cable[{j}].tension" for i in range(1, self.n_arms + 1)
+                for j in range(1, self.cables_per_arm + 1)]
+
     def names(self) -> list[str]:
         """Names of the entries of the measurement vector ``m``."""
         names = []

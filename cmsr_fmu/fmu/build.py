@@ -184,16 +184,17 @@ def check_fmu(path: str | Path, ident: str, model_text: bytes | None = None, fmi
     return None
 
 
-def runtime_sources(fmi_version: int = 2) -> list[Path]:
-    """The package files the FMU runs: the import closure of its slave module, ``fmu/slave.py``
-    (FMI 2.0) or ``fmu/slave3.py`` (FMI 3.0), with the packages on the way, read from the sources'
-    import statements.  The CLI, plots, studies and the build itself stay out of the FMU."""
+def runtime_sources(fmi_version: int = 2, slave_module: str | None = None) -> list[Path]:
+    """The package files the FMU runs: the import closure of its slave module (default
+    ``fmu/slave.py`` for FMI 2.0, ``fmu/slave3.py`` for FMI 3.0; the arm controller's is
+    ``fmu/controller_slave.py``), with the packages on the way, read from the sources' import
+    statements.  The CLI, plots, studies and the build itself stay out of the FMU."""
     def path_of(module: str) -> Path | None:
         base = PACKAGE_DIR.parent.joinpath(*module.split("."))
         return next((p for p in (base / "__init__.py", base.with_suffix(".py")) if p.is_file()), None)
 
     seen: dict[str, Path] = {}
-    todo = [_SLAVE_MODULE[fmi_version]]
+    todo = [slave_module or _SLAVE_MODULE[fmi_version]]
     while todo:
         module = todo.pop()
         path = path_of(module)
@@ -214,14 +215,15 @@ def runtime_sources(fmi_version: int = 2) -> list[Path]:
     return sorted(seen.values())
 
 
-def _copy_package(dest: Path, package: str, fmi_version: int) -> None:
-    for src in runtime_sources(fmi_version):
+def copy_package(dest: Path, package: str, fmi_version: int = 2, slave_module: str | None = None) -> None:
+    """The :func:`runtime_sources` under ``dest`` as the package ``package`` (absolute imports renamed)."""
+    for src in runtime_sources(fmi_version, slave_module):
         target = dest / src.relative_to(PACKAGE_DIR)
         target.parent.mkdir(parents=True, exist_ok=True)
         target.write_text(_IMPORT.sub(rf"\1\2\3{package}", src.read_text()))
 
 
-def _fmu_builder(fmi_version: int):
+def fmu_builder(fmi_version: int):
     """The ``FmuBuilder`` of pythonfmu (FMI 2.0) or pythonfmu3 (FMI 3.0), imported from its installation."""
     name = EXPORTER[fmi_version]
     exporter = importlib.import_module(name)
@@ -241,7 +243,7 @@ _CAPABILITIES = {2: {"canGetAndSetFMUstate": True, "canSerializeFMUstate": True}
 
 def _build_in_this_process(config: str | Path, output: str | Path, fmi_version: int = 2) -> Path:
     """The build itself; run by :func:`build_fmu` in a fresh process (see the module docstring)."""
-    builder = _fmu_builder(fmi_version)
+    builder = fmu_builder(fmi_version)
     config, output = Path(config), Path(output)
     cfg = config_mod.load(config)
     ident = build_id(config, fmi_version)
@@ -250,7 +252,7 @@ def _build_in_this_process(config: str | Path, output: str | Path, fmi_version: 
     output.parent.mkdir(parents=True, exist_ok=True)
     with tempfile.TemporaryDirectory(prefix="cmsr_fmu_build_") as tmp:
         stage = Path(tmp)
-        _copy_package(stage / package, package, fmi_version)
+        copy_package(stage / package, package, fmi_version)
         shutil.copyfile(config, stage / "model.toml")
         script = stage / f"{script_name}.py"
         script.write_text(SCRIPT[fmi_version].format(package=package, build_id=ident, version=package_version()))
@@ -265,7 +267,7 @@ def _build_in_this_process(config: str | Path, output: str | Path, fmi_version: 
                                      **_CAPABILITIES[fmi_version]))
         loader_note = attach_native_loader(fmu, MODEL_IDENTIFIER)
         icon, icon_note = model_icon(cfg, stage)
-        _rewrite(fmu, {}, {} if icon is None else {_ICON[fmi_version]: icon})
+        rewrite(fmu, {}, {} if icon is None else {_ICON[fmi_version]: icon})
         shutil.move(fmu, output)
         for note in (loader_note, icon_note):
             if note:
@@ -307,7 +309,7 @@ def model_icon(cfg: config_mod.ModelConfig, work: Path) -> tuple[Path | None, st
     return icon, "icon: drawn (the initial configuration)"
 
 
-def _rewrite(fmu: Path, renamed: dict[str, str], added: dict[str, Path | str], bytecode: bool = True) -> None:
+def rewrite(fmu: Path, renamed: dict[str, str], added: dict[str, Path | str], bytecode: bool = True) -> None:
     """Rewrite the FMU zip with members renamed, files (paths) or texts added, and (``bytecode``)
     the bytecode of its Python files (:func:`_bytecode`)."""
     rewritten = fmu.with_suffix(".rewriting")
@@ -431,7 +433,7 @@ def attach_native_loader(fmu: str | Path, model_identifier: str) -> str:
     with tempfile.TemporaryDirectory(prefix="cmsr_fmu_loader_") as tmp:
         renamed, added, note = native_loader(Path(tmp), model_identifier, fmi_version)
         if renamed:
-            _rewrite(fmu, renamed, added, bytecode=False)
+            rewrite(fmu, renamed, added, bytecode=False)
     return note
 
 

@@ -9,27 +9,15 @@ fmi2Discard; fmi2Error cannot be returned from Python, so every failed step (the
 
 from __future__ import annotations
 
-import ctypes
-
 from pythonfmu import DefaultExperiment, Fmi2Causality, Fmi2Initial, Fmi2Slave, Fmi2Variability, Integer, Real
 
 from . import model_description
+from .pythonfmu_support import hold_namespace
 from .slave_core import CMSRSlaveCore, ParameterError, Status
 
 __all__ = ["CMSRSlave", "ParameterError", "hold_namespace"]
 
 _FMI_TYPES = {"Real": Real, "Integer": Integer}  # variables.Variable.type -> pythonfmu variable
-
-
-def hold_namespace(namespace: dict) -> None:
-    """Keep the FMU entry script's namespace alive; called at the script's top level.
-
-    pythonfmu 0.7's C wrapper executes the script once more on every ``fmi2Instantiate`` (to
-    find the slave class) and then releases a *borrowed* reference to the module's namespace,
-    so after the first instance the namespace is freed and the next ``fmi2Instantiate`` fails or
-    crashes.  Taking one reference per execution of the script balances that release.
-    """
-    ctypes.pythonapi.Py_IncRef(ctypes.py_object(namespace))
 
 
 class CMSRSlave(CMSRSlaveCore, Fmi2Slave):
