@@ -263,14 +263,14 @@ def _unreachable(arms, wanted, best, min_tension, max_tension):
     def left(lower, upper):
         return float(np.linalg.norm(S @ (_nearest(S, error, x, lower, upper) - x) - error))
 
-    bounded = left(zero, top)
-    if left(zero, free) < 0.5 * bounded:
+    bounded, above, below = left(zero, top), left(zero, free), left(-free, top)
+    if min(above, below) >= 0.5 * bounded:
+        reason = "it is outside the arm's workspace"
+    elif above <= below:
         reason = f"it needs more than the maximum tension {max_tension:g} N"
-    elif left(-free, top) < 0.5 * bounded:
+    else:
         reason = (f"it needs a tension below the floor {min_tension:g} N" if min_tension > 0 else
                   "it needs a negative tension (a cable would have to push)")
-    else:
-        reason = "it is outside the arm's workspace"
     own = tensions[arm]
     raise UnreachableTarget(
         f"arm {arm + 1}: target {_fmt(wanted[arm])} m (base frame) is out of reach: {reason}; "

@@ -14,6 +14,8 @@ from .options import (
     RAW,
     UsageError,
     add_config_args,
+    add_output_arg,
+    check_output,
     emit,
     load_config,
 )
@@ -80,6 +82,43 @@ def cmd_statics(args) -> int:
     return EXIT_OK
 
 
+def cmd_build_controller(args) -> int:
+    from ..analysis.statics import UnreachableTarget
+    from ..control.design import DesignSettings, design_controller
+    from ..control.law import DesignError
+    from ..fmu.controller_build import build_controller_fmu
+
+    out = check_output("--output", args.output, (".fmu",))
+    design_out = check_output("--design", args.design, (".json",)) if args.design else None
+    cfg = load_config(args)
+    targets = parse_tips(args.tip, cfg.arm.count)
+    bounds = _bounds(args)
+    try:
+        settings = DesignSettings(step=args.step, **bounds)
+        design = design_controller(cfg, targets, settings)
+    except UnreachableTarget as exc:
+        sys.stderr.write(f"cmsr build-controller: {exc}\n")
+        return EXIT_FAILED
+    except DesignError as exc:
+        raise UsageError(str(exc)) from None
+    if design_out is not None:
+        design.save(design_out)
+    build_controller_fmu(design, out)
+    poles = design.dominant_poles(np.full((design.n_arms, 3), 1e-3), 4)
+    print(f"wrote {out}: controller of {cfg.name} for tips "
+          + ", ".join(f"arm[{a + 1}] {_xyz(design.targets[a])}" for a in range(design.n_arms))
+          + f" m; sample time {design.step:g} s; tensions in [0, {design.max_tension:g}] N; {design.A.shape[0]} states "
+          f"({design.frequencies.size} modes below {settings.max_frequency:g} Hz); dominant closed-loop poles "
+          + ", ".join(_pole_text(p) for p in poles))
+    return EXIT_OK
+
+
+def _pole_text(pole: dict) -> str:
+    if pole["damping"] > 1.0 - 1e-9:  # a real pole: its time constant
+        return f"real, {1.0 / (2 * np.pi * pole['frequency_hz']):.3g} s"
+    return f"{pole['frequency_hz']:.3g} Hz, damping {pole['damping']:.2f}"
+
+
 def json_unreachable(exc) -> str:
     import json
 
@@ -92,7 +131,7 @@ def _xyz(v) -> str:
 
 
 def register(sub) -> None:
-    """Add ``statics`` (and ``build-controller``) to the ``cmsr`` subparsers ``sub``."""
+    """Add ``statics`` and ``build-controller`` to the ``cmsr`` subparsers ``sub``."""
     p = sub.add_parser(
         "statics", help="inverse statics: the cable tensions that put arm tips at target positions",
         description="The nonnegative cable tensions whose static equilibrium (base held, as cmsr linearize holds "
@@ -110,10 +149,32 @@ def register(sub) -> None:
     p.set_defaults(execute=cmd_statics)
 
 
-def _add_target_args(p) -> None:
+    p = sub.add_parser(
+        "build-controller", help="design the reference arm controller from the plant and build it as an FMU",
+        description="Design the reference arm controller (LQG with integral action about the inverse-statics "
+                    "operating point of the given tips, discrete at --step; docs/control.md) and build it as an FMI "
+                    "2.0 co-simulation FMU whose inputs carry the names of the CMSR.fmu outputs it reads and whose "
+                    "outputs carry the names of the CMSR.fmu inputs it drives, so that any master connects them by "
+                    "name.  The target tips are inputs too (arm[i].tip.target.x|y|z, default the design's).",
+        epilog="examples:\n  cmsr build-controller --tip 1=2.98,-0.5,0.2 --tip 2=2.98,0.5,0.2 "
+               "--output ArmController.fmu\n"
+               "  cmsr build-controller models/paper_case.toml --set arm.backbone.E=120e6 --tip 1=2.95,-0.5,0.3 "
+               "--design design.json",
+        formatter_class=RAW)
+    add_config_args(p)
+    _add_target_args(p, min_tension=5.0)
+    p.add_argument("--step", type=float, default=0.01, metavar="H",
+                   help="sample time = the master's communication step, s (default: %(default)s)")
+    p.add_argument("--design", default=None, metavar="FILE.json", help="also write the design (gains, observer, "
+                   "operating point) as JSON")
+    add_output_arg(p, "ArmController.fmu", "controller FMU to write")
+    p.set_defaults(execute=cmd_build_controller)
+
+
+def _add_target_args(p, min_tension: float = 0.0) -> None:
     p.add_argument("--tip", action="append", default=[], required=True, metavar="I=X,Y,Z",
                    help="target tip position of arm I (1-based) in the base frame, m (repeatable)")
-    p.add_argument("--min-tension", type=float, default=0.0, metavar="N",
+    p.add_argument("--min-tension", type=float, default=min_tension, metavar="N",
                    help="pretension floor: every tension at least this (default: %(default)s N)")
     p.add_argument("--max-tension", type=float, default=100.0, metavar="N",
                    help="the largest tension a cable takes (default: %(default)s N)")

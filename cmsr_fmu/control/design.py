@@ -203,7 +203,8 @@ def design_controller(cfg: config_mod.ModelConfig, targets: dict[int, object], s
                             max_tension=settings.max_tension,
                             n_arms=layout.n_arms, modules=layout.modules, cables_per_module=layout.cables_per_module,
                             n_arrays=layout.n_arrays, model=cfg.name, digest=model_digest(cfg),
-                            frequencies=ss.frequencies[ss.n_rigid:], settings=_settings_dict(settings))
+                            frequencies=ss.frequencies[ss.n_rigid:ss.n_rigid + n_kept],
+                            settings=_settings_dict(settings))
 
 
 def _settings_dict(settings: DesignSettings) -> dict:
