@@ -85,22 +85,31 @@ def write_ssp(cmsr_fmu: Path, controller_fmu: Path, output: Path, *, yaw: float 
               step: float = 0.05, inertia: float = 1300.0, bandwidth: float = 1.6, damping: float = 0.9) -> Path:
     """Write ``output`` (.ssp): the attitude loop with the script example's connections, start
     values (:func:`libcosim_attitude_loop.parameters`) and fixed step ``step`` s."""
+    return write_system(output, "AttitudeLoop", {"cmsr": Path(cmsr_fmu), "controller": Path(controller_fmu)},
+                        connections(), parameters(yaw=yaw, inertia=inertia, bandwidth=bandwidth, damping=damping),
+                        stop_time=stop_time, step=step)
+
+
+def write_system(output: Path, name: str, fmus: dict[str, Path], wiring: list[tuple[str, str, str, str]],
+                 values: dict[str, dict[str, float]], *, stop_time: float, step: float) -> Path:
+    """Write ``output`` (.ssp): the system ``name`` of the components ``fmus`` (instance name ->
+    FMU), the connections ``wiring`` ``(source, output, target, input)``, the start values
+    ``values`` (instance -> variable -> value, each instance's in its .ssv) and the fixed step
+    ``step`` s in OSP's and OpenModelica's annotations."""
     from lxml import etree
     from pyssp_standard import SSP, SSV, Annotation, Connection
     from pyssp_standard.common_content_ssc import TypeReal
     from pyssp_standard.ssd import Component, Connector, DefaultExperiment, ParameterBinding, System
 
-    fmus = {"cmsr": Path(cmsr_fmu), "controller": Path(controller_fmu)}
-    if fmus["cmsr"].name == fmus["controller"].name:
+    if len({fmu.name for fmu in fmus.values()}) != len(fmus):
         raise ValueError(f"the FMUs need different file names in resources/: {fmus}")
-    values = parameters(yaw=yaw, inertia=inertia, bandwidth=bandwidth, damping=damping)
-    described = {name: model_variables(fmu) for name, fmu in fmus.items()}
-    used: dict[str, list[str]] = {name: [] for name in fmus}  # connectors per instance, in order
-    for source, out, target, in_ in connections():
+    described = {instance: model_variables(fmu) for instance, fmu in fmus.items()}
+    used: dict[str, list[str]] = {instance: [] for instance in fmus}  # connectors per instance, in order
+    for source, out, target, in_ in wiring:
         used[source].append(out)
         used[target].append(in_)
-    for name, start in values.items():
-        used[name].extend(start)
+    for instance, start in values.items():
+        used[instance].extend(v for v in start if v not in used[instance])
 
     output = Path(output).resolve()
     output.parent.mkdir(parents=True, exist_ok=True)
@@ -109,30 +118,31 @@ def write_ssp(cmsr_fmu: Path, controller_fmu: Path, output: Path, *, yaw: float 
         for fmu in fmus.values():
             ssp.add_resource(fmu)
         with ssp.system_structure as ssd:
-            ssd.name, ssd.version = "AttitudeLoop", "1.0"
-            ssd.system = System(name="AttitudeLoop")
-            for name in fmus:
-                variables, units = described[name]
+            ssd.name, ssd.version = name, "1.0"
+            ssd.system = System(name=name)
+            for instance in fmus:
+                variables, units = described[instance]
                 component = Component()
-                component.name, component.source = name, f"resources/{fmus[name].name}"
+                component.name, component.source = instance, f"resources/{fmus[instance].name}"
                 component.component_type, component.implementation = "application/x-fmu-sharedlibrary", "CoSimulation"
                 # kinds from the FMU; no units on the connectors: pyssp-standard 0.9.1 writes the
                 # SSD's Units after DefaultExperiment, against the schema's order
                 component.connectors = [Connector(name=v, kind=variables[v].causality, type_=TypeReal(None))
-                                        for v in used[name]]
-                with SSV(ssp.ssp_resource_path / f"{name}.ssv", mode="w") as ssv:
-                    ssv.ssv_elem.name = name
-                    for variable, value in values[name].items():
-                        unit = variables[variable].type_.unit
-                        if unit is None:
-                            unit, base = CONTROLLER_UNITS[variable]
-                            ssv.add_unit(unit, base)
-                        else:
-                            ssv.units.add_unit(units[unit])
-                        ssv.add_parameter(variable, "Real", value=value, unit=unit)
-                component.parameter_bindings = [ParameterBinding(source=f"resources/{name}.ssv")]
+                                        for v in used[instance]]
+                if values.get(instance):
+                    with SSV(ssp.ssp_resource_path / f"{instance}.ssv", mode="w") as ssv:
+                        ssv.ssv_elem.name = instance
+                        for variable, value in values[instance].items():
+                            unit = variables[variable].type_.unit
+                            if unit is None:
+                                unit, base = CONTROLLER_UNITS[variable]
+                                ssv.add_unit(unit, base)
+                            else:
+                                ssv.units.add_unit(units[unit])
+                            ssv.add_parameter(variable, "Real", value=value, unit=unit)
+                    component.parameter_bindings = [ParameterBinding(source=f"resources/{instance}.ssv")]
                 ssd.system.elements.append(component)
-            for source, out, target, in_ in connections():
+            for source, out, target, in_ in wiring:
                 ssd.add_connection(Connection(start_element=source, start_connector=out,
                                               end_element=target, end_connector=in_))
             ssc = ssd.namespaces["ssc"]

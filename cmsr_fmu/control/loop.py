@@ -25,7 +25,8 @@ __all__ = ["AttitudePD", "closed_loop", "identify_poles", "open_loop"]
 @dataclass(frozen=True)
 class AttitudePD:
     """The PD attitude law of ``examples/attitude_controller.py`` (body-frame torque toward the
-    identity attitude): ``τ = -Kp 2 sign(a0) (a1, a2, a3) - Kd ω``."""
+    identity attitude): ``τ = -Kp 2 sign(a0) (a1, a2, a3) - Kd ω``, made from the outputs at the
+    start of a step and applied over the next one (its FMU's timing; zero over the first step)."""
 
     kp: float
     kd: float
@@ -53,6 +54,7 @@ def closed_loop(cfg: ModelConfig, controller: TipController, stop_time: float, *
     quaternion = [names.index(f"base.quaternion.a{k}") for k in range(4)]
     omega = [names.index(f"base.angular_velocity.{c}") for c in "xyz"]
     times, values, commands = np.arange(n + 1) * h, [], []
+    torque = np.zeros(3)  # the attitude controller's output before its first step
     for k in range(n + 1):
         y = sim.output_vector()
         values.append(y)
@@ -60,9 +62,10 @@ def closed_loop(cfg: ModelConfig, controller: TipController, stop_time: float, *
         commands.append(command.ravel().copy())
         if k == n:
             break
-        torque = attitude.torque(y[quaternion], y[omega]) if attitude is not None else None
-        sim.set_inputs(tensions=command, base_torque=torque)
+        sim.set_inputs(tensions=command, base_torque=torque if attitude is not None else None)
         controller.update(y[read], None if targets is None else targets(times[k]))
+        if attitude is not None:  # held over the next step, as its FMU does
+            torque = attitude.torque(y[quaternion], y[omega])
         sim.advance(times[k + 1])
     return SimulationResult(list(names), times, np.array(values)), np.array(commands)
 
