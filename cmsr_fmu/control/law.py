@@ -86,24 +86,27 @@ class ControllerDesign:
 
     def loop_matrices(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """The design loop (the design model as the plant, no saturation) as ``X⁺ = Φ X + Γ δp``,
-        tips ``= H X``: state ``X = [x, x̂, z, v]`` (plant, estimate, integrals, bending pulls
-        applied), ``δp`` the targets' offset from the operating point; the runtime law of
+        tips ``= H X``: state ``X = [x, x̂, z, v, w]`` (plant, estimate, integrals, bending pulls
+        applied, the pulls of the sample before, whose residual flexibility ``D`` the measured tips
+        show), ``δp`` the targets' offset from the operating point; the runtime law of
         :class:`~cmsr_fmu.control.controller.TipController` written as matrices."""
         n, nz, nv = self.A.shape[0], self.Kz.shape[1], self.G.shape[1]
-        Cp = self.C[self.layout.slices()["position"]]
+        rows = self.layout.slices()["position"]
+        Cp, DGp = self.C[rows], self.D[rows] @ self.G
         BG = self.B @ self.G
-        # x⁺ = A x + BG v;  x̂⁺ = A x̂ + BG v + L C (x - x̂);  z⁺ = z + h (δp - Cp x)
+        # x⁺ = A x + BG v;  x̂⁺ = A x̂ + BG v + L C (x - x̂);  z⁺ = z + h (δp - Cp x - Dp G w);  w⁺ = v
         # v⁺ = v - K (x̂⁺ - Nx δp) - Kz z⁺ - Ku (v - Nu δp)
-        upper = np.block([[self.A, np.zeros((n, n + nz)), BG],
-                          [self.L @ self.C, self.A - self.L @ self.C, np.zeros((n, nz)), BG],
-                          [-self.step * Cp, np.zeros((nz, n)), np.eye(nz), np.zeros((nz, nv))]])
+        size = 2 * n + nz + 2 * nv
+        upper = np.block([[self.A, np.zeros((n, n + nz)), BG, np.zeros((n, nv))],
+                          [self.L @ self.C, self.A - self.L @ self.C, np.zeros((n, nz)), BG, np.zeros((n, nv))],
+                          [-self.step * Cp, np.zeros((nz, n)), np.eye(nz), np.zeros((nz, nv)), -self.step * DGp]])
         upper_in = np.vstack([np.zeros((2 * n, nz)), self.step * np.eye(nz)])
-        pick = np.hstack([np.zeros((nv, n)), self.K, self.Kz, np.zeros((nv, nv))])  # K x̂⁺ + Kz z⁺
-        last = np.hstack([np.zeros((nv, 2 * n + nz)), np.eye(nv) - self.Ku])
-        Phi = np.vstack([upper, last - pick @ np.vstack([upper, np.zeros((nv, upper.shape[1]))])])
-        Gamma = np.vstack([upper_in, self.K @ self.Nx + self.Ku @ self.Nu
-                           - pick @ np.vstack([upper_in, np.zeros((nv, nz))])])
-        H = np.hstack([Cp, np.zeros((Cp.shape[0], n + nz + nv))])
+        pick = np.hstack([np.zeros((nv, n)), self.K, self.Kz])  # K x̂⁺ + Kz z⁺
+        pulls = np.hstack([np.zeros((nv, 2 * n + nz)), np.eye(nv) - self.Ku, np.zeros((nv, nv))]) - pick @ upper
+        keep = np.hstack([np.zeros((nv, 2 * n + nz)), np.eye(nv), np.zeros((nv, nv))])
+        Phi = np.vstack([upper, pulls, keep])
+        Gamma = np.vstack([upper_in, self.K @ self.Nx + self.Ku @ self.Nu - pick @ upper_in, np.zeros((nv, nz))])
+        H = np.hstack([Cp, np.zeros((len(rows), size - n - nv)), DGp])
         return Phi, Gamma, H
 
     def closed_loop_poles(self) -> np.ndarray:
