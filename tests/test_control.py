@@ -95,7 +95,9 @@ def test_design_is_stable_and_its_runtime_is_the_design_loop(design):
         x = design.A @ x + design.B @ applied
         previous = applied
     np.testing.assert_allclose(np.array(tips), expected, rtol=0, atol=1e-6 * np.abs(expected).max())
-    assert expected[-1] == pytest.approx(offset.ravel(), abs=1e-3 * 1e-6)  # the integrators reach the new target
+    Phi, Gamma, H = design.loop_matrices()  # the steady state: the integrators put the tips on the new targets
+    final = H @ np.linalg.solve(np.eye(Phi.shape[0]) - Phi, Gamma @ offset.ravel())
+    np.testing.assert_allclose(final, offset.ravel(), rtol=0, atol=1e-9 * 1e-6)
 
 
 def test_rigid_modes_are_dropped_because_cables_cannot_move_them(paper, design):
