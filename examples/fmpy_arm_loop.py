@@ -24,11 +24,15 @@ sys.path.insert(0, str(HERE.parent))  # run from a checkout without installing
 from fmpy_controller_loop import Fmu  # noqa: E402
 
 
-def run(cmsr_fmu: Path, controller_fmu: Path, stop_time: float, step: float, *,
-        targets=None, start_values: dict[str, float] | None = None) -> tuple[np.ndarray, list[str], np.ndarray]:
-    """Run the loop; returns the times, CMSR's output names and its outputs at every communication
-    point ``(n + 1, n_outputs)``.  ``targets(t)``: ``{"arm[i].tip.target.x": value}`` at ``t``."""
+def run(cmsr_fmu: Path, controller_fmu: Path, stop_time: float, step: float, *, attitude_fmu: Path | None = None,
+        attitude_values: dict[str, float] | None = None, targets=None,
+        start_values: dict[str, float] | None = None) -> tuple[np.ndarray, list[str], np.ndarray]:
+    """Run the loop (with the attitude controller FMU ``attitude_fmu`` on the base torque, wired as
+    in examples/libcosim_attitude_loop.py, if given); returns the times, CMSR's output names and
+    its outputs at every communication point ``(n + 1, n_outputs)``.  ``targets(t)``:
+    ``{"arm[i].tip.target.x": value}`` at ``t``."""
     from fmpy import read_model_description
+    from libcosim_attitude_loop import connections
 
     from cmsr_fmu.fmu.controller_build import check_pairing
 
@@ -38,27 +42,38 @@ def run(cmsr_fmu: Path, controller_fmu: Path, stop_time: float, step: float, *,
     plant = read_model_description(str(cmsr_fmu))
     control = read_model_description(str(controller_fmu))
     outputs = [v.name for v in plant.modelVariables if v.causality == "output" and v.type == "Real"]
-    reads = [v.name for v in control.modelVariables if v.causality == "input" and ".tip.target." not in v.name]
-    drives = [v.name for v in control.modelVariables if v.causality == "output"]
-    cmsr = Fmu(cmsr_fmu, start_values, instance_name="cmsr")
-    controller = Fmu(controller_fmu, instance_name="controller")
+    wiring = [("cmsr", v.name, "arm", v.name) for v in control.modelVariables
+              if v.causality == "input" and ".tip.target." not in v.name]
+    wiring += [("arm", v.name, "cmsr", v.name) for v in control.modelVariables if v.causality == "output"]
+    instances = {"cmsr": Fmu(cmsr_fmu, start_values, instance_name="cmsr"),
+                 "arm": Fmu(controller_fmu, instance_name="arm")}
+    if attitude_fmu is not None:
+        instances["attitude"] = Fmu(attitude_fmu, attitude_values, instance_name="attitude")
+        wiring += [(a.replace("controller", "attitude"), b, c.replace("controller", "attitude"), d)
+                   for a, b, c, d in connections()]
     n = round(stop_time / step)
     times = np.arange(n + 1) * step
     history = []
     for k in range(n + 1):
-        y = cmsr.get(outputs)
-        history.append(y)
+        history.append(instances["cmsr"].get(outputs))
         if k == n:
             break
-        index = {name: value for name, value in zip(outputs, y, strict=True)}
-        command = controller.get(drives)
-        cmsr.set(dict(zip(drives, command, strict=True)))
-        controller.set({name: index[name] for name in reads})
+        values = {(a, b): value for (a, b, _, _), value in zip(wiring, _read(instances, wiring), strict=True)}
+        for (source, output, target, input_) in wiring:  # Jacobi: every input from the outputs at t_k
+            instances[target].set({input_: values[(source, output)]})
         if targets is not None:
-            controller.set(targets(times[k]))
-        cmsr.step_to(times[k + 1])
-        controller.step_to(times[k + 1])
+            instances["arm"].set(targets(times[k]))
+        for fmu in instances.values():
+            fmu.step_to(times[k + 1])
     return times, outputs, np.array(history)
+
+
+def _read(instances: dict, wiring: list[tuple[str, str, str, str]]) -> list[float]:
+    """The source value of every connection, all read before any is set."""
+    out = []
+    for source, output, _, _ in wiring:
+        out += instances[source].get([output])
+    return out
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -40,17 +40,38 @@ def closed_loop(cfg: ModelConfig, controller: TipController, stop_time: float, *
                 attitude: AttitudePD | None = None, targets: Callable[[float], np.ndarray] | None = None,
                 simulation: Simulation | None = None) -> tuple[SimulationResult, np.ndarray]:
     """Run CMSR with ``controller`` (reset first) from the model's initial state to ``stop_time``
-    at the controller's step; returns the outputs at every step and the tension command
-    ``(n_steps + 1, n_cables)`` that was applied from each output time on.  ``targets(t)``: the
+    at the controller's step; returns the outputs at every step ``(n_steps + 1)`` and the tension
+    command applied over each step ``(n_steps, n_cables)``.  ``targets(t)``: the
     commanded tip targets at ``t`` (``(n_arms, 3)``, base frame; default the design's)."""
-    h = controller.design.step
+    controller.reset()
+    sim = Simulation(cfg) if simulation is None else simulation
+    read = [sim.output_names.index(name) for name in controller.inputs]
+
+    def command(t: float, y: np.ndarray) -> np.ndarray:
+        held = controller.tensions.copy()
+        controller.update(y[read], None if targets is None else targets(t))
+        return held
+
+    return _run(sim, stop_time, controller.design.step, command, attitude)
+
+
+def open_loop(cfg: ModelConfig, tensions: np.ndarray, stop_time: float, step: float, *,
+              attitude: AttitudePD | None = None) -> tuple[SimulationResult, np.ndarray]:
+    """CMSR from its initial state with the cable tensions held at ``tensions`` (and the attitude
+    law, if given), sampled every ``step``: the comparison for :func:`closed_loop`."""
+    held = np.asarray(tensions, dtype=float).reshape(cfg.arm.count, cfg.cables_per_arm)
+    return _run(Simulation(cfg), stop_time, step, lambda t, y: held, attitude)
+
+
+def _run(sim: Simulation, stop_time: float, h: float, command: Callable[[float, np.ndarray], np.ndarray],
+         attitude: AttitudePD | None) -> tuple[SimulationResult, np.ndarray]:
+    """The master: at every ``t_k = k h`` the outputs ``y_k``, the tensions ``command(t_k, y_k)``
+    applied over the next step (a controller returns the command it made at ``t_(k-1)``), the
+    attitude torque made from ``y_(k-1)``."""
     n = round(stop_time / h)
     if not np.isclose(n * h, stop_time, rtol=1e-9, atol=0.0):
-        raise ValueError(f"stop_time {stop_time} is not a multiple of the controller's step {h}")
-    sim = Simulation(cfg) if simulation is None else simulation
-    controller.reset()
+        raise ValueError(f"stop_time {stop_time} is not a multiple of the step {h}")
     names = sim.output_names
-    read = [names.index(name) for name in controller.inputs]
     quaternion = [names.index(f"base.quaternion.a{k}") for k in range(4)]
     omega = [names.index(f"base.angular_velocity.{c}") for c in "xyz"]
     times, values, commands = np.arange(n + 1) * h, [], []
@@ -58,23 +79,15 @@ def closed_loop(cfg: ModelConfig, controller: TipController, stop_time: float, *
     for k in range(n + 1):
         y = sim.output_vector()
         values.append(y)
-        command = controller.tensions
-        commands.append(command.ravel().copy())
         if k == n:
             break
-        sim.set_inputs(tensions=command, base_torque=torque if attitude is not None else None)
-        controller.update(y[read], None if targets is None else targets(times[k]))
+        tensions = command(times[k], y)
+        commands.append(np.asarray(tensions, dtype=float).ravel().copy())
+        sim.set_inputs(tensions=tensions, base_torque=torque if attitude is not None else None)
         if attitude is not None:  # held over the next step, as its FMU does
             torque = attitude.torque(y[quaternion], y[omega])
         sim.advance(times[k + 1])
     return SimulationResult(list(names), times, np.array(values)), np.array(commands)
-
-
-def open_loop(cfg: ModelConfig, tensions: np.ndarray, stop_time: float, step: float) -> SimulationResult:
-    """CMSR from its initial state with the cable tensions held at ``tensions``."""
-    sim = Simulation(cfg)
-    sim.set_inputs(tensions=np.asarray(tensions, dtype=float).reshape(cfg.arm.count, cfg.cables_per_arm))
-    return sim.run(stop_time, step)
 
 
 def identify_poles(signals: np.ndarray, step: float, order: int, *, rows: int | None = None
