@@ -214,6 +214,10 @@ def inverse_statics(system: CMSRSystem, targets: Mapping[int, object], *, min_te
         error = goal - tips[arms].ravel()
         distance = float(np.linalg.norm(error.reshape(-1, 3), axis=1).max())
         S = tip_sensitivity(held, eq, u)[arms].reshape(-1, shape[0] * shape[1])[:, columns]
+        if not np.all(np.isfinite(S)):
+            raise EquilibriumError(f"the equilibrium at tensions {tensions.round(4).tolist()} N has a singular "
+                                   "tangent (the tips' sensitivity to the tensions is not finite): the arm is at a "
+                                   "stability limit there")
         x = tensions.ravel()[columns] - min_tension
         if best is None or distance < (1.0 - 1e-6) * best[0]:
             best, stalled = (distance, tips, tensions.copy(), S, error, x), 0

@@ -196,7 +196,9 @@ def design_controller(cfg: config_mod.ModelConfig, targets: dict[int, object], s
     Nu = np.linalg.pinv(C[pos] @ to_state)
     Nx = to_state @ Nu
 
-    tips = statics.tips.copy()
+    tips = statics.tips.copy()  # the untargeted arms' tips at the operating point; the targets as asked
+    for arm, target in statics.targets.items():
+        tips[arm] = target
     return ControllerDesign(A=A, B=B, C=C, D=D, G=G, K=K, Kz=Kz, Ku=Ku, L=L, Nx=Nx, Nu=Nu,
                             tensions=statics.tensions, targets=tips,
                             y0=y0, m0=measurements(y0, layout), step=h, min_tension=settings.min_tension,
