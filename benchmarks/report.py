@@ -277,6 +277,49 @@ def render_omsimulator(results: Path) -> str:
             + table(["check", "host", "reference", "points", "to [s]", "max abs", "max rel (where)"], rows) + "\n")
 
 
+def render_control(results: Path) -> str:
+    """docs/control.md: the closed loop from the paper case's initial state, the envelope and the
+    poles (benchmarks/control_study.py)."""
+    c = json.loads((results / "control.json").read_text())
+
+    def settled(r: dict) -> str:
+        return "never (in 40 s)" if r["settled_1mm_s"] == float("inf") else f"{r['settled_1mm_s']:.2f}"
+
+    rows = [[name, settled(r), f"{r['max_error_after_25s_mm']:.3g}", f"{r['peak_swing_deg']:.1f}",
+             f"{r['edge_rms_10_30_mm']:.3g}", f"{r['tension_min_n']:.3g} / {r['tension_max_n']:.4g}"]
+            for name, r in c["runs"].items()]
+    runs = c["runs"]
+    ratio = (runs["operating point held + despin"]["edge_rms_10_30_mm"]
+             / runs["closed loop + despin"]["edge_rms_10_30_mm"])
+    poles = [[f"{p['predicted_hz']:.4g}", "real" if p["real"] else f"{p['predicted_damping']:.3f}",
+              f"{p['identified_hz']:.4g}", "real" if p["real"] else f"{p['identified_damping']:.3f}",
+              f"{p['amplitude_mm']:.3g}",
+              "not separable (< 1 s)" if p["real"] and 2 * 3.141592653589793 * p["predicted_hz"] > 1.0 else
+              f"{100 * (p['identified_hz'] / p['predicted_hz'] - 1):+.1f} % / "
+              + ("-" if p["real"] else f"{100 * (p['identified_damping'] / p['predicted_damping'] - 1):+.1f} %")]
+             for p in c["poles"]["rows"]]
+    envelope = [[f"{r['tip_velocity_mps']:g}", f"{r['peak_swing_deg']:.1f}", settled(r),
+                 f"{r['max_error_after_25s_mm']:.3g}"] for r in c["envelope"]["tip_velocity"]]
+    tops = [[f"{r['max_tension_n']:g}", r.get("failed") or f"{r['peak_swing_deg']:.1f}",
+             "-" if "failed" in r else settled(r), "-" if "failed" in r else f"{r['max_error_after_25s_mm']:.3g}"]
+            for r in c["envelope"]["max_tension"]]
+    return (f"Measured {c['date']} ({c['host']}), `python benchmarks/control_study.py`; paper case, targets "
+            + ", ".join(f"{k} = ({', '.join(f'{x:g}' for x in v)})" for k, v in c["targets"].items())
+            + f" m (base frame); design of {c['states']} states ({c['modes']} modes); 40 s at 0.01 s:\n\n"
+            + table(["configuration", "both tips within 1 mm from [s]", "max tip error after 25 s [mm]",
+                     "largest swing [deg]", "edge RMS 10-30 s [mm]", "tensions min / max [N]"], rows)
+            + f"\nArray edge RMS over 10-30 s, operating point held against closed loop: **{ratio:.1f}x** lower.\n\n"
+            + "Dominant closed-loop poles, predicted by the design and identified (ERA) from a 1 mm target step "
+            + f"from rest (tip responses differ by {100 * c['poles']['response_difference']:.2f} % in L2):\n\n"
+            + table(["predicted [Hz]", "damping", "identified [Hz]", "damping", "share [mm]", "difference"], poles)
+            + "\nEnvelope over the initial tip velocity (max tension 100 N, despin loop):\n\n"
+            + table(["tip velocity [m/s]", "largest swing [deg]", "within 1 mm from [s]",
+                     "max error after 25 s [mm]"], envelope)
+            + "\nAnd over the maximum tension at the paper case's 1.89 m/s:\n\n"
+            + table(["max tension [N]", "largest swing [deg]", "within 1 mm from [s]", "max error after 25 s [mm]"],
+                    tops) + "\n")
+
+
 def _soak_column(f: dict) -> list[str]:
     fail = f.get("newton_divergence")
     return [
@@ -351,6 +394,7 @@ BLOCKS = {  # (page, block name) -> renderer; a block sits between BEGIN/END mar
     ("docs/cli/sweep.md", "sweep-timings"): render_sweep_timings,
     ("docs/fmu.md", "fmu-overhead"): render_overhead,
     ("docs/fmu.md", "omsimulator"): render_omsimulator,
+    ("docs/control.md", "control"): render_control,
     ("docs/reliability.md", "soak"): render_soak,
 }
 
