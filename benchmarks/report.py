@@ -308,14 +308,14 @@ def render_control(results: Path) -> str:
             + f" m (base frame); design of {c['states']} states ({c['modes']} modes); 40 s at 0.01 s:\n\n"
             + table(["configuration", "both tips within 1 mm from [s]", "max tip error after 25 s [mm]",
                      "largest swing [deg]", "edge RMS 10-30 s [mm]", "tensions min / max [N]"], rows)
-            + f"\nArray edge RMS over 10-30 s, operating point held against closed loop: **{ratio:.1f}x** lower.\n\n"
+            + f"\n\nArray edge RMS over 10-30 s, operating point held against closed loop: **{ratio:.1f}x** lower.\n\n"
             + "Dominant closed-loop poles, predicted by the design and identified (ERA) from a 1 mm target step "
             + f"from rest (tip responses differ by {100 * c['poles']['response_difference']:.2f} % in L2):\n\n"
             + table(["predicted [Hz]", "damping", "identified [Hz]", "damping", "share [mm]", "difference"], poles)
-            + "\nEnvelope over the initial tip velocity (max tension 100 N, despin loop):\n\n"
+            + "\n\nEnvelope over the initial tip velocity (max tension 100 N, despin loop):\n\n"
             + table(["tip velocity [m/s]", "largest swing [deg]", "within 1 mm from [s]",
                      "max error after 25 s [mm]"], envelope)
-            + "\nAnd over the maximum tension at the paper case's 1.89 m/s:\n\n"
+            + "\n\nAnd over the maximum tension at the paper case's 1.89 m/s:\n\n"
             + table(["max tension [N]", "largest swing [deg]", "within 1 mm from [s]", "max error after 25 s [mm]"],
                     tops) + "\n")
 
