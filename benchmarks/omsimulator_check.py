@@ -2,13 +2,16 @@
 own), against FMPy and OSP libcosim.  Not a test: CI has no OMSimulator.
 
     python benchmarks/omsimulator_check.py --omsimulator DIR [--stop-time 2] [--step 0.05]
-                                           [--loop-stop-time 3] [--json benchmarks/results/omsimulator.json]
+                                           [--loop-stop-time 3] [--arm-stop-time 1]
+                                           [--json benchmarks/results/omsimulator.json]
 
 ``DIR`` is an OMSimulator installation (the folder with ``bin/OMSimulator`` and
 ``bin/OMSimulatorPython3``, or its parent).  The script builds, into a temporary folder, CMSR.fmu
 of ``models/paper_case.toml`` (FMI 2.0 and FMI 3.0), the attitude controller and
-``AttitudeLoop.ssp`` (examples/ssp_attitude_loop.py), then checks, each OMSimulator run in that
-folder and on a fixed-step master of ``--step`` s:
+``AttitudeLoop.ssp`` (examples/ssp_attitude_loop.py), the arm controller (designed for the tips of
+examples/ssp_arm_loop.py) and ``ArmLoop.ssp`` (examples/ssp_arm_loop.py), then checks, each
+OMSimulator run in that folder and on a fixed-step master of ``--step`` s (the arm loop: of the
+design's sample time, 0.01 s):
 
 - CMSR.fmu (FMI 2.0) with a parameter and an input set (``arm.backbone.E``, a cable tension):
   in OMSimulator's command line (a one-component .ssp, the values in an .ssv), through its Python
@@ -23,7 +26,13 @@ its CSV keeps 12 digits);
 
 - the attitude loop (CMSR.fmu and AttitudeController.fmu wired in a loop by the .ssp) in
   OMSimulator's command line against libcosim running the same package, both fixed step: CMSR's
-  outputs and the controller's torque at every communication point.
+  outputs and the controller's torque at every communication point;
+- the arm loop (CMSR.fmu, ArmController.fmu and the attitude controller as a despin loop: 100+
+  connections, the arm controller with a String parameter and numpy in its embedded Python) in
+  OMSimulator's command line against libcosim running the same package (examples/ssp_arm_loop.py's
+  ``run_ssp``): CMSR's outputs at every communication point over ``--arm-stop-time`` s (1 s: the
+  closed loop from the paper case's initial state amplifies round-off by an e-folding every
+  0.15 s, so the two masters' last-bit differences grow by about e^7 over the first second).
 
 Prints a table and writes ``--json``.  Agreement is the largest difference over the outputs and
 points, absolute and relative to each output's largest magnitude.
@@ -49,6 +58,7 @@ sys.path.insert(0, str(ROOT / "examples"))
 MODEL = ROOT / "models" / "paper_case.toml"
 DEFAULT_JSON = ROOT / "benchmarks" / "results" / "omsimulator.json"
 PARAMETER, TENSION = ("arm.backbone.E", 5.0e7), ("arm[1].cable[1].tension", 20.0)  # the default E is 45 MPa
+ARM_TIPS = {0: [2.98, -0.5, 0.2], 1: [2.98, 0.5, 0.2]}  # the arm controller's targets (examples/ssp_arm_loop.py)
 TOLERANCE = 1e-14  # relative, against FMPy: the same FMU on the same points
 # an output of the loop smaller than this everywhere is zero but for round-off (the linear momentum
 # along y, 1e-16 kg m/s): left out of the relative agreement, listed in the result
@@ -266,21 +276,50 @@ def check_case(label: str, host: str, wall: float, result: Path, prefix: str, fm
     return row
 
 
+def check_arm_loop(cli: Path, work: Path, ssp: Path, stop_time: float, step: float, outputs: list[str],
+                   libcosim_run_ssp) -> dict:
+    """ArmLoop.ssp in OMSimulator's command line against libcosim running it
+    (``libcosim_run_ssp``: examples/ssp_arm_loop.py's ``run_ssp``): CMSR's ``outputs`` after every
+    communication step, OMSimulator's point after its k-th step against libcosim's (k h)."""
+    result = work / "arm_loop.mat"
+    wall = run([str(cli), f"--stopTime={stop_time!r}", f"--tempDir={work}", f"--resultFile={result}", str(ssp)], work)
+    times, got = read_mat(result, "ArmLoop.ArmLoop.")
+    ref_times, values = libcosim_run_ssp(ssp, outputs, stop_time=stop_time, step=step)
+    after = times[1:len(ref_times) + 1]
+    if len(after) != len(ref_times) or np.abs(after - ref_times).max() > 1e-9 * step:
+        raise RuntimeError(f"OMSimulator's points {times} are not libcosim's {ref_times}")
+    reference = {f"cmsr.{n}": values[:, k] for k, n in enumerate(outputs)}
+    signals = {n: ref for n, ref in reference.items() if np.abs(ref).max() > ROUND_OFF}
+    return {"check": f"ArmLoop.ssp (3 FMUs), step {step:g} s", "host": "OMSimulator CLI",
+            "reference": "libcosim, the same .ssp", "points": len(ref_times), "stop_time_s": float(ref_times[-1]),
+            "step_s": step, "wall_s": wall, "oms_points": len(times),
+            "time_points_max_diff_s": float(np.abs(after - ref_times).max()),
+            "round_off_outputs": sorted(set(reference) - set(signals)),
+            **agreement({n: got[n][1:len(ref_times) + 1] for n in signals}, signals), "ok": None}
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--omsimulator", required=True, type=Path, help="OMSimulator installation folder")
     parser.add_argument("--stop-time", type=float, default=2.0, help="CMSR.fmu runs, s (default %(default)s)")
     parser.add_argument("--step", type=float, default=0.05, help="fixed communication step, s (default %(default)s)")
     parser.add_argument("--loop-stop-time", type=float, default=3.0, help="attitude loop, s (default %(default)s)")
+    parser.add_argument("--arm-stop-time", type=float, default=1.0,
+                        help="arm loop, s (default %(default)s: round-off grows an e-fold every 0.15 s)")
     parser.add_argument("--json", type=Path, default=DEFAULT_JSON, help="result file (default %(default)s)")
     args = parser.parse_args(argv)
     cli, python_api = executables(args.omsimulator.resolve())
     version = subprocess.run([str(cli), "--version"], capture_output=True, text=True).stdout.strip()
 
     from libcosim_attitude_loop import build_controller, connections
+    from ssp_arm_loop import run_ssp as arm_run_ssp
+    from ssp_arm_loop import write_ssp as arm_write_ssp
     from ssp_attitude_loop import write_ssp
 
+    from cmsr_fmu import config
+    from cmsr_fmu.control.design import design_controller
     from cmsr_fmu.fmu.build import build_fmu
+    from cmsr_fmu.fmu.controller_build import build_controller_fmu
     from cmsr_fmu.host import machine
 
     rows = []
@@ -291,7 +330,12 @@ def main(argv: list[str] | None = None) -> int:
         fmu3 = build_fmu(MODEL, work / "fmi3" / "CMSR.fmu", fmi_version=3)
         controller = build_controller(work / "controller")
         loop = write_ssp(fmu2, controller, work / "AttitudeLoop.ssp", stop_time=args.loop_stop_time, step=args.step)
-        print(f"built the FMUs and AttitudeLoop.ssp in {time.perf_counter() - start:.1f} s ({version})", flush=True)
+        design = design_controller(config.load(MODEL), ARM_TIPS)
+        arm = build_controller_fmu(design, work / "arm" / "ArmController.fmu")
+        arm_loop = arm_write_ssp(fmu2, arm, controller, work / "ArmLoop.ssp", stop_time=args.arm_stop_time,
+                                 step=design.step)
+        print(f"built the FMUs, AttitudeLoop.ssp and ArmLoop.ssp in {time.perf_counter() - start:.1f} s ({version})",
+              flush=True)
         values = dict((PARAMETER, TENSION))
         stop = repr(args.stop_time)
 
@@ -326,15 +370,18 @@ def main(argv: list[str] | None = None) -> int:
             rows.append(check_case("CMSR.fmu FMI 2.0", "OMSimulator Python API", wall, result, "default.cmsr.", fmu, 2))
             print(f"  {rows[-1]['check']}, {rows[-1]['host']}: max rel {rows[-1]['max_rel']:.3g}", flush=True)
 
+        import fmpy
+
+        outputs = [v.name for v in fmpy.read_model_description(str(fmu2)).modelVariables
+                   if v.causality == "output" and v.type == "Real"]
+        rows.append(check_arm_loop(cli, work, arm_loop, args.arm_stop_time, design.step, outputs, arm_run_ssp))
+        print(f"  {rows[-1]['check']}, {rows[-1]['host']}: max rel {rows[-1]['max_rel']:.3g}", flush=True)
+
         result = work / "loop.mat"
         # the command line's stop time is its --stopTime (default 1 s), whatever the package's DefaultExperiment
         wall = run([str(cli), f"--stopTime={args.loop_stop_time!r}", f"--tempDir={work}", f"--resultFile={result}",
                     str(loop)], work)
         times, got = read_mat(result, "AttitudeLoop.AttitudeLoop.")
-        import fmpy
-
-        outputs = [v.name for v in fmpy.read_model_description(str(fmu2)).modelVariables
-                   if v.causality == "output" and v.type == "Real"]
         torques = sorted({o for s, o, _, _ in connections() if s == "controller"})
         ref_times, reference = libcosim_run(loop, args.loop_stop_time, args.step, {"cmsr": outputs,
                                                                                      "controller": torques})
@@ -371,10 +418,11 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{r['check']:<38} {r['host']:<30} {r['points']:>6} {r['max_abs']:>9.2e} {r['max_rel']:>9.2e} "
               f"{'yes' if r['bitwise_equal'] else 'no':>7} {r['wall_s']:>7.1f}")
     failed = [r for r in rows if r["ok"] is False]
-    loop_row, points_row = rows[-2:]
+    arm_row, loop_row, points_row = rows[-3:]
     print(f"\nagainst FMPy: {'all within' if not failed else 'NOT within'} {TOLERANCE:g} (relative); "
-          f"the loop against libcosim: {loop_row['max_rel']:.2e} relative ({loop_row['worst_variable']}), "
-          f"CMSR.fmu alone on the two masters' points: {points_row['max_rel']:.2e}")
+          f"the attitude loop against libcosim: {loop_row['max_rel']:.2e} relative ({loop_row['worst_variable']}), "
+          f"CMSR.fmu alone on the two masters' points: {points_row['max_rel']:.2e}; the arm loop against libcosim "
+          f"over {arm_row['stop_time_s']:g} s: {arm_row['max_rel']:.2e} relative ({arm_row['worst_variable']})")
     record = {"host": machine(), "date": date.today().isoformat(),
               "omsimulator": version, "model": MODEL.name, "step_s": args.step,
               "values": {PARAMETER[0]: PARAMETER[1], TENSION[0]: TENSION[1]}, "tolerance_rel": TOLERANCE,

@@ -2,7 +2,8 @@
 loads the FMU's binary with dlopen and steps it.  The native loader (cmsr_fmu/fmu/native_loader.c,
 attached by build.attach_native_loader) brings libpython in (docs/fmu.md, "Hosts"): CMSR.fmu's
 results, FMI 2.0 and FMI 3.0, match FMPy's to 1e-12, and the loader serves any pythonfmu FMU (the
-attitude-loop example's controller).  The loader's functions are checked against the FMI
+attitude-loop example's controller; the arm controller of ``cmsr build-controller``, whose slave
+imports numpy, bit for bit as in FMPy).  The loader's functions are checked against the FMI
 standard's own declarations."""
 
 from __future__ import annotations
@@ -184,3 +185,32 @@ def test_the_controller_declares_no_direct_feedthrough(controller):
         assert [u.variable.name for u in unknowns] == torques
         assert all(u.dependencies == [] for u in unknowns)
     assert validate_fmu(str(controller)) == []
+
+
+# ----- and on the arm controller (cmsr build-controller): numpy in the embedded Python ------------
+def test_the_arm_controller_runs_in_a_c_host_as_in_fmpy(native_host, tmp_path):
+    """ArmController.fmu (its slave imports numpy from the site-packages resources/python.txt
+    names) in the C host, a measured tip 1 mm off the operating point (held): the tensions it
+    commands at every step are FMPy's, bit for bit."""
+    from cmsr_fmu import config
+    from cmsr_fmu.control.design import design_controller
+    from cmsr_fmu.fmu.controller_build import build_controller_fmu
+
+    design = design_controller(config.load(PAPER), {0: [2.98, -0.5, 0.2], 1: [2.98, 0.5, 0.2]})
+    assert design.step == STEP  # the host steps with STEP: the controller refuses another
+    fmu = build_controller_fmu(design, tmp_path / "ArmController.fmu")
+    unzipdir, md = extracted(fmu)
+    if not (Path(unzipdir) / build.wrapper_path("ArmController", 2)).is_file():
+        pytest.skip("the controller was built without the native loader (no C compiler or no shared libpython)")
+    name = "arm[1].tip.position.x"
+    offset = (name, float(design.y0[design.layout.outputs().index(name)]) + 1e-3)  # repr: a plain float
+    tensions = list(design.output_names)
+    rows = rows_of(run_host(native_host, fmu, unzipdir, host_env(), inputs=offset, outputs=tensions))
+    assert rows.shape == (round(STOP / STEP), 1 + len(tensions))
+
+    d = Driver(fmu, start_values=dict([offset]))
+    reference = d.run(STOP, STEP)
+    d.free()
+    assert d.outputs == tensions
+    np.testing.assert_array_equal(rows[:, 1:], reference[1:])
+    assert np.abs(rows[-1, 1:] - reference[0]).max() > 1e-3  # the controller acted on the offset (N)
