@@ -54,26 +54,21 @@ def run(cmsr_fmu: Path, controller_fmu: Path, stop_time: float, step: float, *, 
     n = round(stop_time / step)
     times = np.arange(n + 1) * step
     history = []
+    sources = {name: sorted({out for src, out, _, _ in wiring if src == name}) for name in instances}
     for k in range(n + 1):
         history.append(instances["cmsr"].get(outputs))
         if k == n:
             break
-        values = {(a, b): value for (a, b, _, _), value in zip(wiring, _read(instances, wiring), strict=True)}
-        for (source, output, target, input_) in wiring:  # Jacobi: every input from the outputs at t_k
-            instances[target].set({input_: values[(source, output)]})
+        # Jacobi: every output read at t_k (one call per instance), then every input set
+        values = {(name, out): v for name, names in sources.items() if names
+                  for out, v in zip(names, instances[name].get(names), strict=True)}
+        for name, fmu in instances.items():
+            fmu.set({input_: values[(src, out)] for src, out, target, input_ in wiring if target == name})
         if targets is not None:
             instances["arm"].set(targets(times[k]))
         for fmu in instances.values():
             fmu.step_to(times[k + 1])
     return times, outputs, np.array(history)
-
-
-def _read(instances: dict, wiring: list[tuple[str, str, str, str]]) -> list[float]:
-    """The source value of every connection, all read before any is set."""
-    out = []
-    for source, output, _, _ in wiring:
-        out += instances[source].get([output])
-    return out
 
 
 def main(argv: list[str] | None = None) -> int:

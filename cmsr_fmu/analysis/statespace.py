@@ -412,12 +412,12 @@ def _modal_basis(M, K, rigid_z: np.ndarray | None) -> tuple[np.ndarray, np.ndarr
 
 # ------------------------------------------------------------------------------------------------
 @single_threaded
-def linearize(cfg: ModelConfig, *, tensions=None, n_modes: int | None = None, load_steps: int = 4,
+def linearize(cfg: ModelConfig, *, tensions=None, n_modes: int | str | None = None, load_steps: int = 4,
               system: CMSRSystem | None = None) -> StateSpace:
     """The linear state-space plant about the static equilibrium under constant ``tensions``
     (default: the model file's ``[inputs] tensions``; see :func:`parse_tensions`), base at rest.
     ``n_modes``: keep the rigid-body modes and the lowest ``n_modes`` elastic modes (modal
-    coordinates); ``None`` keeps every coordinate of the null-space basis.  ``load_steps``: load
+    coordinates; ``"all"``: every mode); ``None`` keeps every coordinate of the null-space basis.  ``load_steps``: load
     increments of the static solve; ``system``: an assembled ``CMSRSystem(cfg)`` to reuse (it
     must have no dead loads).  See the module docstring for the formulation."""
     if not cfg.base.fixed and (np.any(cfg.inputs.base_force) or np.any(cfg.inputs.base_torque)):
@@ -456,6 +456,8 @@ def linearize(cfg: ModelConfig, *, tensions=None, n_modes: int | None = None, lo
     Phi, w2 = _modal_basis(red.M, red.K, rigid_z)
     freqs = np.sign(w2) * np.sqrt(np.abs(w2)) / (2.0 * np.pi)  # an unstable direction shows as < 0
 
+    if n_modes == "all":
+        n_modes = n_z - n_rigid
     if n_modes is None:
         T = np.eye(n_z)
         coord = [f"z[{k + 1}]" for k in range(n_z)]

@@ -37,10 +37,10 @@ import scipy.sparse.linalg as spla
 from ..rotations import rotation_matrix
 from ..system import CMSRSystem, Inputs
 from ..threads import single_threaded
+from ..variables import input_variables
 from .equilibrium import Equilibrium, EquilibriumError, held_base_system, solve_equilibrium
 
-__all__ = ["StaticsResult", "UnreachableTarget", "inverse_statics", "min_norm_in_box", "tip_sensitivity",
-           "tension_names"]
+__all__ = ["StaticsResult", "UnreachableTarget", "inverse_statics", "min_norm_in_box", "tip_sensitivity"]
 
 TIP_TOLERANCE = 1e-9  # m: a target is met when every targeted tip is this close (far below any rig's sensor)
 
@@ -79,7 +79,8 @@ class StaticsResult:
 
     def tension_table(self) -> dict[str, float]:
         """``{"arm[i].cable[j].tension": T}`` under the FMU's input names."""
-        return dict(zip(tension_names(*self.tensions.shape), self.tensions.ravel().tolist(), strict=True))
+        names = [v.name for v in input_variables(self.equilibrium.held_system.cfg) if v.source == "tensions"]
+        return dict(zip(names, self.tensions.ravel().tolist(), strict=True))
 
     def as_dict(self) -> dict:
         return {"tensions": self.tension_table(),
@@ -88,10 +89,6 @@ class StaticsResult:
                 "errors_m": {f"arm[{a + 1}]": self.error(a) for a in sorted(self.targets)},
                 "min_tension_n": self.min_tension, "max_tension_n": self.max_tension,
                 "iterations": self.iterations}
-
-
-def tension_names(n_arms: int, cables_per_arm: int) -> list[str]:
-    return [f"arm[{a + 1}].cable[{c + 1}].tension" for a in range(n_arms) for c in range(cables_per_arm)]
 
 
 # ------------------------------------------------------------------------------------------------

@@ -29,7 +29,7 @@ The runtime law, saturation and anti-windup are in :mod:`cmsr_fmu.control.contro
 
 from __future__ import annotations
 
-from dataclasses import dataclass, fields
+from dataclasses import asdict, dataclass, fields
 
 import numpy as np
 import scipy.linalg as sla
@@ -152,8 +152,7 @@ def design_controller(cfg: config_mod.ModelConfig, targets: dict[int, object], s
     if statics is None:
         statics = inverse_statics(system, targets, min_tension=settings.min_tension, max_tension=settings.max_tension)
     layout = Layout.of(cfg)
-    full = linearize(cfg, tensions=statics.tensions, system=system)
-    ss = linearize(cfg, tensions=statics.tensions, system=system, n_modes=full.n_states // 2 - full.n_rigid)
+    ss = linearize(cfg, tensions=statics.tensions, system=system, n_modes="all")
     n_kept = int(np.sum(np.abs(ss.frequencies) < settings.max_frequency)) - ss.n_rigid
     if n_kept <= 0:
         raise DesignError(f"no elastic mode below max_frequency = {settings.max_frequency} Hz")
@@ -206,11 +205,7 @@ def design_controller(cfg: config_mod.ModelConfig, targets: dict[int, object], s
                             n_arms=layout.n_arms, modules=layout.modules, cables_per_module=layout.cables_per_module,
                             n_arrays=layout.n_arrays, model=cfg.name, digest=model_digest(cfg),
                             frequencies=ss.frequencies[ss.n_rigid:ss.n_rigid + n_kept],
-                            settings=_settings_dict(settings))
-
-
-def _settings_dict(settings: DesignSettings) -> dict:
-    return {f.name: getattr(settings, f.name) for f in fields(settings)}
+                            settings=asdict(settings))
 
 
 def _riccati(A, B, Q, R, what: str) -> np.ndarray:

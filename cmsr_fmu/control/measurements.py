@@ -64,18 +64,6 @@ class Layout:
         return [f"arm[{i}].cable[{j}].tension" for i in range(1, self.n_arms + 1)
                 for j in range(1, self.cables_per_arm + 1)]
 
-    def names(self) -> list[str]:
-        """Names of the entries of the measurement vector ``m``."""
-        names = []
-        for i in range(1, self.n_arms + 1):
-            names += [f"arm[{i}].tip.base_frame.position.{c}" for c in XYZ]
-            names += [f"arm[{i}].tip.base_frame.velocity.{c}" for c in XYZ]
-        for i in range(1, self.n_arms + 1):
-            names += [f"arm[{i}].cable[{j}].bend" for j in range(1, self.cables_per_arm + 1)]
-        for k in range(1, self.n_arrays + 1):
-            names += [f"array[{k}].edge.{p}" for p in EDGE_POINTS]
-        return names
-
     def slices(self) -> dict[str, np.ndarray]:
         """Rows of ``m`` by kind: ``position``, ``velocity`` (per arm, 3 each), ``bend``, ``edge``."""
         n, c = self.n_arms, self.cables_per_arm

@@ -119,8 +119,8 @@ class ArmControllerSlave(Fmi2Slave):
             self.log(f"max_tension = {self._max_tension!r}: must be in (0, {self.design.max_tension}] N (the design's "
                      "saturation); kept at the design's", Fmi2Status.error)
             self._max_tension = float(self.design.max_tension)
+        self.controller.max_tension = self._max_tension  # before the reset, which clips the first command
         self.controller.reset()
-        self.controller.max_tension = self._max_tension
 
     def do_step(self, current_time: float, step_size: float) -> bool:
         if not math.isclose(step_size, self.design.step, rel_tol=1e-9, abs_tol=0.0):
