@@ -65,10 +65,11 @@ def record_host(path: Path) -> None:
     path.write_text(json.dumps(data, indent=1) + "\n")
 
 
-def table(header: list[str], rows: list[list]) -> str:
+def table(header: list[str], rows: list[list], align: list[str] | None = None) -> str:
+    """A Markdown table; ``align`` the separator cells (``---:`` right-aligned), default ``---``."""
     def cell(x):
         return f"{x:.4g}" if isinstance(x, float) else str(x)
-    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    lines = ["| " + " | ".join(header) + " |", "|" + "".join(f"{a}|" for a in (align or ["---"] * len(header)))]
     lines += ["| " + " | ".join(cell(x) for x in r) + " |" for r in rows]
     return "\n".join(lines)
 
@@ -371,18 +372,49 @@ def render_soak(results: Path) -> str:
             + "\n")
 
 
-def render_sweep_timings(results: Path) -> str:
-    """docs/cli/sweep.md: the worked example's wall times (from its CSV) and one worker against two."""
+FIG18 = ROOT / "docs" / "figures" / "sweep_fig18.csv"
+
+
+def _fig18_rows() -> list[dict[str, float]]:
     import csv
 
-    with (ROOT / "docs" / "figures" / "sweep_fig18.csv").open() as f:
-        walls = [float(r["wall_s"]) for r in csv.DictReader(f)]
+    with FIG18.open() as f:
+        rows = [{k: float(v) for k, v in r.items() if k not in ("config", "status", "error")}
+                for r in csv.DictReader(f)]
+    return sorted(rows, key=lambda r: r["point"])  # the file is in finishing order
+
+
+def render_fig18_table(results: Path) -> str:
+    """docs/cli/sweep.md: the worked example's results (docs/figures/sweep_fig18.csv), the resonant point bold."""
+    rows = _fig18_rows()
+    peak = max(rows, key=lambda r: r["edge_amplitude"])
+    body = []
+    for r in rows:
+        b = "**" if r is peak else ""
+        body.append([f"{b}{r['arm.backbone.E'] / 1e6:.1f}{b}", f"{r['arm_f1']:.4f}", f"{b}{r['arm_f2']:.4f}{b}",
+                     f"{b}{1e3 * r['edge_amplitude']:.2f}{b}", f"{b}{r['beat_period']:.1f}{b}",
+                     f"{r['beat_period_linear']:.1f}", f"{r['beat_fraction_linear']:.3f}"])
+    first, array_f1 = rows[0], peak["array_f1"]
+    return (table(["E (MPa)", "arm f1 (Hz)", "arm f2 (Hz)", "edge amplitude (mm)", "beat period (s)",
+                   "predicted period (s)", "predicted fraction"], body,
+                  align=["---:"] * 7)
+            + f"\n\nThe arrays' first symmetric bending frequency is {array_f1:.4f} Hz at every point (`array_f1`).  "
+            f"The edge amplitude rises from {1e3 * first['edge_amplitude']:.1f} mm at "
+            f"{first['arm.backbone.E'] / 1e6:.0f} MPa to {1e3 * peak['edge_amplitude']:.0f} mm at "
+            f"{peak['arm.backbone.E'] / 1e6:.1f} MPa, where the arms' f2 ({peak['arm_f2']:.3f} Hz) is within "
+            f"{100 * abs(peak['arm_f2'] / array_f1 - 1):.0f} % of the arrays'; there the measured beat period peaks "
+            f"too ({peak['beat_period']:.0f} s; the two-mode predictor says {peak['beat_period_linear']:.0f} s).\n")
+
+
+def render_sweep_timings(results: Path) -> str:
+    """docs/cli/sweep.md: the worked example's wall times (from its CSV) and one worker against two."""
+    walls = [r["wall_s"] for r in _fig18_rows()]
     w = json.loads((results / "sweep_workers.json").read_text())
     rows = [[f"`--workers {r['workers']}`", f"{r['wall_s']:.1f} s", f"{r['point_wall_sum_s']:.1f} s",
              f"{r['load_average_before']:.2f}"] for r in w["runs"]]
     one, two = (r["wall_s"] for r in w["runs"])
-    return (f"The worked example's {len(walls)} points took {sum(walls) / 60:.0f} min of worker time in all, "
-            f"{min(walls) / 60:.1f} to {max(walls) / 60:.1f} min per point (the CSV's `wall_s`).\n\n"
+    return (f"The worked example's {len(walls)} points took {sum(walls):.0f} s of worker time in all, "
+            f"{min(walls):.1f} to {max(walls):.1f} s per point (the CSV's `wall_s`).\n\n"
             f"One worker against two (`python benchmarks/bench_sweep.py`: the same sweep with "
             f"{w['runs'][0]['points']} points of {w['stop_time_s']:g} s, measured {w['date']} on {w['host']}):\n\n"
             + table(["run", "wall time", "sum of the per-point times", "load average before"], rows)
@@ -391,6 +423,7 @@ def render_sweep_timings(results: Path) -> str:
 
 
 BLOCKS = {  # (page, block name) -> renderer; a block sits between BEGIN/END markers on the page
+    ("docs/cli/sweep.md", "fig18-table"): render_fig18_table,
     ("docs/cli/sweep.md", "sweep-timings"): render_sweep_timings,
     ("docs/fmu.md", "fmu-overhead"): render_overhead,
     ("docs/fmu.md", "omsimulator"): render_omsimulator,

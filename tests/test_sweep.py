@@ -3,6 +3,9 @@
 import csv
 import json
 import math
+import os
+import subprocess
+import sys
 
 import numpy as np
 import pytest
@@ -146,6 +149,112 @@ def test_a_lost_point_is_run_again(tmp_path):
     assert [r["status"] for r in sw.read_results(out)] == ["lost", "ok"]
 
 
+# ----- lost points: said loudly ----------------------------------------------------------------
+E2 = {"arm.backbone.E": [30e6, 60e6]}
+LOST = "worker failed: KilledWorker: its worker died"
+
+
+@pytest.fixture
+def fake_pool(monkeypatch):
+    """Stands in for the local pool: ``fake_pool(statuses)`` makes point i end with statuses[i]
+    ("ok", "failed" or "lost"); returns the indices of the points run, call by call."""
+    ran = []
+
+    def install(statuses):
+        def run_local(tasks, workers):
+            ran.append([i for i, _ in tasks])
+            for i, _ in tasks:
+                if statuses[i] == "lost":
+                    yield i, {"status": "lost", "error": LOST, "wall_s": math.nan}
+                else:
+                    yield i, {"arm_f1": 0.5, "status": statuses[i], "wall_s": 0.1,
+                              "error": "" if statuses[i] == "ok" else "ValueError: bad point"}
+
+        monkeypatch.setattr(sw, "_run_local", run_local)
+        return ran
+
+    return install
+
+
+def test_lost_points_warn_when_some_completed_and_raise_when_none_did(tmp_path, fake_pool):
+    out = tmp_path / "lost.csv"
+    kw = dict(vary=E2, metrics=["arm_f1"], stop_time=1.0, out=out, progress=False)
+    ran = fake_pool(["ok", "lost"])
+    with pytest.warns(sw.SweepWarning, match=r"1 of 2 points run were lost[^\n]*\n"
+                                             r"  point 1 \(arm.backbone.E=60000000.0\): " + LOST):
+        rows = sw.sweep(CANTILEVER, **kw)
+    assert [r["status"] for r in rows] == ["ok", "lost"] and math.isnan(rows[1]["arm_f1"])
+    # the next run runs only the lost point; lost again, nothing of this run completed: an error
+    with pytest.raises(sw.SweepLostError, match=r"no point completed: all 1 points run were lost") as exc:
+        sw.sweep(CANTILEVER, **kw)
+    assert ran == [[0, 1], [1]]
+    assert [r["status"] for r in exc.value.rows] == ["ok", "lost"]
+    fake_pool(["lost", "lost"])
+    with pytest.raises(sw.SweepLostError, match=r"point 0 \(arm.backbone.E=30000000.0\), "
+                                                r"point 1 \(arm.backbone.E=60000000.0\): " + LOST):
+        sw.sweep(CANTILEVER, vary=E2, metrics=["arm_f1"], stop_time=1.0, progress=False)
+
+
+UNGUARDED = """from cmsr_fmu.studies.sweep import sweep
+
+rows = sweep({model!r}, vary={{"arm.backbone.E": [30e6, 60e6]}}, metrics=["arm_f1"], workers=2, progress=False)
+print([r["status"] for r in rows])
+"""
+GUARDED = """from cmsr_fmu.studies.sweep import sweep
+
+if __name__ == "__main__":
+    rows = sweep({model!r}, vary={{"arm.backbone.E": [30e6, 60e6]}}, metrics=["arm_f1"], workers=2, progress=False)
+    print([r["status"] for r in rows])
+"""
+
+
+@pytest.mark.parametrize("guarded", [False, True], ids=["unguarded", "guarded"])
+def test_a_script_without_the_main_guard_fails_naming_the_guard(guarded, tmp_path):
+    """The workers are spawned interpreters that import the main script: without the guard they
+    run its sweep() again.  That is an error naming the guard (not two tracebacks of Python's
+    bootstrapping RuntimeError and exit 0); with the guard the same script runs."""
+    script = tmp_path / "study.py"
+    script.write_text((GUARDED if guarded else UNGUARDED).format(model=str(CANTILEVER)))
+    env = {**os.environ, "CMSR_FMU_COMPILED": "0"}  # the reference kernels: nothing to compile
+    run = subprocess.run([sys.executable, str(script)], cwd=tmp_path, env=env, capture_output=True, text=True,
+                         timeout=120)
+    if guarded:
+        assert run.returncode == 0, run.stderr
+        assert run.stdout.strip() == "['ok', 'ok']"
+        return
+    assert run.returncode != 0
+    assert "SweepLostError: no point completed: all 2 points run were lost" in run.stderr
+    assert f"the workers re-ran {script}, which calls sweep() outside 'if __name__ == \"__main__\":'" in run.stderr
+    assert '    if __name__ == "__main__":\n        rows = sweep(...)' in run.stderr
+    assert "bootstrapping" not in run.stderr  # the workers end quietly
+
+
+def test_a_results_file_of_another_sweep_is_refused(tmp_path, fake_pool, capsys):
+    """Another model fingerprint, stop time or output interval in --output: refused (exit 2),
+    not appended next to the old rows; the --fmu rows of the same sweep share the file."""
+    out = tmp_path / "r.csv"
+    ran = fake_pool(["ok", "ok"])
+    kw = dict(vary=E2, metrics=["arm_f1"], out=out, progress=False)
+    first = sw.sweep(CANTILEVER, stop_time=1.0, **kw)
+    written = out.read_text()
+    fingerprint = first[0]["config"]
+    with pytest.raises(sw.SweepError, match=rf"--output {out}: it holds rows of another sweep \(model fingerprint "
+                                            rf"{fingerprint}, stop time 1 s, output interval 0.01 s \(2 rows\)\); "
+                                            rf"this run is model fingerprint {fingerprint}, stop time 2 s"):
+        sw.sweep(CANTILEVER, stop_time=2.0, **kw)
+    with pytest.raises(sw.SweepError, match=rf"another sweep \(model fingerprint {fingerprint}, .*\); this run is "
+                                            r"model fingerprint (?!" + fingerprint + ")"):
+        sw.sweep(CANTILEVER, stop_time=1.0, overrides={"solver.step": 0.01}, **kw)
+    assert _exit_code(["sweep", str(CANTILEVER), "--vary", "arm.backbone.E=30e6,60e6", "--metric", "arm_f1",
+                       "--stop-time", "2", "--out", str(out), "--quiet"]) == 2
+    assert "holds rows of another sweep" in capsys.readouterr().err
+    assert out.read_text() == written and ran == [[0, 1]]
+    fmu = sw.sweep(CANTILEVER, stop_time=1.0, fmu=True, **kw)  # the same sweep through the FMU: same file
+    assert [r["config"] for r in fmu] == [fingerprint + "-fmu"] * 2 and len(sw.read_results(out)) == 4
+    sw.sweep(CANTILEVER, stop_time=1.0, **kw)
+    assert ran == [[0, 1], [0, 1], []]  # the API rows are still found: nothing re-run
+
+
 def test_dask_local_cluster_gives_the_pool_results(pool_sweep, tmp_path):
     distributed = pytest.importorskip("distributed")
     _, pool_rows = pool_sweep
@@ -193,11 +302,30 @@ def _exit_code(argv):
         return exc.code
 
 
-def test_cli_sweep_help_has_examples(capsys):
+@pytest.mark.parametrize("statuses, code", [
+    (["ok", "ok"], 0), (["ok", "failed"], 1), (["failed", "lost"], 3), (["lost", "lost"], 3),
+])
+def test_cli_sweep_exit_codes_tell_lost_points_from_failed_ones(statuses, code, tmp_path, fake_pool, capsys):
+    fake_pool(statuses)
+    assert main(["sweep", str(CANTILEVER), "--vary", "arm.backbone.E=30e6,60e6", "--metric", "arm_f1",
+                 "--stop-time", "1", "--out", str(tmp_path / "s.csv"), "--quiet"]) == code
+    cap = capsys.readouterr()
+    lost = statuses.count("lost")
+    assert f"2 points, {statuses.count('failed')} failed{f', {lost} lost' if lost else ''}; results in" in cap.out
+    for i, (status, E) in enumerate(zip(statuses, ["30000000.0", "60000000.0"], strict=True)):
+        error = {"ok": None, "failed": "ValueError: bad point", "lost": LOST}[status]
+        assert (f"point {i} (arm.backbone.E={E}) {status}: {error}" in cap.err) == (error is not None)
+    assert ("cmsr sweep: " in cap.err and "the same command runs them again" in cap.err) == (lost > 0)
+    assert "SweepWarning" not in cap.err  # the CLI's own summary, not the API's warning
+
+
+def test_cli_sweep_help_has_examples_and_exit_codes(capsys):
     with pytest.raises(SystemExit) as exc:
         main(["sweep", "--help"])
     assert exc.value.code == 0
-    assert "examples:" in capsys.readouterr().out
+    text = capsys.readouterr().out
+    assert "examples:" in text
+    assert "1  a point failed" in text and "3  a point was lost" in text and "2  bad usage" in text
 
 
 def test_workers_zero_means_one_per_available_core(monkeypatch):
@@ -221,22 +349,22 @@ def test_workers_zero_means_one_per_available_core(monkeypatch):
 # ----- the FMU backend ------------------------------------------------------------------------
 def test_fmu_backend_gives_the_api_results(tmp_path):
     """``--fmu``: each point through CMSR.fmu (FMPy, the varied values as parameter start
-    values) gives the direct API's metrics.  Not bitwise: FMPy asks for doStep(t_n, t_{n+1} - t_n),
-    whose end point can differ from the API's t_{n+1} by an ulp, and a round-off difference can
-    flip a modified-Newton decision (refactor, one more iteration), so the two agree to the
-    Newton tolerance (1e-8 m on the positions), not to round-off; 1e-9 m is asked (observed
-    up to 4e-11 m)."""
+    values) gives the direct API's metrics to 1e-12 relative, as docs/cli/sweep.md states
+    (measured 3e-15 here).  Not bitwise: FMPy asks for doStep(t_n, t_{n+1} - t_n), whose end
+    point can differ from the API's t_{n+1} by an ulp.  The linear metrics are the same code:
+    equal.  The two kinds of rows share one results file."""
     metrics = ["tip_displacement", "arm_f1"]
     kw = dict(vary={"arm.backbone.E": [45e6, 90e6]}, metrics=metrics, stop_time=0.2, output_interval=0.02,
-              workers=1, progress=False, overrides=FAST)
+              workers=1, progress=False, overrides=FAST, out=tmp_path / "both.csv")
     api = sw.sweep(CANTILEVER, **kw)
-    fmu = sw.sweep(CANTILEVER, fmu=True, out=tmp_path / "fmu.csv", **kw)
+    fmu = sw.sweep(CANTILEVER, fmu=True, **kw)
     assert [r["status"] for r in fmu] == ["ok", "ok"], [r["error"] for r in fmu]
     for a, b in zip(api, fmu, strict=True):
-        assert b["tip_displacement"] == pytest.approx(a["tip_displacement"], rel=0, abs=1e-9)
+        assert b["tip_displacement"] == pytest.approx(a["tip_displacement"], rel=1e-12, abs=0)
         assert b["arm_f1"] == a["arm_f1"]
     assert api[0]["tip_displacement"] != api[1]["tip_displacement"]  # the parameter reached the FMU
     assert fmu[0]["config"].endswith("-fmu") and not api[0]["config"].endswith("-fmu")
+    assert len(sw.read_results(tmp_path / "both.csv")) == 4
 
 
 def test_fmu_backend_refuses_structural_keys():

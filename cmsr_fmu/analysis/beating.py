@@ -78,6 +78,12 @@ def _edge_value(system: CMSRSystem, shape: np.ndarray) -> float:
     return float(system.edge_deflections(shape)[0, 0])
 
 
+def _tip_value(system: CMSRSystem, shape: np.ndarray) -> float:
+    """Arm 1's tip displacement along its largest component in a mode shape."""
+    tip = shape[system.tip_dofs(0)[:3]]
+    return float(tip[np.argmax(np.abs(tip))])
+
+
 def predict(analysis: linear.ModalAnalysis, v0: np.ndarray | None = None, *, duration: float | None = None
             ) -> list[BeatingPair]:
     """Beating predictions for every pair of symmetric arm and array bending modes closer than
@@ -91,13 +97,15 @@ def predict(analysis: linear.ModalAnalysis, v0: np.ndarray | None = None, *, dur
             w_m, w_s = 2 * np.pi * arm.frequency, 2 * np.pi * arr.frequency
             if abs(w_s - w_m) > MAX_DETUNING * 0.5 * (w_m + w_s):
                 continue
-            sign = np.sign(_edge_value(system, arr.shape)) or 1.0
-            phi_s = sign * arr.shape  # positive edge deflection per unit coordinate
-            mu = float(arm.shape @ (M @ phi_s))
+            # signs fixed so that Γ's sign is the model's, not the eigensolver's: the array mode with
+            # a positive edge deflection, the arm mode with arm 1's tip moving toward + (largest component)
+            phi_s = (np.sign(_edge_value(system, arr.shape)) or 1.0) * arr.shape
+            phi_m = (np.sign(_tip_value(system, arm.shape)) or 1.0) * arm.shape
+            mu = float(phi_m @ (M @ phi_s))
             eps, gamma, period, frac = two_mode_prediction(w_m, w_s, mu)
             amp = None
             if v0 is not None:
-                p0 = np.array([arm.shape @ (M @ v0), phi_s @ (M @ v0)])
+                p0 = np.array([phi_m @ (M @ v0), phi_s @ (M @ v0)])
                 t = np.linspace(0.0, duration or 3 * period, 4000)
                 amp = float(np.abs(two_mode_response(w_m, w_s, mu, p0, t)[1]).max() * _edge_value(system, phi_s))
             out.append(BeatingPair(arm_hz=arm.frequency, array_hz=arr.frequency, epsilon=eps, gamma=gamma,

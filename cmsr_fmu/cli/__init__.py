@@ -2,7 +2,8 @@
 
 Subcommands by group: ``run`` (simulate, build-fmu), ``analysis`` (modes, beating, design,
 linearize), ``studies`` (sweep, plot, snapshot, paper); shared options in ``options``.
-Exit codes: 0 success, 1 simulation failed (e.g. Newton divergence), 2 usage or bad input.
+Exit codes: 0 success, 1 simulation failed (e.g. Newton divergence), 2 usage or bad input,
+3 a sweep point lost (its worker failed).
 """
 
 from __future__ import annotations

@@ -13,6 +13,7 @@ from pathlib import Path
 from .. import config as config_mod
 
 EXIT_OK, EXIT_FAILED, EXIT_USAGE = 0, 1, 2
+EXIT_LOST = 3  # cmsr sweep: a point was lost (its worker or the cluster failed, not the simulation)
 RAW = argparse.RawDescriptionHelpFormatter
 
 
@@ -72,6 +73,7 @@ def check_output(option: str, path: str | Path, suffixes: Iterable[str] = ()) ->
 
 
 def add_output_arg(p: argparse.ArgumentParser, default: str | None, what: str) -> None:
-    """``--output FILE`` (also spelled ``--out``), the one name every subcommand uses."""
+    """``--output FILE`` (also spelled ``--out``), the one name every subcommand uses; missing
+    folders on its path are made."""
     p.add_argument("--output", "--out", dest="output", default=default, metavar="FILE",
-                   help=what + (" (default: %(default)s)" if default else ""))
+                   help=what + (" (default: %(default)s)" if default else "") + "; missing folders are made")

@@ -58,11 +58,11 @@ def cmd_build_fmu(args) -> int:
     model = Path(args.config) if args.config else config_mod.default_model()
     config_mod.load(model)  # the model file's errors before the build
     try:
-        path = build_fmu(model, out, args.fmi_version)
+        build_fmu(model, out, args.fmi_version)
     except FmuBuildError as exc:
         sys.stderr.write(f"cmsr build-fmu: {exc}\n")
         return EXIT_FAILED
-    print(f"wrote {path}")
+    print(f"wrote {out}")  # as the user named it, like every other subcommand
     return EXIT_OK
 
 
@@ -73,9 +73,10 @@ def register(sub) -> None:
                                    "(named as the FMU names them) to CSV.",
                        epilog="examples:\n  cmsr simulate\n  cmsr simulate models/paper_case.toml --set "
                               "arm.backbone.E=120e6 --stop-time 5 --output results/e120.mat\n"
-                              "  cmsr simulate models/cantilever_arm.toml --inputs profile.csv \\\n"
-                              "      --output results/open_loop.csv\n\n"
-                              "profile.csv:\n  time,arm[1].cable[1].tension\n  0,0\n  1,0\n  1,2.5\n  3,2.5",
+                              "  cmsr simulate models/paper_case.toml --set 'arm.initial_tip_velocity=[0,0,0]' \\\n"
+                              "      --inputs profile.csv --stop-time 3 --output results/open_loop.csv\n\n"
+                              "profile.csv (a 20 N step on arm 1's +z cable at t = 1 s):\n"
+                              "  time,arm[1].cable[1].tension\n  0,0\n  1,0\n  1,20\n  3,20",
                        formatter_class=RAW)
     add_config_args(p)
     p.add_argument("--stop-time", type=float, default=None, help="end time in s (default: simulation.stop_time)")

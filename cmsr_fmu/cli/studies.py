@@ -1,11 +1,13 @@
 """``cmsr sweep``, ``plot``, ``snapshot`` and ``paper``: parameter studies, pictures and the
-paper's figures.  Exit codes as ``cmsr``: for ``sweep`` 1 means at least one point failed."""
+paper's figures.  Exit codes as ``cmsr``: for ``sweep`` 1 means at least one point failed,
+3 (``EXIT_LOST``) that at least one was lost."""
 
 from __future__ import annotations
 
 import functools
 import json
 import sys
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -13,6 +15,7 @@ import numpy as np
 from ..plots import DPI
 from .options import (
     EXIT_FAILED,
+    EXIT_LOST,
     EXIT_OK,
     EXIT_USAGE,
     RAW,
@@ -76,18 +79,29 @@ def cmd_sweep(args) -> int:
                 raise sw.SweepError(f"--vary {key} given twice")
             vary[key] = values
     cfg = load_config(args)
-    rows = sw.sweep(cfg, vary=vary, points=args.points, metrics=args.metric or None, stop_time=args.stop_time,
-                    workers=args.workers, scheduler=args.scheduler, out=args.output,
-                    progress=False if args.quiet else None, output_interval=args.output_interval,
-                    retry_failed=args.retry_failed, histories=args.save_histories, fmu=args.fmu)
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", sw.SweepWarning)  # lost points are reported below
+            rows = sw.sweep(cfg, vary=vary, points=args.points, metrics=args.metric or None,
+                            stop_time=args.stop_time, workers=args.workers, scheduler=args.scheduler,
+                            out=args.output, progress=False if args.quiet else None,
+                            output_interval=args.output_interval, retry_failed=args.retry_failed,
+                            histories=args.save_histories, fmu=args.fmu)
+    except sw.SweepLostError as exc:
+        rows = exc.rows
     keys = sw.sweep_keys(rows)
     metrics = [m for m in (args.metric or sw.DEFAULT_METRICS)]
     print(_table(rows, keys, metrics))
-    failed = [r for r in rows if r["status"] != "ok"]
+    failed = [r for r in rows if r["status"] == "failed"]
+    lost = [r for r in rows if r["status"] == "lost"]
     where = f"{args.output}" if args.output else "(no --output file)"
-    print(f"{len(rows)} points, {len(failed)} failed; results in {where}")
-    for r in failed:
-        print(f"  point {r['point']} ({', '.join(f'{k}={r[k]}' for k in keys)}): {r['error']}", file=sys.stderr)
+    print(f"{len(rows)} points, {len(failed)} failed{f', {len(lost)} lost' if lost else ''}; results in {where}")
+    for r in failed + lost:
+        print(f"  {sw.describe_point(r, keys)} {r['status']}: {r['error']}", file=sys.stderr)
+    if lost:
+        print(f"cmsr sweep: {len(lost)} point(s) lost: their worker or the cluster failed, not the simulation; "
+              "the same command runs them again", file=sys.stderr)
+        return EXIT_LOST
     return EXIT_FAILED if failed else EXIT_OK
 
 
@@ -295,10 +309,16 @@ SWEEP_EPILOG = """examples:
   cmsr sweep models/paper_case.toml --points points.csv --scheduler tcp://10.0.0.5:8786
   cmsr sweep --list-metrics
 
-Re-running the same command skips the points already in --output (resumable).  Metrics:
-edge_amplitude, beat_period, tip_displacement, array_energy_share, arm_f1, arm_f2 (default),
-array_f1, beat_period_linear, beat_fraction_linear (see --list-metrics).  Exit code 1 when
-a point failed (its row holds the error), 2 for bad usage."""
+Re-running the same command skips the points already in --output (resumable); an --output
+file holding another sweep (model fingerprint, stop time or output interval) is refused.
+Metrics: edge_amplitude, beat_period, tip_displacement, array_energy_share, arm_f1, arm_f2
+(default), array_f1, beat_period_linear, beat_fraction_linear (see --list-metrics).
+
+exit codes:
+  0  every point ok
+  1  a point failed (the simulation or the point's values; its row holds the error)
+  2  bad usage (an unknown key or metric, an --output file of another sweep, ...)
+  3  a point was lost (its worker or the cluster failed; the same command runs it again)"""
 
 PLOT_EPILOG = """examples:
   cmsr plot results/simulate.csv --output results/history.png
@@ -435,7 +455,8 @@ def register(sub) -> None:
                    help="write the model and states to a states file (redraw later without simulating)")
     p.add_argument("--view", default="24,-28", metavar="ELEV,AZIM", help="view angles in degrees "
                                                                          "(default: %(default)s)")
-    p.add_argument("--columns", type=int, default=None, help="panels per row (default: 2)")
+    p.add_argument("--columns", type=int, default=None,
+                   help="panels per row (default: up to 3, no empty cells where the count allows: 2 for 4 panels)")
     p.add_argument("--quiet", action="store_true", help="no progress messages")
     p.set_defaults(execute=cmd_snapshot, config=None)
 

@@ -51,8 +51,8 @@ from . import documentation
 
 PACKAGE_DIR = Path(__file__).resolve().parents[1]
 REPO_DIR = PACKAGE_DIR.parent
-DEFAULT_MODEL = REPO_DIR / "models" / "paper_case.toml"
-DEFAULT_OUTPUT = REPO_DIR / "models" / "CMSR.fmu"
+DEFAULT_MODEL = config_mod.default_model()  # the embedded paper case, installed or in a clone
+DEFAULT_OUTPUT = Path("models") / "CMSR.fmu"  # relative to the working folder, as `cmsr build-fmu`
 MODEL_IDENTIFIER = "CMSR"
 FMI_VERSIONS = (2, 3)
 LOGGER = logging.getLogger("cmsr_fmu.fmu")

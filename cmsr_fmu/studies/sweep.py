@@ -4,7 +4,9 @@
 an explicit list of points), in a local process pool or on a Dask ``distributed`` cluster,
 writes one CSV row per finished point (flushed at once), skips the points an earlier run of
 the same sweep already finished (resumable) and records a failing point with its error
-instead of stopping.  The keywords are the ``cmsr sweep`` flags (``docs/cli/sweep.md``).
+instead of stopping.  A point whose worker died is "lost": a :class:`SweepWarning`, or a
+:class:`SweepLostError` when no point of the run completed.  The keywords are the
+``cmsr sweep`` flags (``docs/cli/sweep.md``).
 
 Metrics (``METRICS``; name -> unit, meaning):
 
@@ -29,12 +31,17 @@ import hashlib
 import itertools
 import json
 import math
+import multiprocessing
 import os
 import sys
+import tempfile
 import time
+import warnings
+from collections import Counter
 from collections.abc import Iterable, Mapping, Sequence
-from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures import Future, ProcessPoolExecutor
 from concurrent.futures import as_completed as pool_as_completed
+from concurrent.futures.process import BrokenProcessPool
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
@@ -47,11 +54,26 @@ from cmsr_fmu.config import ModelConfig
 from cmsr_fmu.host import available_cores
 
 __all__ = ["sweep", "run_point", "evaluate", "simulate", "time_metrics", "beat_period", "envelope", "grid",
-           "parse_vary", "read_points", "read_results", "sweep_keys", "METRICS", "DEFAULT_METRICS", "SweepError"]
+           "parse_vary", "read_points", "read_results", "sweep_keys", "describe_point", "METRICS",
+           "DEFAULT_METRICS", "SweepError", "SweepLostError", "SweepWarning"]
 
 
 class SweepError(ValueError):
-    """A sweep cannot start (bad flag combination, unknown metric, unreachable scheduler...)."""
+    """A sweep cannot start (bad flag combination, unknown metric, unreachable scheduler, a results
+    file of another sweep...) or lost every point (:class:`SweepLostError`)."""
+
+
+class SweepLostError(SweepError):
+    """No point of the run completed: every one was lost (its worker died, the process pool broke,
+    the cluster lost it).  ``rows``: the sweep's rows, as :func:`sweep` would return them."""
+
+    def __init__(self, message: str, rows: list[dict[str, Any]]):
+        super().__init__(message)
+        self.rows = rows
+
+
+class SweepWarning(UserWarning):
+    """Some points of the run were lost, the others completed (their rows are returned)."""
 
 
 @dataclass(frozen=True)
@@ -434,6 +456,36 @@ def read_results(path: str | Path) -> list[dict[str, Any]]:
                 if None not in row and None not in row.values() and row.get("status") in STATUSES]
 
 
+def _existing_rows(path: Path, columns: Sequence[str], ident: Mapping[str, Any]) -> list[dict[str, Any]]:
+    """The rows of an existing results file, once it is checked to hold this sweep: the same
+    columns, model fingerprint (its API and ``--fmu`` rows alike), stop time and output interval."""
+    if not (path.is_file() and path.stat().st_size > 0):
+        return []
+    with open(path, newline="") as fh:
+        header = next(csv.reader(fh), [])
+    if header != list(columns):
+        raise SweepError(f"--output {path}: it holds a sweep with other columns ({', '.join(header)}); "
+                         f"this sweep writes {', '.join(columns)} - use another --output file")
+    rows = read_results(path)
+    this = _sweep_identity(ident)
+    others = Counter(_sweep_identity(r) for r in rows if _sweep_identity(r) != this)
+    if others:
+        found = "; ".join(f"{_identity_text(i)} ({n} rows)" for i, n in others.items())
+        raise SweepError(f"--output {path}: it holds rows of another sweep ({found}); this run is "
+                         f"{_identity_text(this)}.  One file holds one sweep (its API and --fmu rows may "
+                         "share it): use another --output file, or move this one away to run the sweep afresh")
+    return rows
+
+
+def _sweep_identity(row: Mapping[str, Any]) -> tuple[str, float, float]:
+    return str(row["config"]).removesuffix("-fmu"), float(row["stop_time"]), float(row["output_interval"])
+
+
+def _identity_text(identity: tuple[str, float, float]) -> str:
+    config, stop, dt = identity
+    return f"model fingerprint {config}, stop time {stop:g} s, output interval {dt:g} s"
+
+
 class _ResultsFile:
     """Append-only CSV, one flushed row per finished point."""
 
@@ -441,11 +493,6 @@ class _ResultsFile:
         self.path, self.columns = path, columns
         exists = path.is_file() and path.stat().st_size > 0
         if exists:
-            with open(path, newline="") as fh:
-                header = next(csv.reader(fh), [])
-            if header != columns:
-                raise SweepError(f"--output {path}: it holds a sweep with other columns ({', '.join(header)}); "
-                                 f"this sweep writes {', '.join(columns)} - use another --output file")
             with open(path, "rb") as fh:
                 fh.seek(-1, os.SEEK_END)
                 cut = fh.read(1) not in (b"\n", b"\r")  # killed while writing a row
@@ -510,13 +557,25 @@ def _hms(s: float) -> str:
 # ---------------------------------------------------------------------------------------------
 # Executors
 # ---------------------------------------------------------------------------------------------
+_BLAS_THREADS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
+# set in the local pool's workers: "PID:PATH", the pool owner's process id and where its workers
+# leave a mark when they re-run an unguarded script
+_WORKER_MARK = "CMSR_FMU_SWEEP_WORKER_MARK"
+_NO_GUARD = "outside 'if __name__ == \"__main__\":'"
+_GUARD_FIX = """The workers are fresh interpreters that import the main script: put the sweep under the guard,
+
+    if __name__ == "__main__":
+        rows = sweep(...)"""
+
+
 @contextmanager
-def _single_threaded_children():
-    """Worker processes get one BLAS/OpenMP thread each (the pool provides the parallelism)."""
-    names = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
-    saved = {n: os.environ.get(n) for n in names}
-    for n in names:
+def _worker_environment(mark: Path):
+    """What the pool's workers start with: one BLAS/OpenMP thread each (the pool provides the
+    parallelism) and where to leave the mark of a re-run script (:func:`_stop_if_reimported`)."""
+    saved = {n: os.environ.get(n) for n in (*_BLAS_THREADS, _WORKER_MARK)}
+    for n in _BLAS_THREADS:
         os.environ.setdefault(n, "1")
+    os.environ[_WORKER_MARK] = f"{os.getpid()}:{mark}"
     try:
         yield
     finally:
@@ -527,6 +586,16 @@ def _single_threaded_children():
                 os.environ[n] = v
 
 
+def _stop_if_reimported() -> None:
+    """sweep() called in a worker of the local pool: the worker, importing the main script as
+    spawned workers do, ran a sweep() call that lacks the ``__main__`` guard.  Leave the mark
+    for the pool's owner, which reports it, and end the worker quietly."""
+    owner, _, mark = os.environ.get(_WORKER_MARK, "").partition(":")
+    if owner == str(os.getppid()):
+        Path(mark).touch()
+        raise SystemExit(1)
+
+
 def _run_local(tasks, workers: int):
     """Yield ``(index, row)`` as points finish.  Always worker processes, even for one worker:
     they run with one BLAS thread, which on small sparse systems is faster than OpenBLAS's
@@ -534,32 +603,46 @@ def _run_local(tasks, workers: int):
     bits whatever the number of workers."""
     if not tasks:
         return
-    import multiprocessing
+    # spawn: fresh interpreters (no forked locks or BLAS thread pools); they import the main
+    # script, so a script calling sweep() needs the ``if __name__ == "__main__":`` guard
+    with tempfile.TemporaryDirectory(prefix="cmsr-sweep-") as tmp:
+        mark = Path(tmp) / "script-rerun"
+        with _worker_environment(mark):
+            pool = ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn"))
+            futures = {_submit(pool, args): i for i, args in tasks}
+        try:
+            for fut in pool_as_completed(futures):
+                yield futures[fut], _result_row(fut, lambda exc: _why_lost_locally(exc, mark))
+        finally:  # interrupted (Ctrl-C, an error writing the CSV): do not start the remaining points
+            pool.shutdown(wait=True, cancel_futures=True)
 
-    # spawn: fresh interpreters (no forked locks or BLAS thread pools); a script calling sweep()
-    # with workers > 1 therefore needs the usual ``if __name__ == "__main__":`` guard
-    with _single_threaded_children():
-        pool = ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn"))
-        futures = {pool.submit(run_point, *args): i for i, args in tasks}
+
+def _submit(pool: ProcessPoolExecutor, args) -> Future:
     try:
-        for fut in pool_as_completed(futures):
-            yield futures[fut], _future_row(fut, args_of=tasks, i=futures[fut])
-    finally:  # interrupted (Ctrl-C, an error writing the CSV): do not start the remaining points
-        pool.shutdown(wait=True, cancel_futures=True)
+        return pool.submit(run_point, *args)
+    except BrokenProcessPool as exc:  # broke while the points were being submitted: this one is lost too
+        fut = Future()
+        fut.set_exception(exc)
+        return fut
 
 
-def _future_row(fut, args_of, i):
+def _why_lost_locally(exc: Exception, mark: Path) -> str:
+    if not isinstance(exc, BrokenProcessPool):
+        return _one_line(exc)
+    if mark.exists():
+        script = getattr(sys.modules["__main__"], "__file__", None) or "the main script"
+        return f"the workers re-ran {script}, which calls sweep() {_NO_GUARD}"
+    return (f"{_one_line(exc)} (a worker process died: killed, out of memory or crashed in native code; "
+            "its traceback, if any, is on stderr)")
+
+
+def _result_row(fut, why_lost) -> dict[str, Any]:
+    """A finished future's row; one that raised (its worker died, the cluster lost it) is a
+    lost point, ``why_lost(exception)`` its error text."""
     try:
         return fut.result()
     except Exception as exc:  # noqa: BLE001 - a lost worker loses its point, not the sweep
-        metrics = dict(args_of)[i][2]
-        row = {m: math.nan for m in metrics}
-        hint = ""
-        if type(exc).__name__ == "BrokenProcessPool":
-            hint = (" (a worker process died; from a script, call sweep() under "
-                    "'if __name__ == \"__main__\":' - the workers import the script)")
-        row.update(status="lost", error=f"worker failed: {_one_line(exc)}{hint}", wall_s=math.nan)
-        return row
+        return {"status": "lost", "error": f"worker failed: {why_lost(exc)}", "wall_s": math.nan}
 
 
 def _run_dask(tasks, scheduler):
@@ -579,7 +662,7 @@ def _run_dask(tasks, scheduler):
             fut = client.submit(run_point, *args, pure=False, key=f"cmsr-sweep-point-{i}-{os.urandom(4).hex()}")
             futures[fut] = i
         for fut in distributed.as_completed(list(futures)):
-            yield futures[fut], _future_row(fut, args_of=tasks, i=futures[fut])
+            yield futures[fut], _result_row(fut, _one_line)
             fut.release()
     finally:  # interrupted: withdraw the points not yet run
         pending = [f for f in futures if not f.done()]
@@ -634,8 +717,9 @@ def sweep(config: str | Path | ModelConfig | Mapping | None = None, vary: Mappin
     scheduler : a Dask ``distributed`` scheduler address (``"tcp://host:8786"``) or ``Client``;
         then the points run on that cluster instead of the local pool.
     out : results CSV, one row appended and flushed per finished point.  Points it already
-        holds for the same model, stop time and output interval are not run again (failed ones
-        neither, unless ``retry_failed``).
+        holds are not run again (failed ones neither, unless ``retry_failed``).  It must hold
+        this sweep only: rows of another model fingerprint, stop time or output interval make a
+        SweepError (its API and ``fmu`` rows may share it).
     progress : progress bar on stderr (default: only when stderr is a terminal).
     histories : a folder; each simulated point also writes its time history there as
         ``point_NNNN.csv`` (NNNN = the point's index; on a cluster, on the worker's file system).
@@ -648,7 +732,13 @@ def sweep(config: str | Path | ModelConfig | Mapping | None = None, vary: Mappin
     Each dict holds the point's values, ``stop_time``, ``output_interval``, ``config`` (model
     fingerprint), ``status`` ("ok"; "failed": the point failed; "lost": its worker died, re-run
     next time), ``error``, the metrics and ``wall_s``.
+
+    Raises SweepError for a sweep that cannot start, and its subclass SweepLostError (``.rows``
+    holds the rows) when no point of the run completed because every one was lost, e.g. a
+    script that calls sweep() outside ``if __name__ == "__main__":``.  When only some were
+    lost, a :class:`SweepWarning` names them and the rows are returned.
     """
+    _stop_if_reimported()
     cfg = _model(config, overrides)
     pts, keys = _points(cfg, vary, points)
     metrics = _metrics(metrics)
@@ -666,8 +756,9 @@ def sweep(config: str | Path | ModelConfig | Mapping | None = None, vary: Mappin
         fmu_model = config_mod.to_toml(cfg)
     ident = {"stop_time": stop, "output_interval": dt, "config": config_hash(cfg) + ("-fmu" if fmu else "")}
     columns = ["point", *keys, *ID_COLUMNS, *STATUS_COLUMNS, *metrics, "wall_s"]
-    writer = _ResultsFile(Path(out), columns) if out is not None else None  # checks an existing file's columns
-    rows = _finished_rows(out, pts, keys, ident, retry_failed) if out is not None else {}
+    rows = _finished_rows(_existing_rows(Path(out), columns, ident), pts, keys, ident, retry_failed) \
+        if out is not None else {}
+    writer = _ResultsFile(Path(out), columns) if out is not None else None
     model = config_mod.to_dict(cfg)
     hist = (lambda i: str(Path(histories) / f"point_{i:04d}.csv")) if histories is not None else (lambda i: None)
     tasks = [(i, (model, p, metrics, stop, dt, hist(i), fmu_model)) for i, p in enumerate(pts) if i not in rows]
@@ -675,7 +766,7 @@ def sweep(config: str | Path | ModelConfig | Mapping | None = None, vary: Mappin
     try:
         stream = _run_dask(tasks, scheduler) if scheduler is not None else _run_local(tasks, workers)
         for i, res in stream:
-            rows[i] = {"point": i, **pts[i], **ident, **res}
+            rows[i] = {"point": i, **pts[i], **ident, **dict.fromkeys(metrics, math.nan), **res}
             if writer is not None:
                 writer.write(rows[i])
             bar.update(res["status"] != "ok")
@@ -683,7 +774,37 @@ def sweep(config: str | Path | ModelConfig | Mapping | None = None, vary: Mappin
         bar.close()
         if writer is not None:
             writer.close()
-    return [rows[i] for i in range(len(pts))]
+    result = [rows[i] for i in range(len(pts))]
+    _report_lost(result, [i for i, _ in tasks], keys)
+    return result
+
+
+def _report_lost(rows: list[dict[str, Any]], ran: Sequence[int], keys: Sequence[str]) -> None:
+    """SweepLostError when every point run (``ran``: their indices) was lost, a SweepWarning when some were."""
+    lost = [rows[i] for i in ran if rows[i]["status"] == "lost"]
+    if not lost:
+        return
+    by_reason: dict[str, list[str]] = {}
+    for r in lost:
+        by_reason.setdefault(r["error"], []).append(describe_point(r, keys))
+    named = "\n".join(f"  {_first_few(points)}: {reason}" for reason, points in by_reason.items())
+    fix = f"\n{_GUARD_FIX}" if any(_NO_GUARD in reason for reason in by_reason) else ""
+    if len(lost) == len(ran):
+        raise SweepLostError(f"no point completed: all {len(lost)} points run were lost (their worker or the "
+                             f"cluster failed, not the simulation)\n{named}{fix}", rows)
+    warnings.warn(f"{len(lost)} of {len(ran)} points run were lost (their worker or the cluster failed, not the "
+                  f"simulation; their rows say status 'lost' and the next run runs them again)\n{named}{fix}",
+                  SweepWarning, stacklevel=3)
+
+
+def _first_few(names: Sequence[str], shown: int = 10) -> str:
+    more = f" and {len(names) - shown} more" if len(names) > shown else ""
+    return ", ".join(names[:shown]) + more
+
+
+def describe_point(row: Mapping[str, Any], keys: Sequence[str]) -> str:
+    """``point N (key=value, ...)``: a sweep point as messages name it."""
+    return f"point {row['point']} ({', '.join(f'{k}={row[k]}' for k in keys)})"
 
 
 def _points(cfg: ModelConfig, vary, points) -> tuple[list[dict[str, Any]], list[str]]:
@@ -709,10 +830,10 @@ def _metrics(metrics: Sequence[str] | None) -> list[str]:
     return chosen
 
 
-def _finished_rows(out, pts, keys, ident, retry_failed: bool) -> dict[int, dict[str, Any]]:
-    """The points of a results file already done for this model, stop time and interval (the
-    latest row of a point wins; failed ones count as done unless ``retry_failed``)."""
-    finished = {_key(r, keys, ID_COLUMNS): r for r in read_results(Path(out))}
+def _finished_rows(existing, pts, keys, ident, retry_failed: bool) -> dict[int, dict[str, Any]]:
+    """The points of the ``existing`` rows already done for this model, stop time and interval
+    (the latest row of a point wins; failed ones count as done unless ``retry_failed``)."""
+    finished = {_key(r, keys, ID_COLUMNS): r for r in existing}
     rows = {}
     for i, p in enumerate(pts):
         r = finished.get(_key({**p, **ident}, keys, ID_COLUMNS))
