@@ -4,6 +4,10 @@ matplotlib is imported lazily (inside the functions) and used headless: figures 
 ``matplotlib.figure.Figure`` objects on the Agg canvas, never ``pyplot``, so nothing here
 needs a display or changes the caller's backend.
 
+* :func:`plot_panels` - the figure of curves every other one uses (``cmsr plot``'s histories,
+  the figures of ``cmsr paper``): stacked :class:`Panel` s of :class:`Curve` s given in SI
+  units, each axes in the unit the curves' size asks for (mm below a metre), a log axis for
+  non-negative curves decades apart, colours and line styles, the legend outside the axes.
 * :func:`plot_history` - stacked time histories of outputs (a ``cmsr simulate`` CSV or a
   ``SimulationResult``), one panel per variable group, axes labelled with units.
 * :func:`plot_snapshot` / :func:`animate` - 3D views of the robot at given times (the
@@ -11,14 +15,16 @@ needs a display or changes the caller's backend.
   ``magnify``), backbones as thick lines through their Hermite centerlines, disks and
   connectors as circles in their cross-section planes.  States come from
   :func:`simulate_states` (a model simulated to the requested times) or a states file
-  (:func:`save_states`, ``.npz`` carrying the model and the full state vectors).
+  (:func:`save_states`, ``.npz`` carrying the model and the full state vectors).  Each panel
+  fills its cell of the grid with every text inside it (:func:`_fit_3d`).
 * :func:`plot_sweep` - metric versus parameter (the paper's Fig. 18) or a heat map over two
   parameters, from a ``cmsr sweep`` results CSV or the rows :func:`cmsr_fmu.studies.sweep.sweep`
   returns.
 
 Every drawn data line carries its source as ``gid`` (the output name, ``arm1``, ``array1``...)
-and every axes its display scale as ``ax.cmsr_scale`` (plotted = scale x SI value), so tests
-and scripts can check the picture's data against the numbers.
+and every axes its display scale as ``ax.cmsr_scale`` (plotted = scale x SI value; with
+:func:`plot_panels` also the unit as ``ax.cmsr_unit``), so tests and scripts can check the
+picture's data against the numbers.
 """
 
 from __future__ import annotations
@@ -27,14 +33,16 @@ import json
 import math
 import re
 import sys
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterator, Mapping, Sequence
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 
-__all__ = ["plot_history", "plot_sweep", "plot_snapshot", "animate", "simulate_states", "save_states",
-           "load_states", "robot_geometry", "read_history", "quantity", "PlotError"]
+__all__ = ["plot_panels", "Panel", "Curve", "legend", "save", "plot_history", "plot_sweep", "plot_snapshot",
+           "animate", "animation_frames", "simulate_states", "save_states", "load_states", "robot_geometry",
+           "read_history", "quantity", "PlotError"]
 
 DPI = 150  # raster figures; a .pdf or .svg file name gives vector output
 STYLE = {
@@ -55,6 +63,7 @@ STYLE = {
 }
 COLORS = ("#1f3b73", "#c0392b", "#2e7d32", "#e67e22", "#6a1b9a", "#00838f")
 LINESTYLES = ("-", "--", ":", "-.")  # with the colors: lines that coincide stay distinguishable
+MARKERS = ("o", "s", "^", "D")  # of sweep points, with the colors and line styles
 
 
 class PlotError(ValueError):
@@ -70,7 +79,7 @@ def _figure(figsize):
     return fig
 
 
-def _save(fig, out, dpi: float | None = None) -> None:
+def save(fig, out, dpi: float | None = None) -> None:
     """Write ``out``: PNG at ``dpi`` (default :data:`DPI`), or vector PDF / SVG by the suffix."""
     if out is not None:
         out = Path(out)
@@ -103,13 +112,12 @@ def quantity(name: str) -> tuple[str, str]:
 
 
 def _length_scale(unit: str, values: np.ndarray) -> tuple[float, str]:
-    """Millimetres for small lengths (the paper's habit), SI otherwise."""
+    """Millimetres below a metre (the paper's habit, and the SI prefix rule of :func:`_engineering`:
+    the numbers on the axis stay between 1 and 1000), SI otherwise."""
     finite = np.abs(values[np.isfinite(values)]) if np.size(values) else np.zeros(0)
     peak = float(finite.max()) if finite.size else 0.0
-    if unit == "m" and peak < 0.1:
-        return 1e3, "mm"
-    if unit == "m/s" and peak < 0.1:
-        return 1e3, "mm/s"
+    if unit in ("m", "m/s") and peak < 1.0:
+        return 1e3, "mm" + unit[1:]
     return 1.0, unit
 
 
@@ -186,6 +194,77 @@ def _legend_label(name: str, group: Sequence[str]) -> str:
     return " ".join(rest) or " ".join(words)
 
 
+class Curve(NamedTuple):
+    """One drawn line: its source (the line's ``gid``: an output name, a CSV column), its legend
+    text and its values in SI units."""
+
+    gid: str
+    label: str
+    values: np.ndarray
+
+
+@dataclass
+class Panel:
+    """One axes of :func:`plot_panels`: curves of one quantity, drawn in the unit their size asks
+    for (mm below a metre) and on a logarithmic axis when they are non-negative and differ by more
+    than two decades."""
+
+    label: str  # the quantity, e.g. "Base centroid"; the axis label adds the unit
+    unit: str  # SI unit of the values
+    curves: Sequence[Curve]
+    title: str = ""
+    markers: bool = False  # points of a sweep rather than samples of a time history
+
+
+def plot_panels(x: np.ndarray, panels: Sequence[Panel], out: str | Path | None = None, *,
+                xlabel: str = "Time (s)", title: str | None = None, columns: int = 1, width: float = 6.0,
+                panel_height: float = 1.6, same_scale: bool = False, dpi: float | None = None):
+    """Curves against a common abscissa ``x`` (time, by default), one axes per panel, stacked
+    (``columns`` wide), sharing the x axis; with ``same_scale`` also the y axis and its unit.
+    Curves in one axes differ in colour and line style; their legend sits outside, at the right.
+    Every axes carries ``cmsr_scale`` and ``cmsr_unit`` (plotted = scale x SI value, in unit)."""
+    rows = math.ceil(len(panels) / columns)
+    with style():
+        fig = _figure((width, panel_height * rows + 0.6 + (0.3 if title else 0.0)))
+        axes = fig.subplots(rows, columns, sharex=True, sharey=same_scale, squeeze=False).ravel()
+        shown = axes[:len(panels)]  # a grid may have empty cells left
+        everything = np.concatenate([c.values for p in panels for c in p.curves])
+        for k, (ax, panel) in enumerate(zip(shown, panels, strict=True)):
+            data = np.column_stack([c.values for c in panel.curves])
+            ax.cmsr_scale, ax.cmsr_unit = _length_scale(panel.unit, everything if same_scale else data)
+            for j, c in enumerate(panel.curves):
+                ax.plot(x, ax.cmsr_scale * c.values, color=COLORS[j % len(COLORS)], ls=LINESTYLES[j % len(LINESTYLES)],
+                        marker=MARKERS[j % len(MARKERS)] if panel.markers else None, ms=3.5, label=c.label,
+                        gid=c.gid)
+            if _spans_decades(data):  # e.g. energies: the small parts stay visible next to the large
+                ax.set_yscale("log")
+                ax.set_ylim(bottom=0.1 * ax.cmsr_scale * data.max(axis=0).min())
+            if k % columns == 0 or not same_scale:
+                ax.set_ylabel(f"{_capital(panel.label)}\n({_unit_text(ax.cmsr_unit)})")
+            if panel.title:
+                ax.set_title(panel.title)
+            if len(panel.curves) > 1:
+                legend(ax)
+            if not panel.markers:  # a sweep keeps margins around its end points
+                ax.set_xlim(x[0], x[-1])
+        for ax in axes[len(panels):]:
+            ax.set_visible(False)
+        for ax in shown[-columns:]:  # the lowest panel of each column
+            ax.set_xlabel(xlabel)
+            ax.xaxis.set_tick_params(labelbottom=True)
+        if title:
+            fig.suptitle(title)
+        fig.align_ylabels(shown)
+        fig.tight_layout()
+        save(fig, out, dpi)
+    return fig
+
+
+def legend(ax) -> None:
+    """The legend of ``ax`` outside the axes, at the top right: it never hides a curve."""
+    ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad=0.0, handlelength=2.2)
+
+
 DEFAULT_PANELS = ("arm[*].tip.position.z", "array[*].edge.middle", "base.angular_velocity.y",
                   "energy.arms.*,energy.arrays.*")
 
@@ -205,42 +284,20 @@ def plot_history(source, vars: Sequence[str] | None = None, out: str | Path | No
         names, t, values = source
         names = list(names)
     if vars:
-        panels = [_match(v, names) for v in vars]
+        groups = [_match(v, names) for v in vars]
     else:
-        panels = []
+        groups = []
         for spec in DEFAULT_PANELS:
             try:
-                panels.append(_match(spec, names))
+                groups.append(_match(spec, names))
             except PlotError:
                 continue
-    if not panels:
+    if not groups:
         raise PlotError("nothing to plot: give --vars")
     col = {n: i for i, n in enumerate(names)}
-    with style():
-        fig = _figure((width, panel_height * len(panels) + 0.6))
-        axes = fig.subplots(len(panels), 1, sharex=True, squeeze=False)[:, 0]
-        for ax, group in zip(axes, panels, strict=True):
-            units = list(dict.fromkeys(quantity(n)[1] for n in group))
-            data = values[:, [col[n] for n in group]]
-            scale, unit = _length_scale(units[0], data) if len(units) == 1 else (1.0, ", ".join(units))
-            ax.cmsr_scale = scale
-            for j, n in enumerate(group):
-                ax.plot(t, scale * values[:, col[n]], color=COLORS[j % len(COLORS)],
-                        ls=LINESTYLES[j % len(LINESTYLES)], label=_legend_label(n, group), gid=n)
-            if _spans_decades(data):  # e.g. energies: the small parts stay visible next to the large
-                ax.set_yscale("log")
-            ax.set_ylabel(f"{_capital(_common_label(group))}\n({_unit_text(unit)})")
-            if len(group) > 1:
-                ax.legend(loc="lower right", bbox_to_anchor=(1.0, 1.0), ncol=min(len(group), 4), borderaxespad=0.1,
-                          handlelength=1.5, columnspacing=1.0)
-            ax.set_xlim(t[0], t[-1])
-        axes[-1].set_xlabel("Time (s)")
-        if title:
-            fig.suptitle(title)
-        fig.align_ylabels(axes)
-        fig.tight_layout()
-        _save(fig, out, dpi)
-    return fig
+    panels = [Panel(_common_label(group), ", ".join(dict.fromkeys(quantity(n)[1] for n in group)),
+                    [Curve(n, _legend_label(n, group), values[:, col[n]]) for n in group]) for group in groups]
+    return plot_panels(t, panels, out, title=title, width=width, panel_height=panel_height, dpi=dpi)
 
 
 def _spans_decades(data: np.ndarray, decades: float = 2.0) -> bool:
@@ -301,7 +358,7 @@ def _latest(rows):
 
 
 def plot_sweep(source, x: str | None = None, y: str | None = None, metrics: Sequence[str] | None = None,
-               out: str | Path | None = None, *, title: str | None = None, width: float = 5.0,
+               out: str | Path | None = None, *, title: str | None = None, width: float = 7.0,
                dpi: float | None = None):
     """Metric(s) versus a swept parameter (stacked panels, the paper's Fig. 18), or with ``y``
     a heat map per metric over two parameters.
@@ -310,6 +367,8 @@ def plot_sweep(source, x: str | None = None, y: str | None = None, metrics: Sequ
     ``edge_amplitude`` (and ``arm_f2`` with the arrays' frequency when they are in the file).
     Failed points are marked with a red x on the parameter axis; other varied keys give one
     line each.  Frequency panels show ``array_f1`` as a dashed reference when it was computed.
+    ``width`` (in) is that of the figure of lines, their legend at the right included; a heat map
+    is 0.65 x ``width`` wide.
     """
     rows = _latest(_sweep_rows(source))
     if not rows:
@@ -338,7 +397,7 @@ def plot_sweep(source, x: str | None = None, y: str | None = None, metrics: Sequ
         if title:
             fig.axes[0].set_title(title)
         fig.tight_layout()
-        _save(fig, out, dpi)
+        save(fig, out, dpi)
     return fig
 
 
@@ -363,8 +422,9 @@ def _sweep_lines(rows, params, x, metrics, num, width):
             ys = np.array([num(r, m) for r in grp])
             ok = np.array([r.get("status") == "ok" for r in grp]) & np.isfinite(ys)
             glabel = ", ".join(f"{k} = {v}" for k, v in zip(others, gkey, strict=True)) or None
-            ax.plot(xscale * xs[ok], scale * ys[ok], marker="o", ms=3.5, color=COLORS[j % len(COLORS)],
-                    label=glabel, gid=m if len(groups) == 1 else f"{m}|{glabel}")
+            ax.plot(xscale * xs[ok], scale * ys[ok], color=COLORS[j % len(COLORS)],
+                    ls=LINESTYLES[j % len(LINESTYLES)], marker=MARKERS[j % len(MARKERS)], ms=3.5, label=glabel,
+                    gid=m if len(groups) == 1 else f"{m}|{glabel}")
             bad = np.array([r.get("status") != "ok" for r in grp])
             if bad.any():
                 ax.plot(xscale * xs[bad], np.zeros(bad.sum()), "x", color="red", ms=6, clip_on=False,
@@ -379,7 +439,7 @@ def _sweep_lines(rows, params, x, metrics, num, width):
                            label=f"arrays' 1st sym. bending ({np.median(fa):.3f} Hz)")
         ax.set_ylabel(f"{label}\n({_unit_text(unit)})")
         if len(groups) > 1 or ax.get_legend_handles_labels()[1]:
-            ax.legend(loc="best")
+            legend(ax)
     axes[-1].set_xlabel(f"{xlabel} ({_unit_text(xunit)})")
     fig.align_ylabels(axes)
     return fig
@@ -395,7 +455,7 @@ def _sweep_maps(rows, params, x, y, metrics, num, width):
     ylabel, yunit = _param_info(y)
     xscale, xunit = _engineering(xunit, xv)
     yscale, yunit = _engineering(yunit, yv)
-    fig = _figure((width * len(metrics) * 0.9, width * 0.75))
+    fig = _figure((0.65 * width * len(metrics), 0.55 * width))
     axes = fig.subplots(1, len(metrics), squeeze=False)[0]
     for ax, m in zip(axes, metrics, strict=True):
         label, unit = _metric_info(m)
@@ -548,7 +608,9 @@ def _bounds(geos: Sequence[dict]) -> tuple[np.ndarray, np.ndarray]:
     return centre - 0.55 * span, centre + 0.55 * span
 
 
-def _draw_robot(ax, geo: dict, cfg) -> None:
+def _draw_robot(ax, geo: dict, cfg) -> list:
+    """Base, arrays, backbones, rings and tips of ``geo`` in ``ax``; returns the artists (an
+    animation removes them before drawing the next frame)."""
     from mpl_toolkits.mplot3d.art3d import Poly3DCollection
 
     b = geo["base"]
@@ -557,14 +619,16 @@ def _draw_robot(ax, geo: dict, cfg) -> None:
                            alpha=0.9, zorder=2)
     box.set_gid("base")
     ax.add_collection3d(box)
+    drawn = [box]
     for k, grid in enumerate(geo["arrays"], 1):
         surf = ax.plot_surface(grid[..., 0], grid[..., 1], grid[..., 2], color="#2f5da8", edgecolor="#173060",
                                linewidth=0.3, alpha=0.85, shade=True, rstride=1, cstride=1, zorder=1)
         surf.set_gid(f"array{k}")
+        drawn.append(surf)
     lw = 3.0 if cfg.array.count else 4.0
     for a, line in enumerate(geo["backbones"], 1):
-        ax.plot(line[:, 0], line[:, 1], line[:, 2], color="#d35400", lw=lw, solid_capstyle="round", gid=f"arm{a}",
-                zorder=4)
+        drawn += ax.plot(line[:, 0], line[:, 1], line[:, 2], color="#d35400", lw=lw, solid_capstyle="round",
+                         gid=f"arm{a}", zorder=4)
     theta = np.linspace(0.0, 2 * np.pi, 25)
     polys, kinds = [], []
     for centre, _axis, e2, e3, radius, kind in geo["rings"]:
@@ -576,25 +640,136 @@ def _draw_robot(ax, geo: dict, cfg) -> None:
                                  alpha=0.8, zorder=3)
         rings.set_gid("rings")
         ax.add_collection3d(rings)
-        ax.scatter(*geo["tips"].T, color="#7b241c", s=10, depthshade=False, gid="tips", zorder=5)
+        drawn += [rings, ax.scatter(*geo["tips"].T, color="#7b241c", s=10, depthshade=False, gid="tips", zorder=5)]
+    for artist in drawn:  # the box may be zoomed past the (square) axes: the robot stays inside the box
+        artist.set_clip_on(False)
+    return drawn
 
 
-def _setup_axes(ax, lo, hi, view) -> None:
+TICKS_3D = 4  # tick intervals per 3D axis at most; fewer where the tick labels would touch
+CELL_MARGIN = 4.0  # px (at the figure's dpi) kept free between a 3D panel's texts and its cell's edge
+
+
+def _setup_axes(ax, lo, hi, view, zoom: float = 1.0) -> None:
+    from matplotlib.ticker import MaxNLocator
+
     ax.set_xlim(lo[0], hi[0])
     ax.set_ylim(lo[1], hi[1])
     ax.set_zlim(lo[2], hi[2])
-    ax.set_box_aspect(hi - lo, zoom=1.1)
+    ax.cmsr_aspect, ax.cmsr_zoom = hi - lo, zoom
+    ax.set_box_aspect(ax.cmsr_aspect, zoom=ax.cmsr_zoom)
     ax.view_init(elev=view[0], azim=view[1])
+    for axis, name in zip((ax.xaxis, ax.yaxis, ax.zaxis), "xyz", strict=True):
+        axis.cmsr_ticks = TICKS_3D
+        axis.set_major_locator(MaxNLocator(TICKS_3D, min_n_ticks=2))
+        axis.set_label_text(f"{name} (m)")
+        axis.set_rotate_label(False)  # level labels: their boxes hug the text, so the fit below is tight
+        axis.labelpad = 0.0
+        axis.pane.set_facecolor((0.97, 0.97, 0.97, 1.0))
+    ax.tick_params(labelsize=6, pad=0)
+    ax.set_facecolor("none")  # the axes may reach into the neighbouring cell (its texts do not)
+
+
+def _panel_3d(fig, spec, lo, hi, view, title: str):
+    """A 3D axes in the cell ``spec`` of a gridspec that tiles the figure without gaps, titled at
+    the cell's top; :func:`_fit_3d` then fits its texts into the cell."""
+    ax = fig.add_subplot(spec, projection="3d", computed_zorder=False)
+    _setup_axes(ax, lo, hi, view)
+    cell = spec.get_position(fig)
+    ax.cmsr_title = fig.text(0.5 * (cell.x0 + cell.x1), cell.y1 - CELL_MARGIN / fig.bbox.height, title,
+                             ha="center", va="top")
+    return ax
+
+
+def _cells(fig, rows: int, cols: int):
+    """The cells of a ``rows`` x ``cols`` grid over the whole figure, row by row."""
+    grid = fig.add_gridspec(rows, cols, left=0.0, right=1.0, bottom=0.0, top=1.0, wspace=0.0, hspace=0.0)
+    return [grid[i // cols, i % cols] for i in range(rows * cols)]
+
+
+def _fit_3d(fig, axes, passes: int = 10) -> None:
+    """Lay out 3D panels, each inside its cell: fewer ticks on an axis whose tick labels touch,
+    more padding for an axis label that touches tick labels, and the box zoomed and moved until
+    all texts of the panel lie in its cell, below its title.  mplot3d places its texts only when
+    it draws, so each pass is one draw (of the axes alone: call this before drawing the robot)."""
+    for _ in range(passes):
+        fig.canvas.draw()
+        renderer = fig.canvas.get_renderer()
+        # a panel whose ticks changed is zoomed in the next pass, when its texts are in place
+        changed = [_declutter(ax, renderer) or _zoom_into_cell(ax, renderer) for ax in axes]
+        if not any(changed):
+            return
+
+
+def _touch(a, b, gap: float = 1.0) -> bool:
+    """Two window extents closer than ``gap`` px in both directions."""
+    return min(a.x1, b.x1) - max(a.x0, b.x0) > -gap and min(a.y1, b.y1) - max(a.y0, b.y0) > -gap
+
+
+def _declutter(ax, renderer) -> bool:
+    """One step against touching texts of a 3D axes (see :func:`_fit_3d`); True if it changed something."""
     from matplotlib.ticker import MaxNLocator
 
+    texts = []  # (axis, True for its label / False for a tick label, window extent)
+    shown = {}  # axis -> its number of drawn ticks
     for axis in (ax.xaxis, ax.yaxis, ax.zaxis):
-        axis.set_major_locator(MaxNLocator(4))
-    ax.set_xlabel("x (m)", labelpad=2)
-    ax.set_ylabel("y (m)", labelpad=2)
-    ax.set_zlabel("z (m)", labelpad=2)
-    ax.tick_params(labelsize=6, pad=0)
-    for axis in (ax.xaxis, ax.yaxis, ax.zaxis):
-        axis.pane.set_facecolor((0.97, 0.97, 0.97, 1.0))
+        lo, hi = sorted(axis.get_view_interval())
+        ticks = [t for t in axis.get_major_ticks()[:len(axis.get_majorticklocs())]
+                 if lo - 1e-9 * (hi - lo) <= t.get_loc() <= hi + 1e-9 * (hi - lo)]
+        texts += [(axis, False, t.label1.get_window_extent(renderer)) for t in ticks]
+        texts.append((axis, True, axis.label.get_window_extent(renderer)))
+        shown[axis] = len(ticks)
+    fewer, padded = set(), set()
+    for i, (a, a_label, box_a) in enumerate(texts):
+        for b, b_label, box_b in texts[i + 1:]:
+            if not _touch(box_a, box_b):
+                continue
+            if a_label and b_label:
+                padded |= {a, b}
+            elif a_label or b_label:  # an axis label against a tick label
+                label_axis, tick_axis = (a, b) if a_label else (b, a)
+                if tick_axis is label_axis or tick_axis.cmsr_ticks == 1:
+                    padded.add(label_axis)
+                else:
+                    fewer.add(tick_axis)
+            else:
+                fewer.add(a if shown[a] >= shown[b] else b)
+    for axis in fewer:
+        if axis.cmsr_ticks > 1:
+            axis.cmsr_ticks -= 1
+            axis.set_major_locator(MaxNLocator(axis.cmsr_ticks, min_n_ticks=2))
+    for axis in padded:
+        axis.labelpad += 2.0
+    return bool(fewer or padded)
+
+
+def _zoom_into_cell(ax, renderer) -> bool:
+    """Zoom and move the 3D box so that the panel's texts fill its cell below the title; True
+    while that is not reached (a pass moves the texts less than the box, so it takes a few)."""
+    from matplotlib.transforms import Bbox
+
+    fig = ax.figure
+    width, height = fig.bbox.width, fig.bbox.height
+    full = ax.get_subplotspec().get_position(fig)
+    top = ax.cmsr_title.get_window_extent(renderer).y0 if ax.cmsr_title.get_text() else full.y1 * height
+    cell = Bbox.from_extents(full.x0 * width + CELL_MARGIN, full.y0 * height + CELL_MARGIN,
+                             full.x1 * width - CELL_MARGIN, top - CELL_MARGIN)
+    content = Bbox.union([axis.get_tightbbox(renderer) for axis in (ax.xaxis, ax.yaxis, ax.zaxis)]
+                         + [axis.pane.get_window_extent(renderer) for axis in (ax.xaxis, ax.yaxis, ax.zaxis)])
+    s = min(cell.width / content.width, cell.height / content.height)
+    box = ax.get_window_extent(renderer)
+    centre = np.array([box.x0 + box.x1, box.y0 + box.y1]) / 2
+    offset = np.array([content.x0 + content.x1, content.y0 + content.y1]) / 2 - centre
+    moved = np.array([cell.x0 + cell.x1, cell.y0 + cell.y1]) / 2 - s * offset - centre
+    inside = (content.x0 >= cell.x0 - 0.5 and content.x1 <= cell.x1 + 0.5 and content.y0 >= cell.y0 - 0.5
+              and content.y1 <= cell.y1 + 0.5)
+    if inside and s < 1.02 and np.abs(moved).max() < 1.0:
+        return False
+    ax.cmsr_zoom *= s
+    ax.set_box_aspect(ax.cmsr_aspect, zoom=ax.cmsr_zoom)
+    pos = ax.get_position()
+    ax.set_position([pos.x0 + moved[0] / width, pos.y0 + moved[1] / height, pos.width, pos.height])
+    return True
 
 
 def auto_magnification(system, states: Sequence[tuple[float, np.ndarray]], visible: float = 0.1) -> float:
@@ -635,18 +810,18 @@ def plot_snapshot(cfg, states: Sequence[tuple[float, np.ndarray]], magnify: floa
     note = f" (arrays x{magnify:g})" if system.n_arrays and magnify != 1 else ""
     with style():
         fig = _figure((panel_size * cols, panel_size * rows * 0.75))
-        for i, ((t, _), geo) in enumerate(zip(states, geos, strict=True)):
-            ax = fig.add_subplot(rows, cols, i + 1, projection="3d", computed_zorder=False)
+        axes = [_panel_3d(fig, cell, lo, hi, view, f"t = {t:g} s{note}")
+                for cell, (t, _) in zip(_cells(fig, rows, cols)[:n], states, strict=True)]
+        _fit_3d(fig, axes)
+        for ax, geo in zip(axes, geos, strict=True):
             _draw_robot(ax, geo, cfg)
-            _setup_axes(ax, lo, hi, view)
-            ax.set_title(f"t = {t:g} s{note}")
-        fig.subplots_adjust(left=0.02, right=0.98, bottom=0.03, top=0.95, wspace=0.05, hspace=0.08)
-        _save(fig, out, dpi)
+        save(fig, out, dpi)
     return fig
 
 
-def plot_model_icon(cfg, out: str | Path, size_px: int = 256) -> None:
-    """The FMU's ``model.png``: the robot in its initial configuration, square, no axes."""
+def plot_model_icon(cfg, out: str | Path, size_px: int = 256):
+    """The FMU's ``model.png``: the robot in its initial configuration, square, no axes.
+    Returns the figure."""
     from cmsr_fmu.simulation import Simulation
 
     sim = Simulation(cfg)
@@ -656,16 +831,16 @@ def plot_model_icon(cfg, out: str | Path, size_px: int = 256) -> None:
         fig = _figure((size_px / 100.0, size_px / 100.0))
         ax = fig.add_axes((0.0, 0.0, 1.0, 1.0), projection="3d", computed_zorder=False)
         _draw_robot(ax, geo, cfg)
-        _setup_axes(ax, lo, hi, (24.0, -28.0))
+        _setup_axes(ax, lo, hi, (24.0, -28.0), zoom=1.1)
         ax.set_axis_off()
         fig.savefig(out, dpi=100, transparent=True)
+    return fig
 
 
-def animate(cfg, states: Sequence[tuple[float, np.ndarray]], out: str | Path, magnify: float | None = None, *,
-            fps: float = 10.0, view: tuple[float, float] = (24.0, -28.0), size: float = 4.5) -> int:
-    """An animated GIF, one frame per state (common axes); returns the number of frames."""
-    from PIL import Image
-
+def animation_frames(cfg, states: Sequence[tuple[float, np.ndarray]], magnify: float | None = None, *,
+                     view: tuple[float, float] = (24.0, -28.0), size: float = 4.5) -> Iterator:
+    """The frames of :func:`animate`: one figure (common axes, laid out once), the robot drawn
+    at each state in turn; yields the figure after each draw (its canvas holds the frame)."""
     from cmsr_fmu.system import CMSRSystem
 
     if not states:
@@ -675,18 +850,29 @@ def animate(cfg, states: Sequence[tuple[float, np.ndarray]], out: str | Path, ma
     geos = [robot_geometry(system, q, magnify) for _, q in states]
     lo, hi = _bounds(geos)
     note = f" (arrays x{magnify:g})" if system.n_arrays and magnify != 1 else ""
-    frames = []
+    titles = [f"t = {t:.2f} s{note}" for t, _ in states]
     with style():
-        for (t, _), geo in zip(states, geos, strict=True):
-            fig = _figure((size, size * 0.85))
-            ax = fig.add_subplot(1, 1, 1, projection="3d", computed_zorder=False)
-            _draw_robot(ax, geo, cfg)
-            _setup_axes(ax, lo, hi, view)
-            ax.set_title(f"t = {t:.2f} s{note}")
-            fig.subplots_adjust(left=0.0, right=1.0, bottom=0.02, top=0.95)
+        fig = _figure((size, size * 0.85))
+        ax = _panel_3d(fig, _cells(fig, 1, 1)[0], lo, hi, view, max(titles, key=len))
+        _fit_3d(fig, [ax])
+    drawn: list = []
+    for title, geo in zip(titles, geos, strict=True):
+        with style():  # the style only while drawing: a generator must not hold it between frames
+            for artist in drawn:
+                artist.remove()
+            ax.cmsr_title.set_text(title)
+            drawn = _draw_robot(ax, geo, cfg)
             fig.canvas.draw()
-            rgba = np.asarray(fig.canvas.buffer_rgba())
-            frames.append(Image.fromarray(rgba[..., :3].copy()).convert("P", palette=Image.Palette.ADAPTIVE))
+        yield fig
+
+
+def animate(cfg, states: Sequence[tuple[float, np.ndarray]], out: str | Path, magnify: float | None = None, *,
+            fps: float = 10.0, view: tuple[float, float] = (24.0, -28.0), size: float = 4.5) -> int:
+    """An animated GIF of :func:`animation_frames`, one frame per state; returns the number of frames."""
+    from PIL import Image
+
+    frames = [Image.fromarray(np.asarray(fig.canvas.buffer_rgba())[..., :3].copy()).convert(
+        "P", palette=Image.Palette.ADAPTIVE) for fig in animation_frames(cfg, states, magnify, view=view, size=size)]
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
     frames[0].save(out, save_all=True, append_images=frames[1:], duration=int(round(1000 / fps)), loop=0)

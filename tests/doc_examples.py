@@ -30,6 +30,7 @@ import shutil
 import signal
 import subprocess
 import sys
+import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -221,22 +222,18 @@ class Workspace:
         path.write_text(block.text)
 
 
-def run_page(page: Path, folder: Path, *, slow: bool, timeout: float = 300.0) -> int:
-    """Run the page's examples in order (the slow ones too if ``slow``); returns how many ran."""
+def run_page(page: Path, folder: Path, *, slow: bool, timeout: float = 300.0) -> list[tuple[Block, float]]:
+    """Run the page's examples in order (the slow ones too if ``slow``); each block run with its
+    wall time in s."""
     ws = Workspace.make(folder)
-    ran = 0
+    ran = []
     for b in blocks(page):
-        if b.slow and not slow:
+        if b.slow and not slow or b.kind not in ("file", "command", "python"):
             continue
-        if b.kind == "file":
-            ws.write_file(b)
-        elif b.kind == "command":
-            ws.run_commands(b, timeout)
-        elif b.kind == "python":
-            ws.run_python(b, timeout)
-        else:
-            continue
-        ran += 1
+        start = time.perf_counter()
+        {"file": lambda: ws.write_file(b), "command": lambda: ws.run_commands(b, timeout),
+         "python": lambda: ws.run_python(b, timeout)}[b.kind]()
+        ran.append((b, time.perf_counter() - start))
     return ran
 
 
@@ -249,7 +246,36 @@ def inventory() -> dict[str, list[Block]]:
     return kinds
 
 
-if __name__ == "__main__":  # python -m tests.doc_examples: the counts, and the blocks not run with why
+def measure(out: Path) -> dict:
+    """Run every page's examples, slow ones included, each page in a fresh folder; the counts, the
+    reasons of the blocks not run and each block's wall time, written to ``out`` (JSON) for
+    docs/testing.md (``python benchmarks/report.py --skip-run`` renders it)."""
+    import json
+    import tempfile
+
+    from cmsr_fmu.host import machine
+
+    runs = []
+    for page in PAGES:
+        with tempfile.TemporaryDirectory(prefix="cmsr-doc-examples-") as tmp:
+            runs += [{"where": b.where, "kind": b.kind, "slow": b.slow, "first_line": b.text.splitlines()[0],
+                      "wall_s": s} for b, s in run_page(page, Path(tmp), slow=True) if b.kind != "file"]
+    kinds = inventory()
+    data = {"date": time.strftime("%Y-%m-%d"), "host": machine(), "runs": runs,
+            "counts": {k: len(v) for k, v in sorted(kinds.items())},
+            "printed_outputs": len(kinds.get("output", [])) + sum(  # output blocks and console outputs
+                c.expected is not None for k in ("command", "slow command") for b in kinds.get(k, [])
+                for c in commands(b)),
+            "not_run": [{"where": b.where, "reason": b.reason} for b in kinds.get("not run", [])]}
+    out.write_text(json.dumps(data, indent=1) + "\n")
+    return data
+
+
+if __name__ == "__main__":  # python -m tests.doc_examples [--measure]: the counts (and the wall times)
+    if "--measure" in sys.argv:
+        data = measure(ROOT / "benchmarks" / "results" / "doc_examples.json")
+        for r in data["runs"]:
+            print(f"{r['wall_s']:7.1f} s  {r['where']}  {r['first_line'][:70]}")
     for kind, bs in sorted(inventory().items()):
         print(f"{kind}: {len(bs)}")
         if kind == "not run":

@@ -26,13 +26,13 @@ def _runs(page, slow: bool) -> bool:
 
 @pytest.mark.parametrize("name", [n for n, p in PAGES.items() if _runs(p, False)])
 def test_examples_of_the_page_run_as_written(name, tmp_path):
-    assert dx.run_page(PAGES[name], tmp_path, slow=False) > 0
+    assert dx.run_page(PAGES[name], tmp_path, slow=False)
 
 
 @pytest.mark.slow
 @pytest.mark.parametrize("name", [n for n, p in PAGES.items() if _runs(p, True)])
 def test_slow_examples_of_the_page_run_as_written(name, tmp_path):
-    assert dx.run_page(PAGES[name], tmp_path, slow=True) > 0
+    assert dx.run_page(PAGES[name], tmp_path, slow=True)
 
 
 def test_every_block_of_every_page_is_run_or_marked_with_a_reason():
@@ -75,3 +75,32 @@ def test_output_matching_takes_ellipses_for_lines_and_text():
     assert dx.matches("wrote ... (11 rows)", "wrote c.csv (11 rows)\n")
     assert not dx.matches("wrote c.csv", "wrote d.csv\n")
     assert not dx.matches("a\nb", "a\nb\nc\n")  # a line the page does not show
+
+
+def _help_examples(parser) -> list[str]:
+    """The `cmsr ...` lines of a subcommand's epilog, continuation lines joined."""
+    lines, out = (parser.epilog or "").splitlines(), []
+    for i, line in enumerate(lines):
+        if line.strip().startswith("cmsr ") and not (i and lines[i - 1].rstrip().endswith("\\")):
+            text, k = line.strip(), i
+            while text.endswith("\\"):
+                k += 1
+                text = text[:-1] + " " + lines[k].strip()
+            out.append(text)
+    return out
+
+
+def test_the_examples_of_every_help_parse():
+    """`cmsr X --help`'s examples name options that exist, with values the parser takes."""
+    parser = build_parser()
+    seen = 0
+    for name, sub in _subparsers().items():
+        for example in _help_examples(sub):
+            argv = shlex.split(example.partition(" #")[0])[1:]
+            assert argv[0] == name, f"cmsr {name} --help shows an example of another command: {example}"
+            try:
+                parser.parse_args(argv)
+            except SystemExit:
+                pytest.fail(f"cmsr {name} --help: the example does not parse: {example}")
+            seen += 1
+    assert seen >= len(_subparsers())

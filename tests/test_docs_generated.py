@@ -74,7 +74,7 @@ def test_performance_page_is_the_rendering_of_the_results():
 
 @pytest.mark.parametrize("page,name", [("docs/fmu.md", "fmu-overhead"), ("docs/fmu.md", "omsimulator"),
                                        ("docs/reliability.md", "soak"), ("docs/cli/sweep.md", "sweep-timings"),
-                                       ("docs/control.md", "control")])
+                                       ("docs/control.md", "control"), ("docs/testing.md", "doc-examples")])
 def test_measured_blocks_are_the_rendering_of_the_results(page, name):
     report = report_module()
     text = (ROOT / page).read_text()

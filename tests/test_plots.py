@@ -32,7 +32,7 @@ def _ink(img, background=1.0):
 def history_csv(tmp_path):
     t = np.linspace(0.0, 4.0, 81)
     names = ["arm[1].tip.position.z", "arm[2].tip.position.z", "array[1].edge.middle", "energy.total"]
-    values = np.column_stack([0.3 * np.sin(t), 0.2 * np.cos(t), 0.004 * np.sin(3 * t), np.full_like(t, 12.5)])
+    values = np.column_stack([1.3 * np.sin(t), 1.2 * np.cos(t), 0.004 * np.sin(3 * t), np.full_like(t, 12.5)])
     path = tmp_path / "run.csv"
     np.savetxt(path, np.column_stack([t, values]), delimiter=",", header=",".join(["time"] + names),
                comments="", fmt="%.17g")
@@ -53,7 +53,7 @@ def test_history_panels_hold_the_csv_data(history_csv, tmp_path):
         assert np.allclose(ln.get_xdata(), t)
         assert np.allclose(np.asarray(ln.get_ydata()) / ax.cmsr_scale, values[:, j])
     assert axes[0].get_ylabel().endswith("(m)") and len(axes[0].get_legend().get_texts()) == 2
-    assert axes[1].get_ylabel().endswith("(mm)") and axes[1].cmsr_scale == 1e3  # small lengths in mm
+    assert axes[1].get_ylabel().endswith("(mm)") and axes[1].cmsr_scale == 1e3  # lengths below a metre in mm
     assert axes[2].get_ylabel().endswith("(J)") and axes[-1].get_xlabel() == "Time (s)"
     img = _image(out)
     assert 0.02 < _ink(img) < 0.5
@@ -257,3 +257,23 @@ def test_snapshot_magnifies_the_arrays_automatically():
     assert k * largest <= 0.1 * cfg.array.length < 2.5 * k * largest  # 1-2-5 rounding below a tenth of the span
     assert plots.auto_magnification(system, [(0.0, system.initial_positions())]) == 1.0
     assert plots._grid(3) == 3 and plots._grid(4) == 2 and plots._grid(6) == 3
+
+
+def test_paper_figure_csv_is_the_drawn_curves_in_the_drawn_units(tmp_path):
+    # cmsr paper draws with plot_panels and reads each figure's CSV back from its lines: a base
+    # drift of millimetres is drawn (and written) in mm, and the units line says so
+    from cmsr_fmu.simulation import SimulationResult
+    from cmsr_fmu.studies import paper
+
+    t = np.linspace(0.0, 1.0, 21)
+    names = [f"base.position.{c}" for c in "xyz"] + [f"base.quaternion.a{k}" for k in range(4)]
+    values = np.column_stack([0.016 * t**2, 0 * t, 0.012 * t**2, np.ones_like(t), 0 * t, -0.01 * t, 0 * t])
+    fig = paper.base_figure(SimulationResult(names, t, values), "Fig. 9")
+    assert fig.axes[0].get_ylabel() == "Base centroid\n(mm)" and fig.axes[1].cmsr_unit == "-"
+    paper._save(fig, tmp_path, "fig09", paper.columns(fig))
+    lines = (tmp_path / "fig09.csv").read_text().splitlines()
+    assert lines[0] == "time," + ",".join(names) and lines[1] == "# s,mm,mm,mm,-,-,-,-"
+    data = paper.read_csv(tmp_path / "fig09.csv")
+    assert np.allclose(data["base.position.x"], 1e3 * values[:, 0]) and np.allclose(data["time"], t)
+    edge = paper.edge_figure(t, [("45MPa", 0.05 * np.sin(t), 0.04 * np.sin(t), "(a)")], "Fig. 14")
+    assert list(paper.columns(edge)) == ["time", "edge_mm@45MPa", "edge_linear_mm@45MPa"]

@@ -2,7 +2,8 @@
 Figs. 9-10 and 12-19 and Table 4, from ``models/paper_case.toml``.
 
 ``reproduce(out_dir)`` writes one PNG and one CSV per figure (the CSV holds exactly the curves
-the figure shows, in the figure's units) plus ``table4.csv``/``table4.md`` and
+the figure shows, in the figure's units, which its second line, a comment, names column by
+column: output names keep their name when drawn in mm) plus ``table4.csv``/``table4.md`` and
 ``summary.json`` (the numbers quoted in docs/paper_reproduction.md).  ``quick=True`` runs
 short simulations and a three-point sweep (a smoke test, not a reproduction).
 
@@ -38,7 +39,7 @@ from .. import config as config_mod
 from ..analysis import beating, linear
 from ..config import ModelConfig
 from ..host import available_cores, machine
-from ..plots import COLORS, DPI, style
+from ..plots import DPI, Curve, Panel, legend, plot_panels, save, style
 from ..rotations import axis_e1
 from ..simulation import Simulation, SimulationResult
 from ..system import CMSRSystem
@@ -225,14 +226,16 @@ def module_bend_deg(point: linear.OperatingPoint, arm: int = 0, module: int = 0)
 
 
 # ----- output helpers ----------------------------------------------------------------------------
-def _write_csv(path: Path, columns: Mapping[str, np.ndarray]) -> None:
+def _write_csv(path: Path, columns: Mapping[str, tuple[np.ndarray, str]]) -> None:
+    """``columns`` (name: (values, unit)) as a CSV: the names, a comment line with the units, the rows."""
     names = list(columns)
-    data = np.column_stack([np.asarray(columns[n], float) for n in names])
-    np.savetxt(path, data, delimiter=",", header=",".join(names), comments="", fmt="%.10g")
+    data = np.column_stack([np.asarray(columns[n][0], float) for n in names])
+    header = ",".join(names) + "\n# " + ",".join(columns[n][1] for n in names)
+    np.savetxt(path, data, delimiter=",", header=header, comments="", fmt="%.10g")
 
 
 def read_csv(path: str | Path) -> dict[str, np.ndarray]:
-    """A CSV written by :func:`reproduce` as ``{column: values}``."""
+    """A CSV written by :func:`reproduce` (or a run of the cache) as ``{column: values}``."""
     path = Path(path)
     names = path.read_text().splitlines()[0].split(",")
     data = np.loadtxt(path, delimiter=",", skiprows=1, ndmin=2)
@@ -385,62 +388,109 @@ class _Runner:
 
 
 # ----- figures -------------------------------------------------------------------------------------
-def _pyplot():
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    return plt
+# Drawn by cmsr plot's machinery (plots.plot_panels): every value in SI units, shown in the unit
+# its size asks for; the CSV of a figure is read back from its lines (:func:`columns`).
+WIDTH = 7.0  # in
+PANEL_HEIGHT = 1.9  # in
 
 
-def _base_figure(plt, res: SimulationResult, title: str):
-    fig, ax = plt.subplots(1, 2, figsize=(11, 4))
-    cols = {"time": res.time}
-    for c in "xyz":
-        n = f"base.position.{c}"
-        cols[n] = res[n]
-        ax[0].plot(res.time, res[n], label=c)
-    for c in ("a0", "a1", "a2", "a3"):
-        n = f"base.quaternion.{c}"
-        cols[n] = res[n]
-        ax[1].plot(res.time, res[n], label=c)
-    ax[0].set(xlabel="t (s)", ylabel="base centroid (m)", title=f"{title} (a) displacement")
-    ax[1].set(xlabel="t (s)", ylabel="quaternion", title=f"{title} (b) quaternion")
-    for a in ax:
-        a.legend()
-        a.grid(alpha=0.3)
-    return fig, cols
+def base_figure(res: SimulationResult, title: str):
+    """Figs. 9 and 12: displacement of the base centroid and the base quaternion."""
+    return plot_panels(res.time, [
+        Panel("Base centroid", "m", [Curve(f"base.position.{c}", c, res[f"base.position.{c}"]) for c in "xyz"],
+              title="(a) displacement"),
+        Panel("Base quaternion", "-", [Curve(f"base.quaternion.a{k}", f"a{k}", res[f"base.quaternion.a{k}"])
+                                       for k in range(4)], title="(b) attitude")],
+        title=title, width=WIDTH, panel_height=PANEL_HEIGHT)
 
 
-def _tips_figure(plt, res: SimulationResult, title: str, n_arms: int):
-    fig, ax = plt.subplots(1, 3, figsize=(14, 4))
-    cols = {"time": res.time}
-    for k, c in enumerate("xyz"):
-        for i in range(1, n_arms + 1):
-            n = f"arm[{i}].tip.position.{c}"
-            cols[n] = res[n]
-            ax[k].plot(res.time, res[n], ls="-" if i == 1 else "--", label=f"arm {i}")
-        ax[k].set(xlabel="t (s)", ylabel=f"tip {c} (m)", title=f"{title} ({'abc'[k]}) {c}")
-        ax[k].legend()
-        ax[k].grid(alpha=0.3)
-    return fig, cols
+def tips_figure(res: SimulationResult, title: str, n_arms: int):
+    """Figs. 10 and 13: the coordinates of the arm tips, one panel per coordinate."""
+    return plot_panels(res.time, [
+        Panel(f"Tip {c}", "m", [Curve(f"arm[{i}].tip.position.{c}", f"arm {i}", res[f"arm[{i}].tip.position.{c}"])
+                                for i in range(1, n_arms + 1)], title=f"({'abc'[k]}) {c}")
+        for k, c in enumerate("xyz")], title=title, width=WIDTH, panel_height=PANEL_HEIGHT)
 
 
-def _edge_panel(ax, time: np.ndarray, edge_mm: np.ndarray, linear_mm: np.ndarray, title: str) -> None:
-    """One panel of array edge deflection: the nonlinear run and the linear (all modes) response;
-    the legend sits outside the axes so that it never hides a peak."""
-    ax.plot(time, edge_mm, lw=0.8, color=COLORS[0], label="nonlinear")
-    ax.plot(time, linear_mm, lw=0.7, ls="--", color=COLORS[1], label="linear (all modes)")
-    ax.set(ylabel="edge deflection (mm)", title=title)
-    ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0))
-    ax.grid(alpha=0.3)
+def edge_figure(time: np.ndarray, cases: Sequence[tuple[str, np.ndarray, np.ndarray, str]], title: str):
+    """Figs. 14 and 19: array 1's edge deflection (m), nonlinear and linear (all modes), one panel
+    per ``(case, nonlinear, linear, panel title)``."""
+    return plot_panels(time, [
+        Panel("Edge deflection", "m", [Curve(f"edge@{case}", "nonlinear", edge),
+                                       Curve(f"edge_linear@{case}", "linear (all modes)", lin)], title=panel_title)
+        for case, edge, lin, panel_title in cases], title=title, width=WIDTH, panel_height=PANEL_HEIGHT)
 
 
-def _save(fig, plt, out: Path, stem: str, cols: Mapping[str, np.ndarray]) -> None:
-    fig.tight_layout()
-    fig.savefig(out / f"{stem}.png", dpi=DPI)
-    plt.close(fig)
+ENERGY_PARTS = {"B": "B (base)", "S": "S (arrays)", "M": "M (arms)", "C": "C (total)"}
+
+
+def energy_parts(res: SimulationResult) -> dict[str, np.ndarray]:
+    """The energies of Fig. 15 (J) by :data:`ENERGY_PARTS` letter."""
+    return {"B": res["energy.base"], "S": res["energy.arrays.kinetic"] + res["energy.arrays.elastic"],
+            "M": res["energy.arms.kinetic"] + res["energy.arms.strain"], "C": res["energy.total"]}
+
+
+def energy_figure(time: np.ndarray, parts: Mapping[str, Mapping[str, np.ndarray]], title: str):
+    """Fig. 15: :func:`energy_parts` per case (``"45MPa"``: parts), one panel per case."""
+    return plot_panels(time, [
+        Panel("Energy", "J", [Curve(f"{p}@{case}", ENERGY_PARTS[p], v) for p, v in by_part.items()],
+              title=f"({'ab'[k]}) E = {case.removesuffix('MPa')} MPa")
+        for k, (case, by_part) in enumerate(parts.items())], title=title, width=WIDTH, panel_height=PANEL_HEIGHT)
+
+
+def share_figure(time: np.ndarray, shares: Mapping[str, np.ndarray], title: str):
+    """Fig. 16: the arrays' share of the total energy (%) per case."""
+    return plot_panels(time, [Panel("Arrays / total energy", "%", [
+        Curve(f"array_share@{case}", f"E = {case.removesuffix('MPa')} MPa", v) for case, v in shares.items()])],
+        title=title, width=WIDTH, panel_height=PANEL_HEIGHT + 0.4)
+
+
+def sweep_edges_figure(time: np.ndarray, edges: Mapping[str, tuple[np.ndarray, str]], title: str):
+    """Fig. 17: array 1's edge deflection (m) per modulus (``case: (edge, panel title)``), three
+    panels a row, one scale."""
+    return plot_panels(time, [Panel("Edge deflection", "m", [Curve(f"edge@{case}", case, edge)], title=panel_title)
+                              for case, (edge, panel_title) in edges.items()],
+                       title=title, columns=3, width=1.35 * WIDTH, panel_height=1.35, same_scale=True)
+
+
+def amplitude_figure(f2: np.ndarray, amplitude: np.ndarray, amplitude_linear: np.ndarray, f_array: float,
+                     title: str):
+    """Fig. 18: the edge amplitude (m) of the nonlinear and the linear model versus the arms'
+    second symmetric frequency (Hz), with the arrays' clamped first frequency."""
+    fig = plot_panels(f2, [Panel("Edge amplitude", "m", [Curve("amplitude", "nonlinear simulation", amplitude),
+                                                         Curve("amplitude_linear", "linear model (all modes)",
+                                                               amplitude_linear)], markers=True)],
+                      xlabel="Arms' second symmetric bending frequency (Hz)", title=title, width=WIDTH,
+                      panel_height=PANEL_HEIGHT + 1.0)
+    ax = fig.axes[0]
+    with style():
+        ax.axvline(f_array, color="0.4", ls=":", label=f"arrays' clamped f1 = {f_array:.3f} Hz")
+        legend(ax)
+        fig.tight_layout()
+    return fig
+
+
+def _column_name(gid: str, unit: str) -> str:
+    """A drawn curve's CSV column: an output name as it is (its unit is in the units row), a
+    derived curve with its unit in the name (``edge@45MPa`` in mm -> ``edge_mm@45MPa``)."""
+    quantity, at, case = gid.partition("@")
+    if "." in quantity:
+        return gid
+    return f"{quantity}_{'percent' if unit == '%' else unit}{at}{case}"
+
+
+def columns(fig, x_name: str = "time", x_unit: str = "s") -> dict[str, tuple[np.ndarray, str]]:
+    """The curves ``fig`` shows, as CSV columns ``{name: (values, unit)}`` in the figure's units:
+    the abscissa first, then every line with a ``gid`` (reference lines have none)."""
+    lines = [(ax, line) for ax in fig.axes for line in ax.lines if line.get_gid()]
+    cols = {x_name: (np.asarray(lines[0][1].get_xdata()), x_unit)}
+    for ax, line in lines:
+        cols[_column_name(line.get_gid(), ax.cmsr_unit)] = (np.asarray(line.get_ydata()), ax.cmsr_unit)
+    return cols
+
+
+def _save(fig, out: Path, stem: str, cols: Mapping[str, tuple[np.ndarray, str]]) -> None:
+    save(fig, out / f"{stem}.png", DPI)
     _write_csv(out / f"{stem}.csv", cols)
 
 
@@ -449,7 +499,6 @@ class _Study:
     configurations per modulus and the summary."""
 
     def __init__(self, out_dir, quick: bool, progress: bool, sweep_E, cache_dir):
-        self.plt = _pyplot()
         self.out = Path(out_dir)
         self.out.mkdir(parents=True, exist_ok=True)
         self.t_start = time.perf_counter()
@@ -497,8 +546,9 @@ class _Study:
         body runs here (:meth:`_Runner.prefetching`)."""
         return self.run.prefetching(self.planned, workers)
 
-    def save(self, fig, stem: str, cols) -> None:
-        _save(fig, self.plt, self.out, stem, cols)
+    def save(self, fig, stem: str, cols: Mapping[str, tuple[np.ndarray, str]] | None = None) -> None:
+        """``stem.png`` and ``stem.csv``: the figure and its curves (default: :func:`columns`)."""
+        _save(fig, self.out, stem, columns(fig) if cols is None else cols)
 
     def table4(self) -> None:
         """The frequencies (Table 4 and the printed ones), also at the 50 N equilibrium."""
@@ -509,8 +559,9 @@ class _Study:
         self.summary["frequencies_hz_45MPa_50N"] = frequencies(self.cfg[E_MAIN], analysis=self.a50)
         rows = [(E / 1e6, *self.freqs[E]["arms"][:2], *self.freqs[E]["arrays_clamped"][:2]) for E in self.sweep]
         _write_csv(self.out / "table4.csv", {
-            "E_MPa": [r[0] for r in rows], "arm_f1_hz": [r[1] for r in rows], "arm_f2_hz": [r[2] for r in rows],
-            "array_clamped_f1_hz": [r[3] for r in rows], "array_clamped_f2_hz": [r[4] for r in rows]})
+            "E_MPa": ([r[0] for r in rows], "MPa"), "arm_f1_hz": ([r[1] for r in rows], "Hz"),
+            "arm_f2_hz": ([r[2] for r in rows], "Hz"), "array_clamped_f1_hz": ([r[3] for r in rows], "Hz"),
+            "array_clamped_f2_hz": ([r[4] for r in rows], "Hz")})
         md = ["| E (MPa) | arm f1 (Hz) | arm f2 (Hz) | array f1 (Hz) | array f2 (Hz) |", "|---|---|---|---|---|"]
         md += [f"| {r[0]:g} | {r[1]:.4f} | {r[2]:.4f} | {r[3]:.4f} | {r[4]:.4f} |" for r in rows]
         (self.out / "table4.md").write_text(
@@ -520,17 +571,13 @@ class _Study:
 
     def cases_a_and_b(self) -> SimulationResult:
         """Figs. 9, 10, 12, 13: base and tips in case (a) (arms alike) and (b) (opposite), 45 MPa."""
-        plt, n_arms = self.plt, self.base_cfg.arm.count
+        n_arms, E = self.base_cfg.arm.count, f"E = {E_MAIN / 1e6:g} MPa"
         ra = self.simulation(f"case a, {_mpa(E_MAIN)}")
-        fig, cols = _base_figure(plt, ra, "Fig. 9")
-        self.save(fig, "fig09_case_a_base", cols)
-        fig, cols = _tips_figure(plt, ra, "Fig. 10", n_arms)
-        self.save(fig, "fig10_case_a_tips", cols)
+        self.save(base_figure(ra, f"Fig. 9  Case (a), arms alike, {E}: the base"), "fig09_case_a_base")
+        self.save(tips_figure(ra, f"Fig. 10  Case (a), {E}: the arm tips", n_arms), "fig10_case_a_tips")
         rb = self.simulation(f"case b, {_mpa(E_MAIN)}")
-        fig, cols = _base_figure(plt, rb, "Fig. 12")
-        self.save(fig, "fig12_case_b_base", cols)
-        fig, cols = _tips_figure(plt, rb, "Fig. 13", n_arms)
-        self.save(fig, "fig13_case_b_tips", cols)
+        self.save(base_figure(rb, f"Fig. 12  Case (b), arms opposite, {E}: the base"), "fig12_case_b_base")
+        self.save(tips_figure(rb, f"Fig. 13  Case (b), {E}: the arm tips", n_arms), "fig13_case_b_tips")
         pitch, roll = rotation_angle_about(ra, "y"), rotation_angle_about(rb, "x")
         self.summary["motion"] = {
             "case a": {"base_z_final_m": float(ra["base.position.z"][-1]),
@@ -549,20 +596,16 @@ class _Study:
     def edge_vibration(self, ra: SimulationResult) -> SimulationResult:
         """Fig. 14: the arrays' edge vibration at 45 and 120 MPa, nonlinear and linear."""
         rs = self.simulation(f"case a, {_mpa(E_STIFF)}")
-        fig, ax = self.plt.subplots(2, 1, figsize=(10, 6.5), sharex=True)
-        cols = {"time": ra.time}
-        amps = {}
+        amps, cases = {}, []
         for k, (E, res) in enumerate(((E_MAIN, ra), (E_STIFF, rs))):
-            e = 1e3 * res["array[1].edge.middle"]
-            lin = 1e3 * self.run.linear(_mpa(E), self.cfg[E], res.time)
-            cols[f"edge_mm@{_mpa(E)}"] = e
-            cols[f"edge_linear_mm@{_mpa(E)}"] = lin
-            amps[E] = (float(np.abs(e).max()), float(np.abs(lin).max()))
+            e = res["array[1].edge.middle"]
+            lin = self.run.linear(_mpa(E), self.cfg[E], res.time)
+            amps[E] = (float(np.abs(1e3 * e).max()), float(np.abs(1e3 * lin).max()))
             paper = PAPER["edge_amplitude_mm_45MPa" if E == E_MAIN else "edge_amplitude_mm_120MPa"]
-            _edge_panel(ax[k], res.time, e, lin, f"Fig. 14({'ab'[k]}) E = {E / 1e6:g} MPa: amplitude "
-                                                 f"{amps[E][0]:.1f} mm (the paper prints {paper} mm)")
-        ax[1].set_xlabel("t (s)")
-        self.save(fig, "fig14_edge_vibration", cols)
+            cases.append((_mpa(E), e, lin, f"({'ab'[k]}) E = {E / 1e6:g} MPa: amplitude {amps[E][0]:.1f} mm "
+                                           f"(the paper prints {paper} mm)"))
+        self.save(edge_figure(ra.time, cases, "Fig. 14  Array edge vibration (array 1, edge middle)"),
+                  "fig14_edge_vibration")
         self.summary["edge_amplitude_mm"] = {_mpa(E): {"nonlinear": a[0], "linear": a[1]} for E, a in amps.items()}
         self.summary["dominant_frequency_hz"] = {_mpa(E): {
             "edge": dominant_frequency(res.time, res["array[1].edge.middle"]),
@@ -588,95 +631,54 @@ class _Study:
 
     def energies(self, ra: SimulationResult, rs: SimulationResult) -> None:
         """Figs. 15 and 16: energies of base, arrays, arms and total, and the arrays' share."""
-        fig, ax = self.plt.subplots(2, 1, figsize=(10, 6.5), sharex=True)
-        fig2, ax2 = self.plt.subplots(1, 1, figsize=(10, 4))
-        cols, cols2 = {"time": ra.time}, {"time": ra.time}
-        for k, (E, res) in enumerate(((E_MAIN, ra), (E_STIFF, rs))):
-            parts = {"B (base)": res["energy.base"],
-                     "S (arrays)": res["energy.arrays.kinetic"] + res["energy.arrays.elastic"],
-                     "M (arms)": res["energy.arms.kinetic"] + res["energy.arms.strain"],
-                     "C (total)": res["energy.total"]}
-            for name, val in parts.items():
-                cols[f"{name.split()[0]}_J@{_mpa(E)}"] = val
-                ax[k].plot(res.time, val, label=name)
-            ax[k].set(ylabel="energy (J)", title=f"Fig. 15({'ab'[k]}) E = {E / 1e6:g} MPa")
-            ax[k].legend(loc="center right")
-            ax[k].grid(alpha=0.3)
-            share = 100.0 * parts["S (arrays)"] / res["energy.total"]
-            cols2[f"array_share_percent@{_mpa(E)}"] = share
-            ax2.plot(res.time, share, label=f"E = {E / 1e6:g} MPa")
+        parts, shares = {}, {}
+        for E, res in ((E_MAIN, ra), (E_STIFF, rs)):
+            parts[_mpa(E)] = energy_parts(res)
+            shares[_mpa(E)] = 100.0 * parts[_mpa(E)]["S"] / res["energy.total"]
             e_tot = res["energy.total"]
             self.summary.setdefault("energy", {})[_mpa(E)] = {
                 "total_initial_J": float(e_tot[0]), "total_final_J": float(e_tot[-1]),
-                "array_share_max_percent": float(share.max()),
-                "base_max_J": float(parts["B (base)"].max()), "arms_max_J": float(parts["M (arms)"].max())}
-        ax[1].set_xlabel("t (s)")
-        self.save(fig, "fig15_energy", cols)
-        ax2.set(xlabel="t (s)", ylabel="arrays / total energy (%)", title="Fig. 16 share of the arrays in the energy")
-        ax2.legend()
-        ax2.grid(alpha=0.3)
-        self.save(fig2, "fig16_array_energy_share", cols2)
+                "array_share_max_percent": float(shares[_mpa(E)].max()),
+                "base_max_J": float(parts[_mpa(E)]["B"].max()), "arms_max_J": float(parts[_mpa(E)]["M"].max())}
+        self.save(energy_figure(ra.time, parts, "Fig. 15  Energy of base, arrays, arms and total"), "fig15_energy")
+        self.save(share_figure(ra.time, shares, "Fig. 16  Share of the arrays in the total energy"),
+                  "fig16_array_energy_share")
 
     def modulus_sweep(self) -> None:
         """Figs. 17 and 18: edge vibration and amplitude versus the arms' second frequency (E sweep)."""
         sweep, run = self.sweep, self.run
         results = {E: self.simulation(f"case a, {_mpa(E)}") for E in sweep}
-        n = len(sweep)
-        ncol = 3 if n > 4 else n
-        nrow = -(-n // ncol)
-        fig, ax = self.plt.subplots(nrow, ncol, figsize=(4.2 * ncol, 1.0 + 2.6 * nrow), sharex=True, sharey=True,
-                                    squeeze=False)
-        cols = {"time": results[sweep[0]].time}
-        amp_nl, amp_lin = [], []
-        for k, E in enumerate(sweep):
-            res = results[E]
-            e = 1e3 * res["array[1].edge.middle"]
-            cols[f"edge_mm@{_mpa(E)}"] = e
-            amp_nl.append(float(np.abs(e).max()))
+        edges, amp_nl, amp_lin = {}, [], []
+        for E, res in results.items():
+            e = res["array[1].edge.middle"]
+            edges[_mpa(E)] = (e, f"E = {E / 1e6:g} MPa, f2 = {self.freqs[E]['arms'][1]:.3f} Hz")
+            amp_nl.append(float(np.abs(1e3 * e).max()))
             amp_lin.append(float(np.abs(1e3 * run.linear(_mpa(E), self.cfg[E], res.time)).max()))
-            a = ax.flat[k]
-            a.plot(res.time, e, lw=0.6)
-            a.set_title(f"E = {E / 1e6:g} MPa, f2 = {self.freqs[E]['arms'][1]:.3f} Hz", fontsize=9)
-            a.grid(alpha=0.3)
-        for a in ax.flat[n:]:
-            a.axis("off")
-        fig.supxlabel("t (s)")
-        fig.supylabel("edge deflection (mm)")
-        fig.suptitle("Fig. 17 array edge vibration versus the arms' second symmetric frequency")
-        self.save(fig, "fig17_edge_vs_frequency", cols)
+        self.save(sweep_edges_figure(results[sweep[0]].time, edges, "Fig. 17  Array edge vibration versus the "
+                                     "arms' second symmetric frequency f2"), "fig17_edge_vs_frequency")
         f2s = [self.freqs[E]["arms"][1] for E in sweep]
-        fig, ax = self.plt.subplots(1, 1, figsize=(7, 4.5))
-        ax.plot(f2s, amp_nl, "o-", label="nonlinear simulation")
-        ax.plot(f2s, amp_lin, "s--", label="linear model (all modes)")
-        f_arr = self.freqs[E_MAIN]["arrays_clamped"][0]
-        ax.axvline(f_arr, color="gray", ls=":", label=f"array clamped f1 = {f_arr:.3f} Hz")
-        ax.set(xlabel="arms' second symmetric bending frequency (Hz)", ylabel="edge amplitude (mm)",
-               title="Fig. 18 amplitude of the arrays")
-        ax.legend()
-        ax.grid(alpha=0.3)
-        self.save(fig, "fig18_amplitude_vs_frequency", {
-            "E_MPa": [E / 1e6 for E in sweep], "arm_f2_hz": f2s, "amplitude_mm": amp_nl,
-            "amplitude_linear_mm": amp_lin})
+        fig = amplitude_figure(np.array(f2s), 1e-3 * np.array(amp_nl), 1e-3 * np.array(amp_lin),
+                               self.freqs[E_MAIN]["arrays_clamped"][0], "Fig. 18  Amplitude of the arrays' edge")
+        self.save(fig, "fig18_amplitude_vs_frequency",
+                  {"E_MPa": ([E / 1e6 for E in sweep], "MPa"), **columns(fig, "arm_f2_hz", "Hz")})
         self.summary["sweep"] = [{"E_MPa": E / 1e6, "arm_f2_hz": f, "amplitude_mm": a, "amplitude_linear_mm": b}
                                  for E, f, a, b in zip(sweep, f2s, amp_nl, amp_lin, strict=True)]
 
     def tension_case(self, ra: SimulationResult) -> None:
         """Fig. 19: 50 N constant cable tension (from its equilibrium) against 0 N."""
         r50 = self.simulation(f"case a, {_mpa(E_MAIN)}, 50 N")
-        fig, ax = self.plt.subplots(2, 1, figsize=(10, 6.5), sharex=True)
-        cols = {"time": ra.time}
         cases = self.summary.setdefault("tension_case", {})
+        panels = []
         for k, (lab, res, T) in enumerate((("0 N", ra, None), ("50 N", r50, self.T50))):
-            e = 1e3 * res["array[1].edge.middle"]
+            e = res["array[1].edge.middle"]
             label = _mpa(E_MAIN) if T is None else f"{_mpa(E_MAIN)}, {lab}"
-            lin = 1e3 * self.run.linear(label, self.cfg[E_MAIN], res.time, T)
-            cols[f"edge_mm@{lab.replace(' ', '')}"] = e
-            cols[f"edge_linear_mm@{lab.replace(' ', '')}"] = lin
-            _edge_panel(ax[k], res.time, e, lin, f"Fig. {'14(a)' if T is None else '19'}: cable tension {lab}, "
-                                                 f"amplitude {np.abs(e).max():.1f} mm")
-            cases[lab] = {"amplitude_mm": float(np.abs(e).max()), "amplitude_linear_mm": float(np.abs(lin).max())}
-        ax[1].set_xlabel("t (s)")
-        self.save(fig, "fig19_tension_50N", cols)
+            lin = self.run.linear(label, self.cfg[E_MAIN], res.time, T)
+            cases[lab] = {"amplitude_mm": float(np.abs(1e3 * e).max()),
+                          "amplitude_linear_mm": float(np.abs(1e3 * lin).max())}
+            panels.append((lab.replace(" ", ""), e, lin,
+                           f"({'ab'[k]}) cable tension {lab}: amplitude {cases[lab]['amplitude_mm']:.1f} mm"))
+        self.save(edge_figure(ra.time, panels, f"Fig. 19  Array edge vibration with constant cable tension, "
+                                               f"E = {E_MAIN / 1e6:g} MPa"), "fig19_tension_50N")
         cases["equilibrium_tip_position_m"] = self.a50.point.q[self.a50.point.system.tip_dofs(0)[:3]].tolist()
         cases["module1_bend_deg"] = module_bend_deg(self.a50.point)
         by_tol = {f"{self.base_cfg.solver.tolerance:g}": cases["50 N"]["amplitude_mm"]}
