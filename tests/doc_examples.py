@@ -231,8 +231,12 @@ def run_page(page: Path, folder: Path, *, slow: bool, timeout: float = 300.0) ->
         if b.slow and not slow or b.kind not in ("file", "command", "python"):
             continue
         start = time.perf_counter()
-        {"file": lambda: ws.write_file(b), "command": lambda: ws.run_commands(b, timeout),
-         "python": lambda: ws.run_python(b, timeout)}[b.kind]()
+        if b.kind == "file":
+            ws.write_file(b)
+        elif b.kind == "command":
+            ws.run_commands(b, timeout)
+        else:
+            ws.run_python(b, timeout)
         ran.append((b, time.perf_counter() - start))
     return ran
 

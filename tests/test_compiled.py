@@ -276,6 +276,8 @@ def test_compiled_code_cached_across_processes_and_package_folders(tmp_path):
         assert out.returncode == 0, out.stderr
         assert str(root) in out.stdout  # the copy was the one imported
     assert "compiled the cmsr-fmu kernels in" in outputs[0].stderr
+    assert outputs[0].stderr.count("cmsr-fmu: compiling its kernels, the first run") == 1  # said before, once
+    assert "compiling its kernels" not in outputs[1].stderr
     # the tangent drivers came from the helper process, through the cache (two cores or more)
     if available_cores() >= 2:
         assert "in two processes" in outputs[0].stderr

@@ -24,14 +24,23 @@ def _runs(page, slow: bool) -> bool:
     return any(b.kind in RUNNABLE and b.slow == slow for b in dx.blocks(page))
 
 
+@pytest.fixture(scope="module")
+def kernels():
+    """The kernels compiled into the user cache before any example runs: a page shows what a
+    command prints on a machine that ran cmsr-fmu before, not the first run's compile notice."""
+    from cmsr_fmu import compiled
+
+    compiled.load()
+
+
 @pytest.mark.parametrize("name", [n for n, p in PAGES.items() if _runs(p, False)])
-def test_examples_of_the_page_run_as_written(name, tmp_path):
+def test_examples_of_the_page_run_as_written(name, tmp_path, kernels):
     assert dx.run_page(PAGES[name], tmp_path, slow=False)
 
 
 @pytest.mark.slow
 @pytest.mark.parametrize("name", [n for n, p in PAGES.items() if _runs(p, True)])
-def test_slow_examples_of_the_page_run_as_written(name, tmp_path):
+def test_slow_examples_of_the_page_run_as_written(name, tmp_path, kernels):
     assert dx.run_page(PAGES[name], tmp_path, slow=True)
 
 

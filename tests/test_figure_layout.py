@@ -10,18 +10,13 @@ from unittest import mock
 
 import numpy as np
 import pytest
+from matplotlib.text import Text
 
-from cmsr_fmu import config
+from cmsr_fmu import config, plots, snapshots
 from cmsr_fmu.simulation import SimulationResult
-from cmsr_fmu.studies import paper
+from cmsr_fmu.studies import paper, sweep_plots
 
 from .conftest import MODELS
-
-pytest.importorskip("matplotlib")
-
-from matplotlib.text import Text  # noqa: E402
-
-from cmsr_fmu import plots  # noqa: E402
 
 # px at the 100 dpi the canvas draws at.  Text extents come from font metrics rounded to whole
 # pixels, so texts that merely touch may share a pixel row; a real clash is several pixels.
@@ -84,7 +79,7 @@ def assert_clean(fig, kind: str) -> None:
 
 
 def test_the_check_sees_clipped_and_overlapping_texts():
-    fig = plots._figure((3.0, 2.0))
+    fig = plots.figure((3.0, 2.0))
     ax = fig.add_subplot(xticks=[], yticks=[])
     ax.set_title("a title")
     ax.text(0.5, 0.5, "here", transform=ax.transAxes)
@@ -120,7 +115,7 @@ def test_sweep_line_plot_layout():
                              "arm_f2": 0.49 * np.sqrt(e / 45e6), "array_f1": 0.5056, "beat_period": 30.0 + i})
             for i, e in enumerate(E)]
     rows[3].update(status="failed", error="NewtonDivergence", edge_amplitude=float("nan"))
-    fig = plots.plot_sweep(rows, metrics=["edge_amplitude", "arm_f2", "beat_period"], title="E sweep")
+    fig = sweep_plots.plot_sweep(rows, metrics=["edge_amplitude", "arm_f2", "beat_period"], title="E sweep")
     assert_clean(fig, "sweep line plot")
 
 
@@ -128,7 +123,7 @@ def test_sweep_heat_map_layout():
     grid = [(e, d) for e in np.linspace(30e6, 150e6, 7) for d in (0.03, 0.035, 0.04)]
     rows = [_sweep_row(i, **{"arm.backbone.E": e, "arm.backbone.diameter": d, "edge_amplitude": 0.01 * d / 0.035,
                              "arm_f2": 0.49 * np.sqrt(e / 45e6) * d / 0.035}) for i, (e, d) in enumerate(grid)]
-    assert_clean(plots.plot_sweep(rows, metrics=["arm_f2", "edge_amplitude"]), "sweep heat map")
+    assert_clean(sweep_plots.plot_sweep(rows, metrics=["arm_f2", "edge_amplitude"]), "sweep heat map")
 
 
 # ----- cmsr snapshot --------------------------------------------------------------------------
@@ -138,7 +133,7 @@ def states():
     runs = {}
     for model, times in (("paper_case", [0.0, 5.0, 10.0, 15.0]), ("cantilever_arm", [0.0, 0.3, 0.6, 1.0])):
         cfg = config.load(MODELS / f"{model}.toml", ["solver.step=0.01"])
-        runs[model] = cfg, plots.simulate_states(cfg, times)
+        runs[model] = cfg, snapshots.simulate_states(cfg, times)
     return runs
 
 
@@ -146,18 +141,18 @@ def states():
 @pytest.mark.parametrize("panels", [1, 2, 3, 4])
 def test_snapshot_layout(states, model, panels):
     cfg, run = states[model]
-    assert_clean(plots.plot_snapshot(cfg, run[:panels]), f"snapshot of {model}, {panels} panel(s)")
+    assert_clean(snapshots.plot_snapshot(cfg, run[:panels]), f"snapshot of {model}, {panels} panel(s)")
 
 
 @pytest.mark.parametrize("model", ["paper_case", "cantilever_arm"])
 def test_animation_layout(states, model):
     cfg, run = states[model]
-    for k, fig in enumerate(plots.animation_frames(cfg, run)):  # the frames animate() writes to the GIF
+    for k, fig in enumerate(snapshots.animation_frames(cfg, run)):  # the frames animate() writes to the GIF
         assert_clean(fig, f"animation of {model}, frame {k}")
 
 
 def test_model_icon_layout(tmp_path):
-    fig = plots.plot_model_icon(config.load(MODELS / "paper_case.toml"), tmp_path / "model.png")
+    fig = snapshots.plot_model_icon(config.load(MODELS / "paper_case.toml"), tmp_path / "model.png")
     assert_clean(fig, "model icon")
 
 

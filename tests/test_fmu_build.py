@@ -4,15 +4,18 @@ user-cache of built FMUs (keyed by build id, verified before use, private to the
 from __future__ import annotations
 
 import importlib.util
+import io
 import os
 import subprocess
 import sys
 import zipfile
 from pathlib import Path
 
+import numpy as np
 import pytest
+from PIL import Image
 
-from cmsr_fmu import cache
+from cmsr_fmu import cache, config, snapshots
 from cmsr_fmu.fmu import build
 
 from .test_fmu_support import CANTILEVER, built_fmu
@@ -123,12 +126,11 @@ def test_the_package_is_complete_and_carries_only_what_it_runs():
         sources = {n: z.read(n) for n in names if n.startswith("resources/") and n.endswith(".py")}
         pycs = {n: z.read(n) for n in names if "/__pycache__/" in n}
         page = z.read("documentation/index.html").decode()
-        icon = z.read("model.png")
         licences = {n: z.read(n).decode() for n in names if n.startswith("documentation/licenses/")}
-    # the slave's import closure, nothing of the command line, plots, studies or the build
+    # the slave's import closure, nothing of the command line, pictures, studies or the build
     assert {"fmu/slave.py", "simulation.py", "system.py", "integrator.py", "plate.py"} <= bundled
     assert not {n for n in bundled if n.startswith(("cli/", "studies/")) or n in (
-        "plots.py", "fmu/build.py", "fmu/documentation.py", "__main__.py")}
+        "plots.py", "snapshots.py", "fmu/build.py", "fmu/documentation.py", "__main__.py")}
     assert bundled == {str(p.relative_to(build.PACKAGE_DIR)) for p in build.runtime_sources()}
     # every Python file (ours and pythonfmu's) with its bytecode for this Python: a checked-hash pyc
     # (PEP 552: flags 0b11, then the source's hash) that stays valid after any extraction
@@ -148,7 +150,38 @@ def test_the_package_is_complete_and_carries_only_what_it_runs():
     assert set(licences) == {"documentation/licenses/cmsr-fmu.txt", "documentation/licenses/pythonfmu.txt"}
     assert all(text.startswith("MIT License") or "MIT" in text[:200] for text in licences.values())
     assert (REPO / "LICENSE").read_text() == licences["documentation/licenses/cmsr-fmu.txt"]
-    assert icon[:8] == b"\x89PNG\r\n\x1a\n" and len(icon) > 2000  # a drawing, not an empty canvas
+
+
+def test_the_icon_is_a_png_of_the_model(tmp_path):
+    """``model.png`` is a valid PNG of the bundled model: pixel for pixel the robot that
+    :func:`snapshots.plot_model_icon` draws of that model file, on a transparent background."""
+    with zipfile.ZipFile(built_fmu(CANTILEVER)) as z:
+        icon = z.read("model.png")
+    assert icon[:8] == b"\x89PNG\r\n\x1a\n"
+    Image.open(io.BytesIO(icon)).verify()  # chunks and checksums
+    with Image.open(io.BytesIO(icon)) as image:
+        assert (image.format, image.size, image.mode) == ("PNG", (256, 256), "RGBA")
+        pixels = np.asarray(image)
+    snapshots.plot_model_icon(config.load(CANTILEVER), tmp_path / "drawn.png")
+    with Image.open(tmp_path / "drawn.png") as drawn:
+        assert np.array_equal(pixels, np.asarray(drawn))
+    opaque = pixels[..., 3] > 0
+    assert opaque[0, 0] == 0 and 0.01 < opaque.mean() < 0.9  # a drawing, not an empty or a filled canvas
+
+
+def test_no_build_goes_without_the_icon(tmp_path, monkeypatch):
+    """A build that cannot draw the icon fails, naming why (no FMU is written); an FMU without
+    it fails :func:`build.check_fmu`, which every build and every cache entry passes."""
+    no_icon = tmp_path / "noicon.fmu"
+    _copy_without(built_fmu(CANTILEVER), no_icon, "model.png")
+    assert "model.png is missing" in build.check_fmu(no_icon, build.build_id(CANTILEVER))
+    fake = tmp_path / "site" / "matplotlib"
+    fake.mkdir(parents=True)
+    (fake / "__init__.py").write_text('raise ImportError("no matplotlib in this test")\n')
+    monkeypatch.setenv("PYTHONPATH", str(fake.parent))  # the build's fresh process imports this one
+    with pytest.raises(build.FmuBuildError, match="no matplotlib in this test"):
+        build.build_fmu(CANTILEVER, tmp_path / "CMSR.fmu")
+    assert not (tmp_path / "CMSR.fmu").exists()
 
 
 def test_runtime_sources_follow_the_imports(tmp_path, monkeypatch):
@@ -162,3 +195,23 @@ def test_runtime_sources_follow_the_imports(tmp_path, monkeypatch):
     monkeypatch.setattr(build, "PACKAGE_DIR", pkg)
     found = {str(p.relative_to(pkg)) for p in build.runtime_sources()}
     assert found == {"__init__.py", "fmu/__init__.py", "fmu/slave.py", "a.py", "sub/__init__.py", "sub/b.py", "c.py"}
+
+
+@pytest.mark.slow
+def test_build_fmu_leaves_the_kernels_compiled_for_the_first_run(tmp_path):
+    """`python build_fmu.py` compiles the FMU's kernels into the user cache, saying so before it
+    starts; the FMU's first `fmpy simulate` then compiles nothing and says nothing (issue 37.6)."""
+    env = {**os.environ, "CMSR_FMU_CACHE": str(tmp_path / "cache")}  # a machine that never ran cmsr-fmu
+    env.pop("CMSR_FMU_COMPILED", None)
+    root = Path(build.__file__).resolve().parents[2]
+    fmu = tmp_path / "CMSR.fmu"
+    made = subprocess.run([sys.executable, str(root / "build_fmu.py"), "--config", str(CANTILEVER), "--output",
+                           str(fmu)], env=env, capture_output=True, text=True, timeout=900)
+    assert made.returncode == 0, made.stderr
+    assert made.stderr.count("cmsr-fmu: compiling its kernels, the first run") == 1
+    assert "compiled the cmsr-fmu kernels in" in made.stderr
+    fmpy_cli = Path(sys.executable).with_name("fmpy")
+    run = subprocess.run([str(fmpy_cli), "simulate", str(fmu), "--stop-time", "0.2", "--output-file",
+                          str(tmp_path / "out.csv")], env=env, capture_output=True, text=True, timeout=300)
+    assert run.returncode == 0, run.stderr
+    assert "compiling" not in run.stderr + run.stdout

@@ -11,7 +11,7 @@ import pytest
 PACKAGE = Path(__file__).resolve().parent.parent / "cmsr_fmu"
 PHYSICS = ("rotations", "derivatives", "plate", "constraints", "components", "system", "integrator", "config",
            "cache")
-DRIVERS = ("cli", "fmu", "studies", "plots")
+DRIVERS = ("cli", "fmu", "studies", "plots", "snapshots")
 
 
 def module_name(path: Path) -> str:
@@ -64,3 +64,13 @@ def test_the_import_reader_sees_relative_and_absolute_imports():
     assert {"cmsr_fmu.analysis", "cmsr_fmu.analysis.linear", "cmsr_fmu.system"} <= cli_analysis
     assert "cmsr_fmu.analysis.equilibrium" in imports(PACKAGE / "simulation.py")
     assert "cmsr_fmu.fmu.build" in imports(PACKAGE / "studies" / "sweep.py")
+
+
+def test_the_wheel_ships_every_subpackage():
+    """pyproject.toml lists its packages by hand: a subpackage missing there is missing from a
+    `pip install .` (cmsr_fmu.control was, while the tests, importing from the clone, passed)."""
+    import tomllib
+
+    listed = set(tomllib.loads((PACKAGE.parent / "pyproject.toml").read_text())["tool"]["setuptools"]["packages"])
+    on_disk = {".".join(p.parent.relative_to(PACKAGE.parent).parts) for p in PACKAGE.rglob("__init__.py")}
+    assert on_disk - listed == set(), f"pyproject.toml [tool.setuptools] packages lacks {sorted(on_disk - listed)}"

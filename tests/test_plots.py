@@ -3,16 +3,13 @@
 import numpy as np
 import pytest
 
-from cmsr_fmu import config
+from cmsr_fmu import config, plots, snapshots
 from cmsr_fmu.cli import main
 from cmsr_fmu.cli.studies import parse_times
 from cmsr_fmu.studies import sweep as sw
+from cmsr_fmu.studies import sweep_plots
 
 from .conftest import MODELS
-
-pytest.importorskip("matplotlib")
-
-from cmsr_fmu import plots  # noqa: E402
 
 CANTILEVER = MODELS / "cantilever_arm.toml"
 
@@ -82,7 +79,7 @@ def test_sweep_plot_metric_versus_parameter(tmp_path):
     path = tmp_path / "sweep.csv"
     _write_sweep(path, rows, ["arm.backbone.E"], ["edge_amplitude", "arm_f2", "array_f1"])
     out = tmp_path / "fig18.png"
-    fig = plots.plot_sweep(path, out=out)
+    fig = sweep_plots.plot_sweep(path, out=out)
     ax_amp, ax_f = fig.axes
     line = next(ln for ln in ax_amp.get_lines() if ln.get_gid() == "edge_amplitude")
     ok = np.arange(7) != 3
@@ -107,7 +104,7 @@ def test_sweep_heat_map_over_two_parameters(tmp_path):
             i += 1
     path = tmp_path / "s2.csv"
     _write_sweep(path, rows, ["arm.backbone.E", "arm.backbone.diameter"], ["arm_f1"])
-    fig = plots.plot_sweep(path, metrics=["arm_f1"], out=tmp_path / "map.png")
+    fig = sweep_plots.plot_sweep(path, metrics=["arm_f1"], out=tmp_path / "map.png")
     mesh = next(c for c in fig.axes[0].collections if c.get_gid() == "arm_f1")
     Z = np.asarray(mesh.get_array()).reshape(len(d), len(E))
     assert np.allclose(Z, [[e * 1e-8 + dd for e in E] for dd in d])
@@ -118,7 +115,7 @@ def test_sweep_heat_map_over_two_parameters(tmp_path):
 @pytest.fixture(scope="module")
 def cantilever_states():
     cfg = config.load(CANTILEVER, ["solver.step=0.01"])
-    return cfg, plots.simulate_states(cfg, [0.0, 0.3, 0.6])
+    return cfg, snapshots.simulate_states(cfg, [0.0, 0.3, 0.6])
 
 
 def test_snapshot_draws_the_simulated_backbone(cantilever_states, tmp_path):
@@ -129,7 +126,7 @@ def test_snapshot_draws_the_simulated_backbone(cantilever_states, tmp_path):
     sim.advance(0.6)
     tip = [sim.outputs()[f"arm[1].tip.position.{c}"] for c in "xyz"]
     out = tmp_path / "snap.png"
-    fig = plots.plot_snapshot(cfg, states, out=out)
+    fig = snapshots.plot_snapshot(cfg, states, out=out)
     assert len(fig.axes) == 3
     line = next(ln for ln in fig.axes[2].get_lines() if ln.get_gid() == "arm1")
     xs, ys, zs = line.get_data_3d()
@@ -148,9 +145,9 @@ def test_array_plates_magnify_the_deflection_and_show_in_the_pixels(tmp_path):
     q = system.initial_positions()
     q[system.eta_offset] = 0.05  # first mode of array 1 (sqrt(kg) m)
     edge = system.edge_deflections(q)[0, 0]
-    flat = plots.robot_geometry(system, q, magnify=0.0)
-    g1 = plots.robot_geometry(system, q, magnify=1.0)
-    g40 = plots.robot_geometry(system, q, magnify=40.0)
+    flat = snapshots.robot_geometry(system, q, magnify=0.0)
+    g1 = snapshots.robot_geometry(system, q, magnify=1.0)
+    g40 = snapshots.robot_geometry(system, q, magnify=40.0)
     a0, a1, a40 = flat["arrays"][0], g1["arrays"][0], g40["arrays"][0]
     assert np.allclose(a40 - a0, 40 * (a1 - a0))
     mid = a1.shape[1] // 2  # free edge (last span row), middle of the chord
@@ -158,8 +155,8 @@ def test_array_plates_magnify_the_deflection_and_show_in_the_pixels(tmp_path):
     assert np.allclose(a1[-1, mid, :2], [0.0, cfg.array.root_offset + cfg.array.length])
     assert np.allclose(g1["arrays"][1], flat["arrays"][1])  # array 2 is undeformed
     p0, p40 = tmp_path / "k0.png", tmp_path / "k40.png"
-    plots.plot_snapshot(cfg, [(0.0, q)], magnify=0.0, out=p0)
-    plots.plot_snapshot(cfg, [(0.0, q)], magnify=40.0, out=p40)
+    snapshots.plot_snapshot(cfg, [(0.0, q)], magnify=0.0, out=p0)
+    snapshots.plot_snapshot(cfg, [(0.0, q)], magnify=40.0, out=p40)
     i0, i40 = _image(p0), _image(p40)
     assert 0.05 < _ink(i0) < 0.6 and 0.05 < _ink(i40) < 0.6
     blue = lambda img: np.mean((img[..., 2] > img[..., 0] + 0.15) & (img[..., 2] > 0.3))  # noqa: E731
@@ -172,7 +169,7 @@ def test_animation_has_one_frame_per_time(cantilever_states, tmp_path):
 
     cfg, states = cantilever_states
     out = tmp_path / "a.gif"
-    assert plots.animate(cfg, states, out, fps=5) == 3
+    assert snapshots.animate(cfg, states, out, fps=5) == 3
     with Image.open(out) as im:
         assert im.n_frames == 3
 
@@ -180,8 +177,8 @@ def test_animation_has_one_frame_per_time(cantilever_states, tmp_path):
 def test_states_file_round_trip(cantilever_states, tmp_path):
     cfg, states = cantilever_states
     path = tmp_path / "st.npz"
-    plots.save_states(path, cfg, states)
-    cfg2, states2 = plots.load_states(path)
+    snapshots.save_states(path, cfg, states)
+    cfg2, states2 = snapshots.load_states(path)
     assert config.to_dict(cfg2) == config.to_dict(cfg)
     assert [t for t, _ in states2] == [t for t, _ in states]
     assert all(np.array_equal(a, b) for (_, a), (_, b) in zip(states, states2, strict=True))
@@ -199,7 +196,7 @@ def test_cli_plot_and_snapshot(history_csv, cantilever_states, tmp_path, capsys)
     assert (tmp_path / "p.png").is_file()
     cfg, states = cantilever_states
     npz = tmp_path / "st.npz"
-    plots.save_states(npz, cfg, states)
+    snapshots.save_states(npz, cfg, states)
     assert main(["snapshot", str(npz), "--times", "0.3", "--out", str(tmp_path / "s.png")]) == 0
     assert 0.02 < _ink(_image(tmp_path / "s.png")) < 0.6
     assert main(["snapshot", str(npz), "--times", "0.4"]) == 2
@@ -231,8 +228,6 @@ def test_cli_snapshot_of_a_model_and_of_its_csv(tmp_path, capsys):
 def test_coinciding_lines_stay_distinguishable_and_small_energies_visible(tmp_path):
     # case (a): the two arms move identically, so their tip curves coincide; each must have its
     # own line style.  Energies spanning decades get a log axis (the small shares stay visible).
-    from cmsr_fmu import plots
-
     t = np.linspace(0.0, 1.0, 11)
     names = ["arm[1].tip.position.z", "arm[2].tip.position.z", "energy.arms.kinetic", "energy.arrays.kinetic"]
     values = np.column_stack([np.sin(t), np.sin(t), 10.0 + t, 1e-4 * (1.0 + t)])
@@ -245,18 +240,17 @@ def test_coinciding_lines_stay_distinguishable_and_small_energies_visible(tmp_pa
 
 
 def test_snapshot_magnifies_the_arrays_automatically():
-    from cmsr_fmu import config, plots
     from cmsr_fmu.system import CMSRSystem
 
     cfg = config.load(MODELS / "paper_case.toml")
     system = CMSRSystem(cfg)
     q = system.initial_positions()
     q[system.eta_offset] = 0.01  # a small first-mode deflection of array 1
-    k = plots.auto_magnification(system, [(0.0, q)])
+    k = snapshots.auto_magnification(system, [(0.0, q)])
     largest = np.abs(system.edge_deflections(q)).max()
     assert k * largest <= 0.1 * cfg.array.length < 2.5 * k * largest  # 1-2-5 rounding below a tenth of the span
-    assert plots.auto_magnification(system, [(0.0, system.initial_positions())]) == 1.0
-    assert plots._grid(3) == 3 and plots._grid(4) == 2 and plots._grid(6) == 3
+    assert snapshots.auto_magnification(system, [(0.0, system.initial_positions())]) == 1.0
+    assert snapshots._grid(3) == 3 and snapshots._grid(4) == 2 and snapshots._grid(6) == 3
 
 
 def test_paper_figure_csv_is_the_drawn_curves_in_the_drawn_units(tmp_path):

@@ -52,13 +52,13 @@ def cmd_simulate(args) -> int:
 
 
 def cmd_build_fmu(args) -> int:
-    from ..fmu.build import FmuBuildError, build_fmu
+    from ..fmu.build import FmuBuildError, build_fmu, precompile
 
     out = check_output("--output", args.output, (".fmu",))
     model = Path(args.config) if args.config else config_mod.default_model()
     config_mod.load(model)  # the model file's errors before the build
     try:
-        build_fmu(model, out, args.fmi_version)
+        precompile(build_fmu(model, out, args.fmi_version), args.fmi_version)  # its first run compiles nothing
     except FmuBuildError as exc:
         sys.stderr.write(f"cmsr build-fmu: {exc}\n")
         return EXIT_FAILED

@@ -134,6 +134,7 @@ def _is_sweep_csv(path: Path) -> bool:
 @_usage_errors
 def cmd_plot(args) -> int:
     from .. import plots
+    from ..studies.sweep_plots import plot_sweep
 
     path = Path(args.result)
     if not path.is_file():
@@ -151,8 +152,8 @@ def cmd_plot(args) -> int:
             if axis not in ("x", "y") or not key:
                 raise plots.PlotError(f"--sweep {text!r}: expected x=KEY or y=KEY")
             axes[axis] = key
-        plots.plot_sweep(path, x=axes.get("x"), y=axes.get("y"), metrics=args.metric or None, out=out,
-                         title=args.title, dpi=args.dpi)
+        plot_sweep(path, x=axes.get("x"), y=axes.get("y"), metrics=args.metric or None, out=out, title=args.title,
+                   dpi=args.dpi)
     else:
         plots.plot_history(path, vars=args.vars or None, out=out, title=args.title, dpi=args.dpi)
     print(f"wrote {out}")
@@ -211,7 +212,8 @@ def _check_against_csv(cfg, states, csv_path: Path) -> list[str]:
 
 @_usage_errors
 def cmd_snapshot(args) -> int:
-    from .. import plots
+    from .. import snapshots
+    from ..plots import PlotError, read_history
 
     src = Path(args.source) if args.source else None
     times = parse_times(args.times) if args.times else None
@@ -226,51 +228,51 @@ def cmd_snapshot(args) -> int:
     csv_source = None
     if src is not None and src.suffix.lower() == ".npz":  # a states file: draw, no simulation
         if args.overrides or args.model:
-            raise plots.PlotError("a states file carries its model: --model and --set do not apply")
-        cfg, states = plots.load_states(src)
+            raise PlotError("a states file carries its model: --model and --set do not apply")
+        cfg, states = snapshots.load_states(src)
         if times is not None:
             have = np.array([t for t, _ in states])
             pick = []
             for t in times:
                 k = int(np.argmin(np.abs(have - t)))
                 if abs(have[k] - t) > 1e-9 * max(1.0, t):
-                    raise plots.PlotError(f"--times {t:g}: not in {src} (it holds t = "
-                                          f"{', '.join(f'{x:g}' for x in have)} s)")
+                    raise PlotError(f"--times {t:g}: not in {src} (it holds t = "
+                                    f"{', '.join(f'{x:g}' for x in have)} s)")
                 pick.append(states[k])
             states = pick
     else:
         if src is not None and src.suffix.lower() == ".csv":  # a results CSV: re-simulate its model
             if not args.model:
-                raise plots.PlotError(f"{src} is a results CSV: it holds outputs, not the full state; give the model "
-                                      "that produced it with --model FILE (and the same --set) to re-simulate")
+                raise PlotError(f"{src} is a results CSV: it holds outputs, not the full state; give the model "
+                                "that produced it with --model FILE (and the same --set) to re-simulate")
             csv_source = src
-            _, t_csv, _ = plots.read_history(src)
+            _, t_csv, _ = read_history(src)
             if times is None:
                 times = parse_times([f"{t_csv[0]}:{t_csv[-1]}:4"])
             late = [t for t in times if t > t_csv[-1] + 1e-9]
             if late:
-                raise plots.PlotError(f"--times {late[0]:g}: after the end of {src} (t = {t_csv[-1]:g} s)")
+                raise PlotError(f"--times {late[0]:g}: after the end of {src} (t = {t_csv[-1]:g} s)")
             args.config = args.model
         else:
             if args.model:
-                raise plots.PlotError("--model is for a results CSV; give the model file as the first argument")
+                raise PlotError("--model is for a results CSV; give the model file as the first argument")
             args.config = args.source
         cfg = load_config(args)
         if times is None:
             times = parse_times([f"0:{cfg.simulation.stop_time}:4"])
-        states = plots.simulate_states(cfg, times, progress=not args.quiet and sys.stderr.isatty())
+        states = snapshots.simulate_states(cfg, times, progress=not args.quiet and sys.stderr.isatty())
         if csv_source is not None:
             for w in _check_against_csv(cfg, states, csv_source):
                 sys.stderr.write(f"cmsr snapshot: warning: {w}\n")
     if args.save_states:
-        plots.save_states(args.save_states, cfg, states)
+        snapshots.save_states(args.save_states, cfg, states)
         print(f"wrote {args.save_states} ({len(states)} states)")
     if args.output or not args.animate:
         out = args.output or "results/snapshot.png"
-        plots.plot_snapshot(cfg, states, magnify=magnify, out=out, view=view, columns=args.columns, dpi=args.dpi)
+        snapshots.plot_snapshot(cfg, states, magnify=magnify, out=out, view=view, columns=args.columns, dpi=args.dpi)
         print(f"wrote {out} ({len(states)} views)")
     if args.animate:
-        n = plots.animate(cfg, states, args.animate, magnify=magnify, fps=args.fps, view=view)
+        n = snapshots.animate(cfg, states, args.animate, magnify=magnify, fps=args.fps, view=view)
         print(f"wrote {args.animate} ({n} frames)")
     return EXIT_OK
 

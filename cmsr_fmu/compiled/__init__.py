@@ -113,6 +113,7 @@ def load() -> ModuleType | None:
         _install_locator()
     except OSError as exc:  # no private cache folder: compile in memory for this process
         LOGGER.info("compiled kernels not cached (%s)", exc)
+    _announce_first_compilation()
     start = time.perf_counter()
     from . import iteration
     from . import kernels as module
@@ -132,6 +133,20 @@ def load() -> ModuleType | None:
         _state["status"] = f"compiled kernels loaded from {where} in {time.perf_counter() - start:.2f} s"
     _state["module"] = module
     return module
+
+
+FIRST_COMPILATION = "about a minute on an idle 2-core machine"  # docs/performance.md: the first FMU start
+
+
+def _announce_first_compilation() -> None:
+    """Say before a first compilation that it is coming and how long it takes, as a warning (a
+    program without a logging set-up, e.g. ``fmpy simulate``, prints it on stderr): a silent
+    minute at the first step looks like a hang."""
+    folder = _state.get("cache_folder")
+    if folder is not None and any(folder.glob("*.nbi")):
+        return  # compiled before: loaded from the cache (or the rest compiled, a matter of seconds)
+    LOGGER.warning("cmsr-fmu: compiling its kernels, the first run of this code on this machine (%s); "
+                   "later runs load them from %s", FIRST_COMPILATION, folder or "memory (no cache folder)")
 
 
 def iteration_kernels() -> ModuleType | None:

@@ -7,7 +7,8 @@ one module name and one cache of compiled kernels), the model file as ``model.to
 ``cmsr_<build id>.py`` (class ``CMSR``) and pythonfmu's own Python files; ``documentation/``
 has ``index.html`` (summary and variable table), ``variables.md`` and ``licenses/``;
 ``model.png`` (FMI 3.0: ``terminalsAndIcons/icon.png``) is the robot in its initial
-configuration; ``binaries/linux64/CMSR.so`` (FMI 3.0: ``binaries/x86_64-linux/CMSR.so``) is the
+configuration (:func:`cmsr_fmu.snapshots.plot_model_icon`; every build draws it and :func:`check_fmu`
+requires it); ``binaries/linux64/CMSR.so`` (FMI 3.0: ``binaries/x86_64-linux/CMSR.so``) is the
 native-host loader (:func:`attach_native_loader`, which also serves the examples' controller
 FMUs).  The build id is a digest of the package sources, the model file, the FMI version and
 the installed pythonfmu (or pythonfmu3) version, so FMUs built from different
@@ -47,6 +48,7 @@ from pathlib import Path
 from .. import cache
 from .. import config as config_mod
 from .. import variables as variables_mod
+from ..snapshots import plot_model_icon
 from . import documentation
 
 PACKAGE_DIR = Path(__file__).resolve().parents[1]
@@ -158,13 +160,13 @@ def platform_binary(fmi_version: int = 2) -> str:
 def check_fmu(path: str | Path, ident: str, model_text: bytes | None = None, fmi_version: int = 2) -> str | None:
     """What is wrong with the FMU file at ``path`` as build ``ident`` of FMI version
     ``fmi_version`` (of ``model_text`` if given), or None: it must be a readable zip with a model
-    description of that FMI version, the slave module of this build, the binary of this platform
-    and (if given) exactly this model file."""
+    description of that FMI version, the slave module of this build, the binary of this platform,
+    the icon and (if given) exactly this model file."""
     try:
         with zipfile.ZipFile(path) as fmu:
             names = set(fmu.namelist())
             for required in ("modelDescription.xml", "resources/slavemodule.txt", "resources/model.toml",
-                             platform_binary(fmi_version)):
+                             platform_binary(fmi_version), _ICON[fmi_version]):
                 if required not in names:
                     return f"{path}: {required} is missing"
             if fmu.read("resources/slavemodule.txt").decode().strip() != f"cmsr_{ident}":
@@ -265,13 +267,11 @@ def _build_in_this_process(config: str | Path, output: str | Path, fmi_version: 
         fmu = Path(builder.build_FMU(script, dest=stage / "built", documentation_folder=docs,
                                      project_files=[stage / package, stage / "model.toml"],
                                      **_CAPABILITIES[fmi_version]))
-        loader_note = attach_native_loader(fmu, MODEL_IDENTIFIER)
-        icon, icon_note = model_icon(cfg, stage)
-        rewrite(fmu, {}, {} if icon is None else {_ICON[fmi_version]: icon})
+        print(attach_native_loader(fmu, MODEL_IDENTIFIER))  # build_fmu logs it
+        icon = stage / "model.png"
+        plot_model_icon(cfg, icon)
+        rewrite(fmu, {}, {_ICON[fmi_version]: icon})
         shutil.move(fmu, output)
-        for note in (loader_note, icon_note):
-            if note:
-                print(note)
         return output
 
 
@@ -293,20 +293,6 @@ def licences(fmi_version: int = 2) -> dict[str, str]:
     if "cmsr-fmu" not in texts:
         raise FmuBuildError("the cmsr-fmu licence text was not found (LICENSE in the repository or the installation)")
     return texts
-
-
-def model_icon(cfg: config_mod.ModelConfig, work: Path) -> tuple[Path | None, str]:
-    """The FMU's icon (``model.png``, FMI 3.0 ``terminalsAndIcons/icon.png``): the robot in its
-    initial configuration (needs matplotlib)."""
-    try:
-        import matplotlib  # noqa: F401
-    except ImportError:
-        return None, "icon: not drawn (matplotlib is not installed)"
-    from ..plots import plot_model_icon
-
-    icon = work / "model.png"
-    plot_model_icon(cfg, icon)
-    return icon, "icon: drawn (the initial configuration)"
 
 
 def rewrite(fmu: Path, renamed: dict[str, str], added: dict[str, Path | str], bytecode: bool = True) -> None:
@@ -454,9 +440,28 @@ def build_fmu(config: str | Path = DEFAULT_MODEL, output: str | Path = DEFAULT_O
     if problem:
         raise FmuBuildError(f"the build wrote an incomplete FMU: {problem}")
     for line in proc.stdout.splitlines():
-        if line.startswith(("native-host loader:", "icon:")):
+        if line.startswith("native-host loader:"):
             LOGGER.info("%s: %s", output, line)
     return output
+
+
+_PRECOMPILE = ("import sys; sys.path.insert(0, sys.argv[1]); "
+               "import importlib; print(importlib.import_module(sys.argv[2] + '.compiled').status())")
+
+
+def precompile(fmu: str | Path, fmi_version: int = 2) -> str:
+    """Compile the kernels of the FMU's bundled package into the user cache, in a fresh process,
+    so that the FMU's first run on this machine compiles nothing (its cache entry is named after
+    the package, ``cmsr_fmu_<code id>``, which FMUs of the same code share); returns the status
+    line.  A first compilation says so on stderr before it starts."""
+    package = f"cmsr_fmu_{code_id(fmi_version)}"
+    with tempfile.TemporaryDirectory(prefix="cmsr_fmu_precompile_") as tmp, zipfile.ZipFile(fmu) as zf:
+        zf.extractall(tmp, [n for n in zf.namelist() if n.startswith(f"resources/{package}/")])
+        proc = subprocess.run([sys.executable, "-P", "-c", _PRECOMPILE, str(Path(tmp) / "resources"), package],
+                              stdout=subprocess.PIPE, text=True, check=False)
+    if proc.returncode != 0:
+        raise FmuBuildError(f"compiling the kernels of {fmu} failed (exit {proc.returncode}; see above)")
+    return proc.stdout.strip()
 
 
 def cached_fmu(model_text: str, fmi_version: int = 2) -> Path:
@@ -495,6 +500,7 @@ def main(argv: list[str] | None = None) -> int:
     logging.basicConfig(level=logging.INFO, format="%(message)s")  # says whether the native loader was built
     try:
         path = build_fmu(args.config, args.output, args.fmi_version)
+        LOGGER.info("%s: %s", path, precompile(path, args.fmi_version))
     except config_mod.ConfigError as exc:
         sys.stderr.write(f"build_fmu: {exc}\n")
         return 2
