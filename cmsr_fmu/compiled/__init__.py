@@ -35,11 +35,21 @@ import time
 from pathlib import Path
 from types import ModuleType
 
-# kinds of compiled force and constraint items (dispatched in kernels._force / kernels._constraint)
-BASE, NODE_BODIES, BACKBONE_INERTIA, BACKBONE_ELASTIC, CABLES = range(5)
-UNIT_NORM, ROOT_CLAMP, FIXED_POSE = range(3)
-# how a run of Newton iterations ends (integrator._step, iteration.newton_iterations)
-CONVERGED, REFACTOR, NON_FINITE, GROWING, EXHAUSTED = range(5)
+from .codes import (  # noqa: F401  (the codes, as compiled.BASE ... for the Python around the kernels)
+    BACKBONE_ELASTIC,
+    BACKBONE_INERTIA,
+    BASE,
+    CABLES,
+    CONVERGED,
+    EXHAUSTED,
+    FIXED_POSE,
+    GROWING,
+    NODE_BODIES,
+    NON_FINITE,
+    REFACTOR,
+    ROOT_CLAMP,
+    UNIT_NORM,
+)
 
 LOGGER = logging.getLogger("cmsr_fmu")
 ENV_VAR = "CMSR_FMU_COMPILED"

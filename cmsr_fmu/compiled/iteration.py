@@ -28,8 +28,18 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from . import BACKBONE_ELASTIC, BACKBONE_INERTIA, BASE, CONVERGED, EXHAUSTED, GROWING, NODE_BODIES, NON_FINITE, REFACTOR
 from .backbone_kernels import backbone_strain_energy
+from .codes import (
+    BACKBONE_ELASTIC,
+    BACKBONE_INERTIA,
+    BASE,
+    CONVERGED,
+    EXHAUSTED,
+    GROWING,
+    NODE_BODIES,
+    NON_FINITE,
+    REFACTOR,
+)
 from .kernels import (
     _force,
     _G_times,

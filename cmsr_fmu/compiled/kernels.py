@@ -22,7 +22,6 @@ from numba import njit
 
 from ..components.backbone import GAUSS_POINTS, GAUSS_WEIGHTS, hermite_shape
 from ..derivatives import STEP
-from . import BACKBONE_ELASTIC, BACKBONE_INERTIA, BASE, CABLES, FIXED_POSE, NODE_BODIES, ROOT_CLAMP, UNIT_NORM
 from .backbone_kernels import (
     _axis_e1,
     _F_times,
@@ -32,6 +31,7 @@ from .backbone_kernels import (
     backbone_inertia_velocity,
     quotient,
 )
+from .codes import BACKBONE_ELASTIC, BACKBONE_INERTIA, BASE, CABLES, FIXED_POSE, NODE_BODIES, ROOT_CLAMP, UNIT_NORM
 
 _INT0 = np.ascontiguousarray(GAUSS_WEIGHTS @ hermite_shape(GAUSS_POINTS, 0))  # ∫ H_a dξ
 
