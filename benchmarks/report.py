@@ -428,16 +428,19 @@ def render_doc_examples(results: Path) -> str:
     c = d["counts"]
     run = c.get("command", 0) + c.get("python", 0)
     slow = c.get("slow command", 0) + c.get("slow python", 0)
-    rows = [[f"`{r['where']}`", f"`{r['first_line'][:60]}`", "slow" if r["slow"] else "default",
+    def page(where: str) -> str:  # without the line number, which any edit above the block moves
+        return where.rpartition(":")[0]
+
+    rows = [[f"`{page(r['where'])}`", f"`{r['first_line'][:60]}`", "slow" if r["slow"] else "default",
              f"{r['wall_s']:.1f} s"] for r in d["runs"]]
     worst = max(d["runs"], key=lambda r: r["wall_s"])
     return (f"Measured {d['date']} ({d['host']}, `python -m tests.doc_examples --measure`, each page in a fresh "
             f"folder, the kernel cache warm): {run + slow} examples run ({run} by the default test run, {slow} by "
             f"the slow pass), {d['printed_outputs']} printed outputs compared, {c.get('synopsis', 0)} synopses checked "
             f"against the parsers, {c.get('file', 0)} input file written, {len(d['not_run'])} not run; the longest "
-            f"example takes {worst['wall_s']:.0f} s (`{worst['where']}`).\n\n"
-            + table(["block", "first line", "pass", "wall time"], rows)
-            + "\n\nNot run:\n\n" + "".join(f"- `{n['where']}`: {n['reason']}\n" for n in d["not_run"]))
+            f"example takes {worst['wall_s']:.0f} s (`{page(worst['where'])}`).\n\n"
+            + table(["page", "first line", "pass", "wall time"], rows)
+            + "\n\nNot run:\n\n" + "".join(f"- `{page(n['where'])}`: {n['reason']}\n" for n in d["not_run"]))
 
 
 BLOCKS = {  # (page, block name) -> renderer; a block sits between BEGIN/END markers on the page

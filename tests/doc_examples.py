@@ -257,8 +257,13 @@ def measure(out: Path) -> dict:
     import json
     import tempfile
 
+    from cmsr_fmu import compiled, config
+    from cmsr_fmu.fmu import build
     from cmsr_fmu.host import machine
 
+    compiled.load()  # warm: the package's kernels and the FMUs' (FMI 2.0, 3.0), as on a machine that ran them
+    for fmi_version in build.FMI_VERSIONS:
+        build.precompile(build.cached_fmu(config.default_model().read_text(), fmi_version), fmi_version)
     runs = []
     for page in PAGES:
         with tempfile.TemporaryDirectory(prefix="cmsr-doc-examples-") as tmp:
