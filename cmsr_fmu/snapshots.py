@@ -337,6 +337,16 @@ def _grid(n: int) -> int:
     return n if n <= 3 else (3 if n % 3 == 0 else 2 if n % 2 == 0 else 3)
 
 
+def _scene(cfg, states: Sequence[tuple[float, np.ndarray]], magnify: float | None):
+    """What every panel of ``states`` shares: the drawn geometry of each state, the common axes'
+    bounds and the titles' note of the arrays' magnification (default :func:`auto_magnification`)."""
+    system = CMSRSystem(cfg)
+    magnify = auto_magnification(system, states) if magnify is None else magnify
+    geos = [robot_geometry(system, q, magnify) for _, q in states]
+    note = f" (arrays x{magnify:g})" if system.n_arrays and magnify != 1 else ""
+    return (geos, *_bounds(geos), note)
+
+
 def plot_snapshot(cfg, states: Sequence[tuple[float, np.ndarray]], magnify: float | None = None,
                   out: str | Path | None = None, *, view: tuple[float, float] = (24.0, -28.0),
                   columns: int | None = None, panel_size: float = 4.2, dpi: float | None = None):
@@ -345,14 +355,10 @@ def plot_snapshot(cfg, states: Sequence[tuple[float, np.ndarray]], magnify: floa
     noted in the panel titles)."""
     if not states:
         raise PlotError("no states to draw")
-    system = CMSRSystem(cfg)
-    magnify = auto_magnification(system, states) if magnify is None else magnify
-    geos = [robot_geometry(system, q, magnify) for _, q in states]
-    lo, hi = _bounds(geos)
+    geos, lo, hi, note = _scene(cfg, states, magnify)
     n = len(states)
     cols = columns or _grid(n)
     rows = math.ceil(n / cols)
-    note = f" (arrays x{magnify:g})" if system.n_arrays and magnify != 1 else ""
     with style():
         fig = figure((panel_size * cols, panel_size * rows * 0.75))
         axes = [_panel_3d(fig, cell, lo, hi, view, f"t = {t:g} s{note}")
@@ -386,11 +392,7 @@ def animation_frames(cfg, states: Sequence[tuple[float, np.ndarray]], magnify: f
     at each state in turn; yields the figure after each draw (its canvas holds the frame)."""
     if not states:
         raise PlotError("no states to animate")
-    system = CMSRSystem(cfg)
-    magnify = auto_magnification(system, states) if magnify is None else magnify
-    geos = [robot_geometry(system, q, magnify) for _, q in states]
-    lo, hi = _bounds(geos)
-    note = f" (arrays x{magnify:g})" if system.n_arrays and magnify != 1 else ""
+    geos, lo, hi, note = _scene(cfg, states, magnify)
     titles = [f"t = {t:.2f} s{note}" for t, _ in states]
     with style():
         fig = figure((size, size * 0.85))
